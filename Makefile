@@ -1,0 +1,32 @@
+# A new user needs two commands: `make demo` and `make test`. Both build .venv if it is missing.
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+PYTHON ?= python3
+
+.PHONY: demo test lint bench figures clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+demo: $(STAMP)  ## the main job: exact BROIL frontier on the discretised PointBot
+	$(VENV)/bin/broil frontier --env pointbot-grid --alpha 0.95
+
+test: $(STAMP)  ## the whole test suite
+	$(VENV)/bin/ruff check .
+	$(PY) -m pytest
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+bench: $(STAMP)  ## LP scaling benchmark (minutes)
+	$(PY) benchmarks/lp_scaling.py
+
+figures: $(STAMP)  ## regenerate every figure (quick versions)
+	for f in paper_figures/fig_*.py; do $(PY) $$f --quick || exit 1; done
+
+clean:
+	rm -rf $(VENV) results .pytest_cache .ruff_cache

@@ -1,0 +1,181 @@
+"""The ``broil`` command line.
+
+    broil lp --env pointbot-grid --alpha 0.95 --lam 0.1
+    broil frontier --env pointbot-grid --alpha 0.95
+
+Each command prints a table and writes its results (JSON and PNG) under ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ALPHA_HELP = ("CVaR tail level in [0, 1): CVaR averages the worst (1 - alpha) of the posterior; "
+              "higher alpha = more risk-averse")
+LAM_HELP = ("weight on the expected return in [0, 1]: lam * E + (1 - lam) * CVaR; "
+            "lam = 1 is risk-neutral, lower lam = more risk-averse")
+
+
+def _env_names():
+    from broil.envs import TABULAR_ENVS
+
+    return sorted(TABULAR_ENVS)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="broil",
+        description="Risk-averse policies under reward uncertainty (B-REX + BROIL). "
+                    "BROIL maximises lam * E[return] + (1 - lam) * CVaR_alpha[return].",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def common(p, lam: bool):
+        p.add_argument("--env", default="pointbot-grid", choices=_env_names(),
+                       help="tabular environment (default: pointbot-grid)")
+        p.add_argument("--alpha", type=float, default=0.95, help=ALPHA_HELP + " (default 0.95)")
+        if lam:
+            p.add_argument("--lam", type=float, default=0.5, help=LAM_HELP + " (default 0.5)")
+        p.add_argument("--solver", default="clarabel", choices=["clarabel", "highs"],
+                       help="LP solver (default: clarabel)")
+        p.add_argument("--out", type=Path, default=None,
+                       help="output folder (default: results/<command>-<env>)")
+
+    p_lp = sub.add_parser("lp", help="solve exact BROIL (the LP of Eq. 7) for one (alpha, lam)",
+                          description="Solve exact BROIL for one (alpha, lam); print the "
+                                      "summary and write a picture of the policy.")
+    common(p_lp, lam=True)
+    p_lp.set_defaults(func=cmd_lp)
+
+    p_fr = sub.add_parser("frontier", help="expected return vs CVaR of exact BROIL over lam",
+                          description="Solve exact BROIL over a grid of lam at one alpha; "
+                                      "print the table and write the frontier plot.")
+    common(p_fr, lam=False)
+    p_fr.add_argument("--lams", default=None,
+                      help="comma-separated lam values (default: 0, 0.05, ..., 1). " + LAM_HELP)
+    p_fr.set_defaults(func=cmd_frontier)
+    return parser
+
+
+def _fmt(x) -> str:
+    return f"{x:.4g}" if isinstance(x, float) else str(x)
+
+
+def print_table(rows: list[dict], columns: list[str], file=sys.stdout) -> None:
+    cells = [[_fmt(r[c]) for c in columns] for r in rows]
+    widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(columns)]
+    print("  ".join(c.rjust(w) for c, w in zip(columns, widths, strict=True)), file=file)
+    for row in cells:
+        print("  ".join(v.rjust(w) for v, w in zip(row, widths, strict=True)), file=file)
+
+
+def write_json(path: Path, data) -> Path:
+    """Write JSON atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".json")
+    with os.fdopen(fd, "w") as fh:
+        json.dump(data, fh, indent=2, default=_json_default)
+    os.replace(tmp, path)
+    return path
+
+
+def _json_default(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return str(obj)
+
+
+def _risk_time(env, solution) -> float:
+    """Discounted time spent in the risky region (obstacle / lava), or nan."""
+    if env.risk_feature is None:
+        return float("nan")
+    return float(solution.feature_expectations[env.risk_feature])
+
+
+def _row(env, sol) -> dict:
+    return sol.summary() | {
+        "time_in_" + ("obstacle" if env.info.get("obstacles") else "risk"): _risk_time(env, sol),
+        "solve_time_s": sol.solve_time,
+    }
+
+
+def cmd_lp(args) -> int:
+    from broil.envs import make_tabular
+    from broil.plots import plot_occupancy
+    from lp import solve_broil
+
+    env = make_tabular(args.env)
+    out = args.out or Path("results") / f"lp-{args.env}"
+    sol = solve_broil(env.mdp, env.posterior, alpha=args.alpha, lam=args.lam, solver=args.solver)
+    row = _row(env, sol)
+    print(f"{env.name}: {env.mdp}, posterior of m={env.posterior.m} rewards")
+    print_table([row], list(row))
+    write_json(out / "solution.json", row | {"env": env.name, "solver": sol.solver,
+                                             "returns": sol.returns, "policy": sol.policy})
+    picture = plot_occupancy(env, sol, out / "policy.png")
+    print(f"wrote {out / 'solution.json'} and {picture}")
+    return 0
+
+
+def cmd_frontier(args) -> int:
+    from broil.envs import make_tabular
+    from broil.plots import plot_frontier
+    from lp import DEFAULT_LAMS, baselines, frontier
+
+    env = make_tabular(args.env)
+    out = args.out or Path("results") / f"frontier-{args.env}"
+    lams = DEFAULT_LAMS if args.lams is None else _parse_floats(args.lams, "--lams")
+    print(f"{env.name}: {env.mdp}, posterior of m={env.posterior.m} rewards, alpha={args.alpha}")
+    start = time.perf_counter()
+
+    def progress(i, n, sol):
+        print(f"\r  solved {i}/{n} (lam={sol.lam:g})", end="", file=sys.stderr, flush=True)
+
+    front = frontier(env.mdp, env.posterior, args.alpha, lams, solver=args.solver,
+                     progress=progress)
+    print(file=sys.stderr)
+    rows = [_row(env, s) for s in front.solutions]
+    print_table(rows, list(rows[0]))
+    base = baselines(env.mdp, env.posterior, args.alpha, 0.5, solver=args.solver)
+    print("\nbaselines (evaluated exactly; objective at lam = 0.5):")
+    print_table([{"policy": name} | ev.summary() for name, ev in base.items()],
+                ["policy", "expected_return", "cvar", "var", "objective"])
+    print(f"total time {time.perf_counter() - start:.2f} s")
+    write_json(out / "frontier.json", {
+        "env": env.name, "alpha": args.alpha, "rows": rows,
+        "baselines": {name: ev.summary() for name, ev in base.items()},
+    })
+    plot = plot_frontier(front, out / "frontier.png", baselines=base,
+                         title=f"{env.name}: exact BROIL frontier, alpha = {args.alpha}")
+    print(f"wrote {out / 'frontier.json'} and {plot}")
+    return 0
+
+
+def _parse_floats(text: str, name: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError as exc:
+        raise ValueError(f"{name} must be comma-separated numbers, got {text!r}") from exc
+
+
+def main(argv=None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as exc:
+        parser.exit(2, f"broil {args.command}: error: {exc}\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

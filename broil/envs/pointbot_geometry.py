@@ -1,0 +1,81 @@
+"""The PointBot arena: one home for its geometry.
+
+The discretised PointBot (an exact LP target) and the continuous PointBot (a gymnasium
+environment for policy gradients) both read their start, goal, obstacles and reward from
+here, so that the LP's answer is a prediction for the policy-gradient one.
+
+Environment reward (paper Eq. 20): ``-||position - goal|| + collision_cost * in_obstacle``.
+BROIL features: ``[distance_to_goal, inside_obstacle, outside_obstacle]`` so that a
+collision cost c is the weight vector ``[-1, c, 0]`` (and Eq. 21's inside / outside costs
+``[-1, c_in, c_out]``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+START = (-100.0, 50.0)
+GOAL = (0.0, 0.0)
+#: the arena drawn in figures and used as the discretised grid's extent
+ARENA = (-120.0, 20.0, -20.0, 70.0)  # x_min, x_max, y_min, y_max
+#: continuous dynamics (AUTOLab PointBot): x' = x + vx, vx' = 0.8 vx + fx, |f| <= 1
+VELOCITY_DECAY = 0.8
+MAX_FORCE = 1.0
+STATE_NOISE = 0.05
+HORIZON = 100
+FEATURE_NAMES = ("distance_to_goal", "inside_obstacle", "outside_obstacle")
+
+#: the hand-crafted posterior over the collision cost (paper section 6.3.3; mean 5.5)
+COLLISION_COSTS = (20.0, 10.0, 0.0, -10.0, -100.0)
+COLLISION_PROBS = (0.4, 0.3, 0.2, 0.05, 0.05)
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned rectangle, closed on every side."""
+
+    x_min: float
+    x_max: float
+    y_min: float
+    y_max: float
+
+    def __post_init__(self):
+        if not (self.x_min < self.x_max and self.y_min < self.y_max):
+            raise ValueError(f"Box needs x_min < x_max and y_min < y_max, got {self}")
+
+    def contains(self, x, y) -> np.ndarray:
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        return (x >= self.x_min) & (x <= self.x_max) & (y >= self.y_min) & (y <= self.y_max)
+
+
+#: the square obstacle between start and goal, centred on the straight line joining them
+OBSTACLE = Box(-65.0, -35.0, 10.0, 40.0)
+#: the extra obstacle of Figure 11, which blocks the wide detour below the first one
+SECOND_OBSTACLE = Box(-65.0, -35.0, -20.0, -5.0)
+
+
+def in_obstacles(x, y, obstacles=(OBSTACLE,)) -> np.ndarray:
+    """1.0 where (x, y) lies inside any obstacle, else 0.0 (vectorised)."""
+    inside = np.zeros(np.broadcast(np.asarray(x), np.asarray(y)).shape, dtype=bool)
+    for box in obstacles:
+        inside |= box.contains(x, y)
+    return inside.astype(float)
+
+
+def features(x, y, obstacles=(OBSTACLE,)) -> np.ndarray:
+    """BROIL features ``[distance_to_goal, inside, outside]``, shape ``x.shape + (3,)``."""
+    inside = in_obstacles(x, y, obstacles)
+    distance = np.hypot(np.asarray(x, float) - GOAL[0], np.asarray(y, float) - GOAL[1])
+    return np.stack([distance, inside, 1.0 - inside], axis=-1)
+
+
+def collision_weights(collision_cost: float, outside_cost: float = 0.0) -> np.ndarray:
+    """Weights on ``features``: ``-distance + collision_cost * inside + outside_cost * outside``."""
+    return np.array([-1.0, float(collision_cost), float(outside_cost)])
+
+
+def reward(x, y, collision_cost: float, obstacles=(OBSTACLE,)) -> np.ndarray:
+    """The environment reward of Eq. 20."""
+    return features(x, y, obstacles) @ collision_weights(collision_cost)

@@ -1,0 +1,222 @@
+"""Tabular environments: gridworlds, the lava corridor and the discretised PointBot.
+
+Every environment is a ``TabularEnv``: a ``TabularMDP``, a default ``RewardPosterior`` and
+what a picture needs (the grid shape and each state's position). States are numbered row
+by row: state ``row * n_cols + col``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import scipy.sparse as sp
+
+from broil._validation import as_finite_array
+from broil.envs import pointbot_geometry as geo
+from broil.mdp import TabularMDP
+from broil.posterior import RewardPosterior
+
+#: (d_row, d_col) of the four grid moves: up, down, left, right
+GRID_MOVES = np.array([(-1, 0), (1, 0), (0, -1), (0, 1)])
+GRID_ACTION_NAMES = ("up", "down", "left", "right")
+#: (d_row, d_col) of the eight compass moves, with rows pointing up in y: N NE E SE S SW W NW
+COMPASS_MOVES = np.array([(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1)])
+COMPASS_ACTION_NAMES = ("N", "NE", "E", "SE", "S", "SW", "W", "NW")
+
+
+@dataclass(frozen=True)
+class TabularEnv:
+    """A tabular MDP with its default posterior and its layout for plots."""
+
+    name: str
+    mdp: TabularMDP
+    posterior: RewardPosterior
+    shape: tuple[int, int]  # (n_rows, n_cols)
+    positions: np.ndarray  # (S, 2): (x, y) of each state, for plotting
+    feature_names: tuple[str, ...]
+    action_names: tuple[str, ...]
+    start: int
+    goal: int | None = None
+    #: index of the feature that marks the risky region (lava, obstacle), if any
+    risk_feature: int | None = None
+    info: dict = field(default_factory=dict)
+
+
+def grid_transitions(n_rows: int, n_cols: int, moves, slip: float = 0.0,
+                     absorbing=()) -> sp.csr_matrix:
+    """Sparse ``(S*A, S)`` transitions of a grid where each action is a move.
+
+    The intended move happens with probability ``1 - slip``, each other move with
+    ``slip / (A - 1)``. A move off the grid leaves the agent in place. States in
+    ``absorbing`` stay where they are under every action.
+    """
+    if not 0.0 <= slip <= 1.0:
+        raise ValueError(f"slip must be in [0, 1], got {slip}")
+    moves = np.asarray(moves, int)
+    n_actions = len(moves)
+    S = n_rows * n_cols
+    rows, cols = np.divmod(np.arange(S), n_cols)
+    # next_state[s, b]: where move b leads from s (clipped moves stay put)
+    r2 = rows[:, None] + moves[None, :, 0]
+    c2 = cols[:, None] + moves[None, :, 1]
+    off = (r2 < 0) | (r2 >= n_rows) | (c2 < 0) | (c2 >= n_cols)
+    next_state = np.where(off, np.arange(S)[:, None], r2 * n_cols + c2)
+    absorbing = np.asarray(list(absorbing), int)
+    next_state[absorbing] = absorbing[:, None]
+    # prob[a, b]: probability that action a executes move b
+    if n_actions > 1:
+        prob = np.full((n_actions, n_actions), slip / (n_actions - 1))
+        np.fill_diagonal(prob, 1.0 - slip)
+    else:
+        prob = np.ones((1, 1))
+    row_index = (np.arange(S)[:, None, None] * n_actions + np.arange(n_actions)[None, :, None])
+    row_index = np.broadcast_to(row_index, (S, n_actions, n_actions))
+    col_index = np.broadcast_to(next_state[:, None, :], (S, n_actions, n_actions))
+    data = np.broadcast_to(prob[None], (S, n_actions, n_actions))
+    T = sp.coo_matrix((data.ravel(), (row_index.ravel(), col_index.ravel())),
+                      shape=(S * n_actions, S))
+    return T.tocsr()  # duplicate entries (several moves to one cell) are summed
+
+
+def _positions(n_rows, n_cols):
+    rows, cols = np.divmod(np.arange(n_rows * n_cols), n_cols)
+    return np.stack([cols, -rows], axis=1).astype(float)  # row 0 at the top
+
+
+def gridworld(cell_types, n_features: int | None = None, slip: float = 0.0, start=(0, 0),
+              goal=None, gamma: float = 0.95, posterior: RewardPosterior | None = None,
+              name: str = "gridworld") -> TabularEnv:
+    """A gridworld whose features are one-hot cell types; the optional goal is absorbing.
+
+    ``cell_types`` is an (n_rows, n_cols) integer array of types in ``[0, n_features)``.
+    The goal cell (row, col), if given, is absorbing and has all-zero features, so that
+    reaching it ends the episode. The default posterior is a standard normal sample.
+    """
+    types = np.asarray(cell_types)
+    if types.ndim != 2 or types.size == 0 or not np.issubdtype(types.dtype, np.integer):
+        raise ValueError(f"cell_types must be a non-empty 2-D integer array, got {types.shape}")
+    n_rows, n_cols = types.shape
+    n_features = int(types.max()) + 1 if n_features is None else int(n_features)
+    if types.min() < 0 or types.max() >= n_features:
+        raise ValueError(f"cell_types must lie in [0, n_features={n_features})")
+    S = n_rows * n_cols
+    start_state = _cell_index(start, n_rows, n_cols, "start")
+    goal_state = None if goal is None else _cell_index(goal, n_rows, n_cols, "goal")
+    features = np.eye(n_features)[types.ravel()]
+    absorbing = () if goal_state is None else (goal_state,)
+    if goal_state is not None:
+        features[goal_state] = 0.0
+    initial = np.zeros(S)
+    initial[start_state] = 1.0
+    T = grid_transitions(n_rows, n_cols, GRID_MOVES, slip, absorbing)
+    mdp = TabularMDP(T, initial, gamma, features, n_actions=len(GRID_MOVES))
+    if posterior is None:
+        posterior = RewardPosterior(np.random.default_rng(0).standard_normal((50, n_features)))
+    return TabularEnv(
+        name=name, mdp=mdp, posterior=posterior, shape=(n_rows, n_cols),
+        positions=_positions(n_rows, n_cols),
+        feature_names=tuple(f"type{i}" for i in range(n_features)),
+        action_names=GRID_ACTION_NAMES, start=start_state, goal=goal_state,
+    )
+
+
+def random_gridworld(n: int = 10, n_features: int = 8, m: int = 50, slip: float = 0.1,
+                     gamma: float = 0.95, seed: int = 0) -> TabularEnv:
+    """An n x n gridworld of random cell types, start top-left, absorbing goal bottom-right,
+    and a posterior of m standard-normal weight vectors."""
+    if n < 2:
+        raise ValueError(f"n must be at least 2, got {n}")
+    rng = np.random.default_rng(seed)
+    types = rng.integers(0, n_features, size=(n, n))
+    posterior = RewardPosterior(rng.standard_normal((m, n_features)))
+    return gridworld(types, n_features, slip=slip, start=(0, 0), goal=(n - 1, n - 1),
+                     gamma=gamma, posterior=posterior, name=f"gridworld-{n}x{n}")
+
+
+def lava_corridor(gamma: float = 0.99) -> TabularEnv:
+    """The BROIL paper's 3 x 5 lava corridor: features (white, red), red cells in row 1,
+    columns 1-4; start at row 1, column 0 (the corridor's mouth); no terminal state.
+
+    Default posterior over (white, red) weights: white is worth 0; red (lava) is worth
+    +0.5, +0.1 or -2 with probabilities 0.6, 0.3, 0.1. Its mean (+0.13) favours the lava
+    while its CVaR at alpha >= 0.9 (-2) avoids it.
+    """
+    types = np.zeros((3, 5), int)
+    types[1, 1:5] = 1
+    posterior = RewardPosterior([[0.0, 0.5], [0.0, 0.1], [0.0, -2.0]], [0.6, 0.3, 0.1])
+    env = gridworld(types, 2, slip=0.0, start=(1, 0), goal=None, gamma=gamma,
+                    posterior=posterior, name="lava")
+    return replace(env, feature_names=("white", "red"), risk_feature=1)
+
+
+def pointbot_grid(cell_size: float = 5.0, obstacles=(geo.OBSTACLE,), gamma: float = 0.99,
+                  slip: float = 0.0, posterior: RewardPosterior | None = None) -> TabularEnv:
+    """The PointBot arena on a grid of spacing ``cell_size``, with eight compass moves.
+
+    States are grid points of ``geo.ARENA``; start and goal are the grid points nearest
+    ``geo.START`` and ``geo.GOAL``; the goal is absorbing with zero features. Features are
+    ``geo.features`` (distance to goal, inside / outside obstacle), so the hand-crafted
+    posterior over the collision cost gives the paper's reward for every hypothesis.
+    One grid move (``cell_size`` = 5) matches the continuous PointBot's top speed
+    (a force of 1 against velocity decay 0.8 gives speed 1 / 0.2 = 5 per step).
+    """
+    if cell_size <= 0:
+        raise ValueError(f"cell_size must be positive, got {cell_size}")
+    x_min, x_max, y_min, y_max = geo.ARENA
+    xs = np.arange(x_min, x_max + 1e-9, cell_size)
+    ys = np.arange(y_min, y_max + 1e-9, cell_size)
+    n_rows, n_cols = len(ys), len(xs)
+    yy, xx = np.meshgrid(ys, xs, indexing="ij")
+    positions = np.stack([xx.ravel(), yy.ravel()], axis=1)
+
+    def nearest(point):
+        return int(np.argmin(np.hypot(*(positions - np.asarray(point)).T)))
+
+    start, goal = nearest(geo.START), nearest(geo.GOAL)
+    features = geo.features(positions[:, 0], positions[:, 1], obstacles)
+    features[goal] = 0.0
+    initial = np.zeros(len(positions))
+    initial[start] = 1.0
+    T = grid_transitions(n_rows, n_cols, COMPASS_MOVES, slip, absorbing=(goal,))
+    mdp = TabularMDP(T, initial, gamma, features, n_actions=len(COMPASS_MOVES))
+    if posterior is None:
+        posterior = pointbot_posterior()
+    return TabularEnv(
+        name="pointbot-grid", mdp=mdp, posterior=posterior, shape=(n_rows, n_cols),
+        positions=positions, feature_names=geo.FEATURE_NAMES,
+        action_names=COMPASS_ACTION_NAMES, start=start, goal=goal, risk_feature=1,
+        info={"cell_size": cell_size, "obstacles": tuple(obstacles)},
+    )
+
+
+def pointbot_posterior(costs=geo.COLLISION_COSTS, probs=geo.COLLISION_PROBS) -> RewardPosterior:
+    """The hand-crafted posterior over the collision cost (section 6.3.3), as weights on
+    the PointBot features: ``[-1, cost, 0]`` for each cost."""
+    costs = as_finite_array(costs, "costs", ndim=1)
+    return RewardPosterior(np.stack([geo.collision_weights(c) for c in costs]), probs)
+
+
+def _cell_index(cell, n_rows, n_cols, name):
+    try:
+        r, c = (int(v) for v in cell)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a (row, col) pair, got {cell!r}") from exc
+    if not (0 <= r < n_rows and 0 <= c < n_cols):
+        raise ValueError(f"{name} {cell} is outside the {n_rows} x {n_cols} grid")
+    return r * n_cols + c
+
+
+#: name -> factory, for the command line
+TABULAR_ENVS = {
+    "lava": lava_corridor,
+    "gridworld": random_gridworld,
+    "pointbot-grid": pointbot_grid,
+}
+
+
+def make_tabular(name: str, **kwargs) -> TabularEnv:
+    """Build a registered tabular environment by name (see ``TABULAR_ENVS``)."""
+    if name not in TABULAR_ENVS:
+        raise ValueError(f"env must be one of {sorted(TABULAR_ENVS)}, got {name!r}")
+    return TABULAR_ENVS[name](**kwargs)

@@ -1,0 +1,269 @@
+"""Tabular MDPs with linear reward features: exact policy evaluation and policy iteration.
+
+Transitions are stored once, as a sparse matrix ``T`` of shape ``(S*A, S)`` whose row
+``s*A + a`` is ``P[s, a, :]``. For a stochastic policy pi let ``Pi`` be the ``(S, S*A)``
+matrix with ``Pi[s, s*A + a] = pi(a|s)``; then the state transition matrix of pi is
+``P_pi = Pi @ T`` and the discounted state occupancy solves ``(I - gamma P_pi)^T d = p0``.
+Every solve is a sparse direct solve, so MDPs of 10^5 states and more are fine.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from broil._validation import as_finite_array, check_gamma, check_probabilities
+from broil.posterior import RewardPosterior
+
+ROW_SUM_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class PolicyIterationResult:
+    """Optimal deterministic policy for one reward."""
+
+    actions: np.ndarray  # (S,) int: the chosen action per state
+    policy: np.ndarray  # (S, A) one-hot
+    values: np.ndarray  # (S,) V*(s)
+    q_values: np.ndarray  # (S, A)
+    value: float  # p0 . V*: the optimal (unnormalised) discounted return
+    iterations: int
+
+
+class TabularMDP:
+    """A finite discounted MDP whose rewards are linear in features.
+
+    Parameters
+    ----------
+    transitions : array (S, A, S) or scipy.sparse matrix (S*A, S)
+        ``P[s, a, s2]``; every row sums to 1 (model termination with absorbing states).
+    initial : array (S,)
+        Initial state distribution ``p0``.
+    gamma : float in [0, 1)
+    features : array (S, A, k) or (S, k)
+        ``phi(s, a)``; state-only features are broadcast over actions.
+    n_actions : int, optional
+        Needed only when ``transitions`` is sparse and ``features`` is state-only.
+    """
+
+    def __init__(self, transitions, initial, gamma, features, n_actions=None):
+        self.gamma = check_gamma(gamma)
+        feats = as_finite_array(features, "features", ndim=(2, 3))
+        if sp.issparse(transitions):
+            T = sp.csr_matrix(transitions, dtype=float)
+            n_states = T.shape[1]
+            if n_actions is None:
+                if feats.ndim != 3:
+                    raise ValueError(
+                        "n_actions is required when transitions is sparse and features is (S, k)"
+                    )
+                n_actions = feats.shape[1]
+            if T.shape[0] != n_states * n_actions:
+                raise ValueError(
+                    f"transitions must have shape (S*A, S) = ({n_states * n_actions}, {n_states}), "
+                    f"got {T.shape}"
+                )
+            if not np.all(np.isfinite(T.data)):
+                raise ValueError("transitions must contain only finite numbers (found NaN or inf)")
+        else:
+            P = as_finite_array(transitions, "transitions", ndim=3)
+            n_states, n_actions, n_next = P.shape
+            if n_next != n_states:
+                raise ValueError(f"transitions must have shape (S, A, S), got {P.shape}")
+            T = sp.csr_matrix(P.reshape(n_states * n_actions, n_states))
+        if n_states == 0 or n_actions == 0:
+            raise ValueError("transitions must have at least one state and one action")
+        if T.nnz and T.data.min() < 0:
+            raise ValueError("transitions must be non-negative")
+        row_sums = np.asarray(T.sum(axis=1)).ravel()
+        bad = np.flatnonzero(np.abs(row_sums - 1.0) > ROW_SUM_TOL)
+        if bad.size:
+            s, a = divmod(int(bad[0]), n_actions)
+            raise ValueError(
+                f"transitions rows must sum to 1: P[{s}, {a}, :] sums to {row_sums[bad[0]]:.6g}"
+                f" ({bad.size} bad rows)"
+            )
+        T.eliminate_zeros()
+        self.transition_matrix = T
+        self.n_states = n_states
+        self.n_actions = n_actions
+        self.initial = check_probabilities(initial, "initial", size=n_states)
+
+        if feats.shape[0] != n_states:
+            raise ValueError(f"features must have S={n_states} rows, got shape {feats.shape}")
+        if feats.ndim == 3:
+            if feats.shape[1] != n_actions:
+                raise ValueError(
+                    f"features must have shape (S, A, k) = ({n_states}, {n_actions}, k), "
+                    f"got {feats.shape}"
+                )
+            self.state_features = None
+        else:
+            self.state_features = feats
+            feats = np.broadcast_to(feats[:, None, :], (n_states, n_actions, feats.shape[1]))
+        if feats.shape[-1] == 0:
+            raise ValueError("features must have at least one feature (k >= 1)")
+        self.features = feats
+
+    # ----------------------------------------------------------------- basic views
+    @property
+    def k(self) -> int:
+        return self.features.shape[-1]
+
+    @property
+    def transitions(self) -> np.ndarray:
+        """Dense ``P`` of shape (S, A, S); only for small MDPs."""
+        return self.transition_matrix.toarray().reshape(self.n_states, self.n_actions, -1)
+
+    def feature_matrix(self) -> np.ndarray:
+        """``Phi`` of shape (S*A, k), row ``s*A + a`` is phi(s, a)."""
+        return self.features.reshape(self.n_states * self.n_actions, self.k)
+
+    def reward(self, weights) -> np.ndarray:
+        """``r(s, a) = phi(s, a) . w`` for one weight vector, shape (S, A)."""
+        w = as_finite_array(weights, "weights", ndim=1)
+        if w.shape != (self.k,):
+            raise ValueError(f"weights must have shape ({self.k},), got {w.shape}")
+        if self.state_features is not None:
+            return np.repeat((self.state_features @ w)[:, None], self.n_actions, axis=1)
+        return self.features @ w
+
+    def flow_matrix(self) -> sp.csr_matrix:
+        """``M`` of shape (S, S*A) with ``M u = p0`` the Bellman flow constraint (Eq. 3).
+
+        ``M = E - gamma T^T`` where ``E[s, s*A + a] = 1`` sums the actions of each state.
+        """
+        S, A = self.n_states, self.n_actions
+        E = sp.kron(sp.identity(S, format="csr"), np.ones((1, A)), format="csr")
+        return (E - self.gamma * self.transition_matrix.T).tocsr()
+
+    # ----------------------------------------------------------------- policies
+    def check_policy(self, policy, name: str = "policy") -> np.ndarray:
+        """Return ``policy`` as an (S, A) stochastic matrix (an (S,) int array is one-hot)."""
+        S, A = self.n_states, self.n_actions
+        arr = np.asarray(policy)
+        if arr.ndim == 1 and arr.shape == (S,) and np.issubdtype(arr.dtype, np.integer):
+            if arr.min() < 0 or arr.max() >= A:
+                raise ValueError(f"{name} actions must be in [0, {A}), got range "
+                                 f"[{arr.min()}, {arr.max()}]")
+            out = np.zeros((S, A))
+            out[np.arange(S), arr] = 1.0
+            return out
+        arr = as_finite_array(arr, name, ndim=2)
+        if arr.shape != (S, A):
+            raise ValueError(f"{name} must have shape (S, A) = ({S}, {A}), got {arr.shape}")
+        if arr.min() < 0:
+            raise ValueError(f"{name} must be non-negative")
+        sums = arr.sum(axis=1)
+        if np.max(np.abs(sums - 1.0)) > ROW_SUM_TOL:
+            s = int(np.argmax(np.abs(sums - 1.0)))
+            raise ValueError(f"{name} rows must sum to 1: row {s} sums to {sums[s]:.6g}")
+        return arr / sums[:, None]
+
+    def policy_from_occupancy(self, occupancy, tol: float = 1e-12) -> np.ndarray:
+        """``pi(a|s) = u(s, a) / sum_a u(s, a)`` (Eq. 5), uniform where a state has no occupancy."""
+        u = as_finite_array(occupancy, "occupancy")
+        if u.shape not in ((self.n_states, self.n_actions), (self.n_states * self.n_actions,)):
+            raise ValueError(
+                f"occupancy must have shape (S, A) = ({self.n_states}, {self.n_actions}), "
+                f"got {u.shape}"
+            )
+        u = u.reshape(self.n_states, self.n_actions)
+        u = np.clip(u, 0.0, None)
+        d = u.sum(axis=1, keepdims=True)
+        visited = d[:, 0] > tol * max(1.0, float(d.max()))
+        policy = np.full_like(u, 1.0 / self.n_actions)
+        policy[visited] = u[visited] / d[visited]
+        return policy
+
+    def policy_transitions(self, policy) -> sp.csr_matrix:
+        """State transition matrix ``P_pi`` (S, S) of a stochastic policy."""
+        pi = self.check_policy(policy)
+        S, A = self.n_states, self.n_actions
+        Pi = sp.csr_matrix(
+            (pi.ravel(), np.arange(S * A), np.arange(0, S * A + 1, A)), shape=(S, S * A)
+        )
+        return (Pi @ self.transition_matrix).tocsr()
+
+    def _system(self, P_pi) -> sp.csc_matrix:
+        return (sp.identity(self.n_states, format="csc") - self.gamma * P_pi).tocsc()
+
+    def state_occupancy(self, policy) -> np.ndarray:
+        """``d(s) = E[sum_t gamma^t 1{s_t = s}]``, shape (S,), sums to 1/(1-gamma)."""
+        P_pi = self.policy_transitions(policy)
+        return np.atleast_1d(spla.spsolve(self._system(P_pi).T.tocsc(), self.initial))
+
+    def occupancy(self, policy) -> np.ndarray:
+        """``u(s, a) = d(s) pi(a|s)``, shape (S, A), sums to 1/(1-gamma)."""
+        pi = self.check_policy(policy)
+        return self.state_occupancy(pi)[:, None] * pi
+
+    def feature_expectations(self, policy=None, occupancy=None) -> np.ndarray:
+        """``mu = sum_{s,a} u(s, a) phi(s, a)``, shape (k,); give a policy or an occupancy."""
+        if (policy is None) == (occupancy is None):
+            raise ValueError("give exactly one of policy and occupancy")
+        u = self.occupancy(policy) if occupancy is None else np.asarray(occupancy, float)
+        if self.state_features is not None:
+            return u.sum(axis=1) @ self.state_features
+        return np.einsum("sa,sak->k", u, self.features)
+
+    def returns(self, policy, posterior: RewardPosterior) -> np.ndarray:
+        """Discounted return of ``policy`` under every hypothesis: psi_i = mu . w_i, (m,)."""
+        if posterior.k != self.k:
+            raise ValueError(f"posterior has k={posterior.k} features, the MDP has k={self.k}")
+        return posterior.returns(self.feature_expectations(policy))
+
+    def evaluate(self, policy, reward) -> np.ndarray:
+        """State values V_pi (S,) for a reward of shape (S, A)."""
+        pi = self.check_policy(policy)
+        r = self._check_reward(reward)
+        r_pi = np.sum(pi * r, axis=1)
+        return np.atleast_1d(spla.spsolve(self._system(self.policy_transitions(pi)), r_pi))
+
+    def _check_reward(self, reward) -> np.ndarray:
+        r = as_finite_array(reward, "reward")
+        if r.shape != (self.n_states, self.n_actions):
+            raise ValueError(
+                f"reward must have shape (S, A) = ({self.n_states}, {self.n_actions}), "
+                f"got {r.shape}"
+            )
+        return r
+
+    # ----------------------------------------------------------------- planning
+    def policy_iteration(self, reward, max_iter: int = 10_000, tol: float = 1e-10):
+        """Optimal deterministic policy for one reward (S, A) by Howard's policy iteration.
+
+        Each iteration is one sparse linear solve and one sparse matrix-vector product;
+        the number of iterations is typically small and independent of S.
+        """
+        r = self._check_reward(reward)
+        S, A = self.n_states, self.n_actions
+        T = self.transition_matrix
+        rows = np.arange(S)
+        actions = np.argmax(r, axis=1)  # greedy start
+        for iterations in range(1, max_iter + 1):  # noqa: B007 (reported below)
+            P_pi = T[rows * A + actions]
+            V = np.atleast_1d(spla.spsolve(self._system(P_pi), r[rows, actions]))
+            Q = r + self.gamma * (T @ V).reshape(S, A)
+            best = np.argmax(Q, axis=1)
+            # switch only on a strict improvement, so ties cannot make the loop cycle
+            scale = tol * max(1.0, np.abs(Q).max())
+            improve = Q[rows, best] > Q[rows, actions] + scale
+            if not improve.any():
+                break
+            actions = np.where(improve, best, actions)
+        else:
+            raise RuntimeError(f"policy iteration did not converge in {max_iter} iterations")
+        policy = np.zeros((S, A))
+        policy[rows, actions] = 1.0
+        return PolicyIterationResult(
+            actions=actions, policy=policy, values=V, q_values=Q,
+            value=float(self.initial @ V), iterations=iterations,
+        )
+
+    def __repr__(self) -> str:
+        return (f"TabularMDP(S={self.n_states}, A={self.n_actions}, k={self.k}, "
+                f"gamma={self.gamma})")

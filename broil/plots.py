@@ -1,0 +1,107 @@
+"""Figures shared by the command line and paper_figures/ (matplotlib, no display needed)."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def save_figure(fig, path) -> Path:
+    """Write ``fig`` atomically (a temporary file, then a rename) and close it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=path.suffix)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=120, bbox_inches="tight")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        plt.close(fig)
+    return path
+
+
+def _draw_obstacles(ax, env):
+    from matplotlib.patches import Rectangle
+
+    for box in env.info.get("obstacles", ()):
+        ax.add_patch(Rectangle((box.x_min, box.y_min), box.x_max - box.x_min,
+                               box.y_max - box.y_min, fill=False, ec="red", lw=2))
+
+
+def plot_occupancy(env, solution, path, title: str | None = None) -> Path:
+    """Heat map of the state occupancy with the most likely action of visited states."""
+    n_rows, n_cols = env.shape
+    state_occ = solution.occupancy.sum(axis=1)
+    pos = env.positions
+    fig, ax = plt.subplots(figsize=(1.0 + 0.3 * n_cols, 1.0 + 0.3 * n_rows))
+    xs, ys = np.unique(pos[:, 0]), np.unique(pos[:, 1])
+    grid = np.full((len(ys), len(xs)), np.nan)
+    grid[np.searchsorted(ys, pos[:, 1]), np.searchsorted(xs, pos[:, 0])] = state_occ
+    dx = xs[1] - xs[0] if len(xs) > 1 else 1.0
+    dy = ys[1] - ys[0] if len(ys) > 1 else 1.0
+    extent = (xs[0] - dx / 2, xs[-1] + dx / 2, ys[0] - dy / 2, ys[-1] + dy / 2)
+    image = ax.imshow(np.log10(grid + 1e-6), origin="lower", extent=extent, cmap="viridis",
+                      aspect="equal")
+    fig.colorbar(image, ax=ax, label="log10 discounted state occupancy")
+    if env.risk_feature is not None and not env.info.get("obstacles"):
+        risky = env.mdp.features[:, 0, env.risk_feature] > 0
+        ax.scatter(pos[risky, 0], pos[risky, 1], marker="s", s=200, facecolors="none",
+                   edgecolors="red", linewidths=1.5, label=env.feature_names[env.risk_feature])
+    _draw_obstacles(ax, env)
+    visited = state_occ > 1e-3 * state_occ.max()
+    moves = _action_vectors(env)
+    best = solution.policy.argmax(axis=1)
+    vec = moves[best[visited]] * np.array([dx, dy]) * 0.4
+    ax.quiver(pos[visited, 0], pos[visited, 1], vec[:, 0], vec[:, 1], angles="xy",
+              scale_units="xy", scale=1, color="white", width=0.004)
+    ax.plot(*pos[env.start], "o", color="orange", ms=9, label="start")
+    if env.goal is not None:
+        ax.plot(*pos[env.goal], "*", color="gold", ms=14, label="goal")
+    ax.legend(loc="upper right", fontsize=7)
+    ax.set_title(title or f"{env.name}: alpha={solution.alpha}, lam={solution.lam}")
+    return save_figure(fig, path)
+
+
+def _action_vectors(env) -> np.ndarray:
+    """(A, 2) plotting direction (x, y) of each action."""
+    from broil.envs.tabular import COMPASS_MOVES, GRID_MOVES
+
+    if env.mdp.n_actions == len(COMPASS_MOVES) and env.info.get("cell_size"):
+        return COMPASS_MOVES[:, ::-1].astype(float)  # (d_row = dy, d_col = dx) -> (dx, dy)
+    return np.stack([GRID_MOVES[:, 1], -GRID_MOVES[:, 0]], axis=1).astype(float)
+
+
+def _group_points(frontier, digits: int = 6) -> dict:
+    """Frontier points that coincide (to ``digits`` significant digits) -> their lams."""
+    groups: dict = {}
+    for lam, x, y in zip(frontier.lams, frontier.cvars, frontier.expected_returns, strict=True):
+        key = (float(f"{x:.{digits}g}"), float(f"{y:.{digits}g}"))
+        groups.setdefault(key, []).append(float(lam))
+    return groups
+
+
+def plot_frontier(frontier, path, baselines=None, title: str | None = None) -> Path:
+    """Expected return against CVaR over lam, with the baselines as labelled points."""
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    ax.plot(frontier.cvars, frontier.expected_returns, "-o", color="C0", ms=4,
+            label="BROIL (exact LP)")
+    for (x, y), lams in _group_points(frontier).items():
+        label = f"lam {lams[0]:g}" if len(lams) == 1 else f"lam {lams[0]:g}-{lams[-1]:g}"
+        ax.annotate(label, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
+    for i, (name, ev) in enumerate((baselines or {}).items()):
+        ax.plot(ev.cvar, ev.expected_return, "s", color=f"C{i + 1}", ms=8, label=name)
+    ax.set_xlabel(f"CVaR (alpha = {frontier.alpha})")
+    ax.set_ylabel("expected return")
+    ax.set_title(title or "BROIL frontier over lam (lam = 1 is risk-neutral)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return save_figure(fig, path)

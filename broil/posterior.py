@@ -1,0 +1,69 @@
+"""A discrete posterior over linear reward weights."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from broil._validation import as_finite_array, check_probabilities
+
+
+class RewardPosterior:
+    """m reward hypotheses ``r_i(s, a) = phi(s, a) . w_i`` with probabilities ``p_i``.
+
+    Parameters
+    ----------
+    weights : array (m, k)
+        One weight vector per hypothesis (a 1-D array is one hypothesis).
+    probs : array (m,), optional
+        Probabilities, non-negative and summing to 1; uniform when omitted.
+    """
+
+    def __init__(self, weights, probs=None):
+        weights = as_finite_array(weights, "weights", ndim=(1, 2))
+        if weights.ndim == 1:
+            weights = weights[None, :]
+        m, k = weights.shape
+        if m == 0 or k == 0:
+            raise ValueError(f"weights must have shape (m, k) with m, k >= 1, got {weights.shape}")
+        probs = np.full(m, 1.0 / m) if probs is None else check_probabilities(probs, "probs", m)
+        self.weights = weights
+        self.probs = probs
+        self.weights.setflags(write=False)
+        self.probs.setflags(write=False)
+
+    @classmethod
+    def from_samples(cls, samples) -> RewardPosterior:
+        """Equal-weight posterior over MCMC samples (shape (n, k))."""
+        return cls(samples)
+
+    @property
+    def m(self) -> int:
+        return self.weights.shape[0]
+
+    @property
+    def k(self) -> int:
+        return self.weights.shape[1]
+
+    @property
+    def mean_weights(self) -> np.ndarray:
+        """Posterior mean of w, shape (k,): its reward is the posterior-mean reward."""
+        return self.probs @ self.weights
+
+    @property
+    def map_index(self) -> int:
+        """Index of the most probable hypothesis (the first one at ties)."""
+        return int(np.argmax(self.probs))
+
+    @property
+    def map_weights(self) -> np.ndarray:
+        return self.weights[self.map_index]
+
+    def returns(self, feature_expectations) -> np.ndarray:
+        """psi_i = mu . w_i for feature expectations mu (shape (k,) or (..., k))."""
+        mu = as_finite_array(feature_expectations, "feature_expectations")
+        if mu.shape[-1:] != (self.k,):
+            raise ValueError(f"feature_expectations must end in k={self.k}, got shape {mu.shape}")
+        return mu @ self.weights.T
+
+    def __repr__(self) -> str:
+        return f"RewardPosterior(m={self.m}, k={self.k})"

@@ -1,0 +1,110 @@
+"""Risk measures of a weighted discrete distribution of returns.
+
+A distribution is given by ``values`` (shape ``(..., m)``: any leading batch axes, the
+last axis the m atoms) and ``probs`` (shape ``(m,)``, non-negative, summing to 1, shared
+by the batch). Higher values are better.
+
+With tail mass ``t = 1 - alpha`` and the atoms sorted ascending, the CVaR tail weights are
+
+    q_i = p_i / t                       for atoms entirely inside the worst t of the mass,
+    q_i = (t - P(X < x_i)) / t          for the boundary atom (the remainder),
+    q_i = 0                             above it,
+
+so ``sum(q) == 1``, ``CVaR = sum(q * values)`` and ``VaR`` is the value of the boundary
+atom: the smallest x with ``P(X <= x) >= t``. This equals the Rockafellar-Uryasev form
+``max_sigma sigma - 1/t * sum_i p_i max(0, sigma - x_i)``, whose maximiser is VaR.
+
+The BROIL objective ``lam * E[X] + (1 - lam) * CVaR_alpha[X]`` is linear in the values for
+a fixed ordering, with (super)gradient ``c = lam * p + (1 - lam) * q`` (``broil_weights``).
+Every function sorts once: O(m log m).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from broil._validation import as_finite_array, check_alpha, check_lam, check_probabilities
+
+__all__ = ["var", "cvar", "broil_objective", "broil_weights", "tail_weights"]
+
+# cumulative sums are compared against the tail mass with this slack, so that a boundary
+# that is exact in decimal (p = 0.05, alpha = 0.95) is not missed by float rounding
+_CUM_TOL = 1e-12
+
+
+def _prepare(values, probs, alpha):
+    values = as_finite_array(values, "values")
+    if values.ndim == 0:
+        raise ValueError("values must have at least one dimension (the m atoms)")
+    m = values.shape[-1]
+    if m == 0:
+        raise ValueError("values must not be empty")
+    if probs is None:
+        probs = np.full(m, 1.0 / m)
+    else:
+        probs = check_probabilities(probs, "probs", size=m)
+    return values, probs, check_alpha(alpha)
+
+
+def _sorted_tail(values, probs, alpha):
+    """Sort the atoms and return (order, sorted values, sorted tail weights, VaR)."""
+    order = np.argsort(values, axis=-1, kind="stable")
+    sorted_values = np.take_along_axis(values, order, axis=-1)
+    sorted_probs = probs[order]
+    tail = 1.0 - alpha
+    cum = np.cumsum(sorted_probs, axis=-1)
+    mass_below = cum - sorted_probs
+    weights = np.clip(tail - mass_below, 0.0, sorted_probs)
+    weights /= weights.sum(axis=-1, keepdims=True)
+    boundary = np.argmax(cum >= tail - _CUM_TOL, axis=-1)
+    value_at_risk = np.take_along_axis(sorted_values, boundary[..., None], axis=-1)[..., 0]
+    return order, sorted_values, weights, value_at_risk
+
+
+def _scalar(x):
+    return float(x) if np.ndim(x) == 0 else x
+
+
+def var(values, probs=None, alpha=0.95):
+    """Value at risk: the (1 - alpha) lower quantile, shape ``values.shape[:-1]``."""
+    values, probs, alpha = _prepare(values, probs, alpha)
+    return _scalar(_sorted_tail(values, probs, alpha)[3])
+
+
+def cvar(values, probs=None, alpha=0.95):
+    """Conditional value at risk: mean of the worst (1 - alpha) of the probability mass."""
+    values, probs, alpha = _prepare(values, probs, alpha)
+    _, sorted_values, weights, _ = _sorted_tail(values, probs, alpha)
+    return _scalar(np.sum(weights * sorted_values, axis=-1))
+
+
+def tail_weights(values, probs=None, alpha=0.95):
+    """The CVaR weights q (shape of ``values``): ``cvar == sum(q * values, axis=-1)``."""
+    values, probs, alpha = _prepare(values, probs, alpha)
+    order, _, weights, _ = _sorted_tail(values, probs, alpha)
+    q = np.empty_like(weights)
+    np.put_along_axis(q, order, weights, axis=-1)
+    return q
+
+
+def broil_weights(values, probs=None, alpha=0.95, lam=0.5):
+    """Weights c with ``broil_objective == sum(c * values)``; a supergradient in values.
+
+    ``c = lam * p + (1 - lam) * q`` with q the exact CVaR tail weights (the boundary atom
+    gets only its share of the tail, unlike Eq. 9 of the paper).
+    """
+    lam = check_lam(lam)
+    values, probs, alpha = _prepare(values, probs, alpha)
+    order, _, weights, _ = _sorted_tail(values, probs, alpha)
+    q = np.empty_like(weights)
+    np.put_along_axis(q, order, weights, axis=-1)
+    return lam * probs + (1.0 - lam) * q
+
+
+def broil_objective(values, probs=None, alpha=0.95, lam=0.5):
+    """``lam * E[values] + (1 - lam) * CVaR_alpha[values]``; lam = 1 is risk-neutral."""
+    lam = check_lam(lam)
+    values, probs, alpha = _prepare(values, probs, alpha)
+    _, sorted_values, weights, _ = _sorted_tail(values, probs, alpha)
+    mean = values @ probs
+    return _scalar(lam * mean + (1.0 - lam) * np.sum(weights * sorted_values, axis=-1))

@@ -1,0 +1,173 @@
+"""The exact BROIL linear program (paper Eq. 7) over state-action occupancies.
+
+    max_{u, mu, sigma, z}  lam * p^T W mu + (1 - lam) * (sigma - 1/(1-alpha) * p^T z)
+    s.t.                   M u = p0                (Bellman flow, Eq. 3; M = E - gamma T^T)
+                           mu = Phi^T u            (feature expectations)
+                           z >= sigma 1 - W mu     (hinge of the CVaR term, Eq. 4)
+                           u >= 0, z >= 0          (variable bounds)
+
+``psi = W mu`` are the returns under the m hypotheses. Introducing mu keeps every hinge
+row at k + 2 nonzeros instead of S*A, so the LP stays sparse for large posteriors.
+The policy is recovered as pi(a|s) = u(s,a) / sum_a u(s,a) (Eq. 5), then evaluated
+exactly: ``objective``, ``cvar``, ``var`` and ``returns`` come from that policy, not
+from the solver's sigma (which is arbitrary at lam = 1).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+import scipy.sparse as sp
+
+from broil import RewardPosterior, TabularMDP
+from broil._validation import check_alpha, check_lam
+from broil.evaluation import PolicyEvaluation, evaluate_policy
+
+SOLVERS = {"clarabel": cp.CLARABEL, "highs": cp.HIGHS}
+
+
+class SolverError(RuntimeError):
+    """The LP solver failed, or reported the problem infeasible or unbounded."""
+
+
+@dataclass(frozen=True)
+class BroilSolution(PolicyEvaluation):
+    """The optimal BROIL policy with its exact evaluation and the solver's report."""
+
+    lp_objective: float = float("nan")  # the solver's optimal value
+    status: str = ""
+    solver: str = ""
+    build_time: float = 0.0  # seconds to build and compile the cvxpy problem
+    solve_time: float = 0.0  # seconds inside problem.solve (canonicalisation + solver)
+
+
+def check_status(problem: cp.Problem, solver: str) -> None:
+    """Raise ``SolverError`` unless the solver reports an optimal solution."""
+    status = problem.status
+    if status == cp.OPTIMAL:
+        return
+    if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+        raise SolverError(f"{solver} reports the BROIL LP infeasible (status {status!r})")
+    if status in (cp.UNBOUNDED, cp.UNBOUNDED_INACCURATE):
+        raise SolverError(f"{solver} reports the BROIL LP unbounded (status {status!r})")
+    raise SolverError(f"{solver} did not solve the BROIL LP to optimality (status {status!r})")
+
+
+def _solver_defaults(solver: str) -> dict:
+    # cvxpy's HiGHS warm start fails on a re-solve of the same problem; HiGHS prints a
+    # banner unless its output is switched off
+    if solver == "highs":
+        return {"warm_start": False, "highs_options": {"output_flag": False}}
+    return {}
+
+
+def _check_solver(solver: str) -> str:
+    key = str(solver).lower()
+    if key not in SOLVERS:
+        raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {solver!r}")
+    return key
+
+
+def _check_pair(mdp, posterior):
+    if not isinstance(mdp, TabularMDP):
+        raise ValueError(f"mdp must be a TabularMDP, got {type(mdp).__name__}")
+    if not isinstance(posterior, RewardPosterior):
+        raise ValueError(f"posterior must be a RewardPosterior, got {type(posterior).__name__}")
+    if posterior.k != mdp.k:
+        raise ValueError(f"posterior has k={posterior.k} features, the MDP has k={mdp.k}")
+
+
+class BroilLP:
+    """Eq. 7 compiled once for an (mdp, posterior, alpha); ``solve(lam)`` re-solves it.
+
+    lam is a cvxpy Parameter (the problem is DPP), so a sweep over lam reuses the
+    canonicalisation and only re-runs the solver.
+    """
+
+    def __init__(self, mdp: TabularMDP, posterior: RewardPosterior, alpha: float,
+                 solver: str = "clarabel"):
+        _check_pair(mdp, posterior)
+        self.mdp, self.posterior = mdp, posterior
+        self.alpha = check_alpha(alpha)
+        self.solver = _check_solver(solver)
+        start = time.perf_counter()
+        self.lam = cp.Parameter(nonneg=True, value=0.5, name="lam")
+        self.problem, self.u = self._eq7()
+        self.build_time = time.perf_counter() - start
+
+    def _eq7(self):
+        mdp, W, p = self.mdp, self.posterior.weights, self.posterior.probs
+        lam, alpha = self.lam, self.alpha
+        Phi_T = sp.csr_matrix(mdp.feature_matrix().T)  # (k, S*A); sparse for one-hot features
+
+        u = cp.Variable(mdp.n_states * mdp.n_actions, nonneg=True, name="u")
+        mu = cp.Variable(mdp.k, name="mu")
+        sigma = cp.Variable(name="sigma")
+        z = cp.Variable(self.posterior.m, nonneg=True, name="z")
+        psi = W @ mu
+
+        expected_return = p @ psi
+        cvar = sigma - (1.0 / (1.0 - alpha)) * (p @ z)
+        objective = cp.Maximize(lam * expected_return + (1 - lam) * cvar)
+        constraints = [
+            mdp.flow_matrix() @ u == mdp.initial,
+            Phi_T @ u == mu,
+            z >= sigma - psi,
+        ]
+        return cp.Problem(objective, constraints), u
+
+    def solve(self, lam: float, **solver_options) -> BroilSolution:
+        lam = check_lam(lam)
+        self.lam.value = lam
+        start = time.perf_counter()
+        try:
+            self.problem.solve(solver=SOLVERS[self.solver], **_solver_defaults(self.solver),
+                               **solver_options)
+        except cp.error.SolverError as exc:
+            raise SolverError(f"{self.solver} failed on the BROIL LP: {exc}") from exc
+        solve_time = time.perf_counter() - start
+        check_status(self.problem, self.solver)
+        policy = self.mdp.policy_from_occupancy(self.u.value)
+        exact = evaluate_policy(self.mdp, self.posterior, policy, self.alpha, lam)
+        return BroilSolution(
+            **exact.__dict__,
+            lp_objective=float(self.problem.value), status=self.problem.status,
+            solver=self.solver, build_time=self.build_time, solve_time=solve_time,
+        )
+
+
+def solve_broil(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
+                lam: float = 0.5, solver: str = "clarabel", **solver_options) -> BroilSolution:
+    """Exact BROIL policy: maximise ``lam * E[return] + (1 - lam) * CVaR_alpha[return]``.
+
+    lam = 1 is risk-neutral (posterior mean), lam = 0 pure CVaR. ``solver`` is
+    ``"clarabel"`` (default, interior point) or ``"highs"``.
+    """
+    return BroilLP(mdp, posterior, alpha, solver).solve(lam, **solver_options)
+
+
+def solve_maxmin(mdp: TabularMDP, posterior: RewardPosterior, solver: str = "clarabel",
+                 **solver_options) -> np.ndarray:
+    """Worst-case robust policy: maximise min_i psi_i over the posterior's support.
+
+    Returns the (S, A) policy; the probabilities of the posterior play no role.
+    """
+    _check_pair(mdp, posterior)
+    solver = _check_solver(solver)
+    u = cp.Variable(mdp.n_states * mdp.n_actions, nonneg=True)
+    mu = cp.Variable(mdp.k)
+    worst = cp.Variable()
+    problem = cp.Problem(cp.Maximize(worst), [
+        mdp.flow_matrix() @ u == mdp.initial,
+        sp.csr_matrix(mdp.feature_matrix().T) @ u == mu,
+        posterior.weights @ mu >= worst,
+    ])
+    try:
+        problem.solve(solver=SOLVERS[solver], **_solver_defaults(solver), **solver_options)
+    except cp.error.SolverError as exc:
+        raise SolverError(f"{solver} failed on the max-min LP: {exc}") from exc
+    check_status(problem, solver)
+    return mdp.policy_from_occupancy(u.value)
