@@ -69,7 +69,8 @@ def _fmt(x) -> str:
     return f"{x:.4g}" if isinstance(x, float) else str(x)
 
 
-def print_table(rows: list[dict], columns: list[str], file=sys.stdout) -> None:
+def print_table(rows: list[dict], columns: list[str], file=None) -> None:
+    file = sys.stdout if file is None else file
     cells = [[_fmt(r[c]) for c in columns] for r in rows]
     widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(columns)]
     print("  ".join(c.rjust(w) for c, w in zip(columns, widths, strict=True)), file=file)

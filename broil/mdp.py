@@ -19,6 +19,24 @@ from broil._validation import as_finite_array, check_gamma, check_probabilities
 from broil.posterior import RewardPosterior
 
 ROW_SUM_TOL = 1e-6
+#: systems larger than this are solved by BiCGSTAB (warm-started) instead of sparse LU
+DIRECT_SOLVE_MAX = 20_000
+
+
+def solve_discounted(A: sp.csc_matrix, b: np.ndarray, x0=None) -> np.ndarray:
+    """Solve ``A x = b`` for ``A = I - gamma P`` (or its transpose), P stochastic.
+
+    Small systems use sparse LU. Large ones use BiCGSTAB: A is diagonally dominant with
+    condition number at most (1 + gamma) / (1 - gamma), so a Krylov method converges in
+    a few dozen sparse products, far cheaper than LU fill-in on 10^5-10^6 states. The
+    residual is checked, and LU is the fallback if the iteration does not converge.
+    """
+    if A.shape[0] <= DIRECT_SOLVE_MAX:
+        return np.atleast_1d(spla.spsolve(A, b))
+    x, info = spla.bicgstab(A, b, x0=x0, rtol=1e-13, atol=0.0, maxiter=10_000)
+    if info != 0 or np.linalg.norm(A @ x - b) > 1e-10 * max(1.0, np.linalg.norm(b)):
+        return np.atleast_1d(spla.spsolve(A, b))
+    return x
 
 
 @dataclass(frozen=True)
@@ -194,7 +212,7 @@ class TabularMDP:
     def state_occupancy(self, policy) -> np.ndarray:
         """``d(s) = E[sum_t gamma^t 1{s_t = s}]``, shape (S,), sums to 1/(1-gamma)."""
         P_pi = self.policy_transitions(policy)
-        return np.atleast_1d(spla.spsolve(self._system(P_pi).T.tocsc(), self.initial))
+        return solve_discounted(self._system(P_pi).T.tocsc(), self.initial)
 
     def occupancy(self, policy) -> np.ndarray:
         """``u(s, a) = d(s) pi(a|s)``, shape (S, A), sums to 1/(1-gamma)."""
@@ -221,7 +239,7 @@ class TabularMDP:
         pi = self.check_policy(policy)
         r = self._check_reward(reward)
         r_pi = np.sum(pi * r, axis=1)
-        return np.atleast_1d(spla.spsolve(self._system(self.policy_transitions(pi)), r_pi))
+        return solve_discounted(self._system(self.policy_transitions(pi)), r_pi)
 
     def _check_reward(self, reward) -> np.ndarray:
         r = as_finite_array(reward, "reward")
@@ -244,9 +262,10 @@ class TabularMDP:
         T = self.transition_matrix
         rows = np.arange(S)
         actions = np.argmax(r, axis=1)  # greedy start
+        V = None
         for iterations in range(1, max_iter + 1):  # noqa: B007 (reported below)
             P_pi = T[rows * A + actions]
-            V = np.atleast_1d(spla.spsolve(self._system(P_pi), r[rows, actions]))
+            V = solve_discounted(self._system(P_pi), r[rows, actions], x0=V)
             Q = r + self.gamma * (T @ V).reshape(S, A)
             best = np.argmax(Q, axis=1)
             # switch only on a strict improvement, so ties cannot make the loop cycle

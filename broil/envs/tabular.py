@@ -73,7 +73,8 @@ def grid_transitions(n_rows: int, n_cols: int, moves, slip: float = 0.0,
     row_index = (np.arange(S)[:, None, None] * n_actions + np.arange(n_actions)[None, :, None])
     row_index = np.broadcast_to(row_index, (S, n_actions, n_actions))
     col_index = np.broadcast_to(next_state[:, None, :], (S, n_actions, n_actions))
-    data = np.broadcast_to(prob[None], (S, n_actions, n_actions))
+    data = np.repeat(prob[None], S, axis=0)
+    data[absorbing] = np.eye(n_actions)  # exactly 1 on the self-loop, no rounding
     T = sp.coo_matrix((data.ravel(), (row_index.ravel(), col_index.ravel())),
                       shape=(S * n_actions, S))
     return T.tocsr()  # duplicate entries (several moves to one cell) are summed

@@ -1,0 +1,49 @@
+"""The command line: tables printed, files written, help and errors a user can read."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from broil.cli import main
+
+
+def test_lp_prints_table_and_writes_files(tmp_path, capsys):
+    assert main(["lp", "--env", "lava", "--alpha", "0.9", "--lam", "0.0",
+                 "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "expected_return" in out and "time_in_risk" in out
+    data = json.loads((tmp_path / "solution.json").read_text())
+    assert data["lam"] == 0.0 and data["time_in_risk"] < 1e-4
+    assert (tmp_path / "policy.png").stat().st_size > 1000
+
+
+def test_frontier_writes_plot(tmp_path, capsys):
+    assert main(["frontier", "--env", "pointbot-grid", "--lams", "0,0.5,1",
+                 "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "time_in_obstacle" in out and "maxmin" in out
+    rows = json.loads((tmp_path / "frontier.json").read_text())["rows"]
+    assert [r["lam"] for r in rows] == [0.0, 0.5, 1.0]
+    # risk-neutral goes through the obstacle, pure CVaR does not
+    assert rows[-1]["time_in_obstacle"] > 1 and rows[0]["time_in_obstacle"] < 1e-3
+    assert (tmp_path / "frontier.png").stat().st_size > 1000
+
+
+def test_help_explains_alpha_and_lam():
+    out = subprocess.run([sys.executable, "-m", "broil.cli", "lp", "--help"],
+                         capture_output=True, text=True, check=True).stdout
+    assert "risk-neutral" in out and "risk-averse" in out and "CVaR" in out
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["lp", "--env", "lava", "--alpha", "1.5"], "alpha"),
+    (["lp", "--env", "lava", "--lam", "2"], "lam"),
+    (["frontier", "--env", "lava", "--lams", "0,x"], "--lams"),
+])
+def test_bad_input_exits_with_message(argv, match, capsys, tmp_path):
+    with pytest.raises(SystemExit) as info:
+        main(argv + ["--out", str(tmp_path)])
+    assert info.value.code == 2
+    assert match in capsys.readouterr().err
