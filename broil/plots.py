@@ -42,7 +42,7 @@ def plot_occupancy(env, solution, path, title: str | None = None) -> Path:
     n_rows, n_cols = env.shape
     state_occ = solution.occupancy.sum(axis=1)
     pos = env.positions
-    fig, ax = plt.subplots(figsize=(1.0 + 0.3 * n_cols, 1.0 + 0.3 * n_rows))
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.5 + 0.3 * n_cols), max(3.0, 1.0 + 0.3 * n_rows)))
     xs, ys = np.unique(pos[:, 0]), np.unique(pos[:, 1])
     grid = np.full((len(ys), len(xs)), np.nan)
     grid[np.searchsorted(ys, pos[:, 1]), np.searchsorted(xs, pos[:, 0])] = state_occ
@@ -66,7 +66,7 @@ def plot_occupancy(env, solution, path, title: str | None = None) -> Path:
     ax.plot(*pos[env.start], "o", color="orange", ms=9, label="start")
     if env.goal is not None:
         ax.plot(*pos[env.goal], "*", color="gold", ms=14, label="goal")
-    ax.legend(loc="upper right", fontsize=7)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, fontsize=7)
     ax.set_title(title or f"{env.name}: alpha={solution.alpha}, lam={solution.lam}")
     return save_figure(fig, path)
 

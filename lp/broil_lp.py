@@ -56,12 +56,16 @@ def check_status(problem: cp.Problem, solver: str) -> None:
     raise SolverError(f"{solver} did not solve the BROIL LP to optimality (status {status!r})")
 
 
-def _solver_defaults(solver: str) -> dict:
-    # cvxpy's HiGHS warm start fails on a re-solve of the same problem; HiGHS prints a
-    # banner unless its output is switched off
+def _solver_options(solver: str, options: dict) -> dict:
+    """Our defaults for each solver, overridden by the caller's options."""
     if solver == "highs":
-        return {"warm_start": False, "highs_options": {"output_flag": False}}
-    return {}
+        # cvxpy's HiGHS warm start fails on a re-solve of the same problem
+        defaults = {"warm_start": False, "highs_options": {"output_flag": False}}
+    else:
+        # Clarabel's "auto" picks the multithreaded faer solver for some mid-sized LPs,
+        # which was 10-20x slower than QDLDL here (80 x 80 gridworld: 38 s against 2.8 s)
+        defaults = {"direct_solve_method": "qdldl"}
+    return defaults | options
 
 
 def _check_solver(solver: str) -> str:
@@ -124,8 +128,8 @@ class BroilLP:
         self.lam.value = lam
         start = time.perf_counter()
         try:
-            self.problem.solve(solver=SOLVERS[self.solver], **_solver_defaults(self.solver),
-                               **solver_options)
+            self.problem.solve(solver=SOLVERS[self.solver],
+                               **_solver_options(self.solver, solver_options))
         except cp.error.SolverError as exc:
             raise SolverError(f"{self.solver} failed on the BROIL LP: {exc}") from exc
         solve_time = time.perf_counter() - start
@@ -166,7 +170,7 @@ def solve_maxmin(mdp: TabularMDP, posterior: RewardPosterior, solver: str = "cla
         posterior.weights @ mu >= worst,
     ])
     try:
-        problem.solve(solver=SOLVERS[solver], **_solver_defaults(solver), **solver_options)
+        problem.solve(solver=SOLVERS[solver], **_solver_options(solver, solver_options))
     except cp.error.SolverError as exc:
         raise SolverError(f"{solver} failed on the max-min LP: {exc}") from exc
     check_status(problem, solver)

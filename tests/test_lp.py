@@ -90,6 +90,15 @@ def test_frontier_matches_single_solves_and_is_monotone():
     assert np.all(np.diff(front.cvars) <= 1e-6)
 
 
+def test_problem_is_compiled_once():
+    """lam is a Parameter of a DPP problem, so a frontier re-solves without recompiling."""
+    mdp, post = two_state_chain()
+    problem = BroilLP(mdp, post, 0.5)
+    assert problem.problem.is_dpp()
+    first, second = problem.solve(0.0), problem.solve(1.0)
+    assert first.objective != pytest.approx(second.objective)
+
+
 def test_lava_corridor_risk_aversion():
     env = lava_corridor()
     neutral = solve_broil(env.mdp, env.posterior, 0.9, 1.0)
