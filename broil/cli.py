@@ -9,14 +9,11 @@ Each command prints a table and writes its results (JSON and PNG) under ``--out`
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+from broil.io import write_json
 
 ALPHA_HELP = ("CVaR tail level in [0, 1): CVaR averages the worst (1 - alpha) of the posterior; "
               "higher alpha = more risk-averse")
@@ -76,24 +73,6 @@ def print_table(rows: list[dict], columns: list[str], file=None) -> None:
     print("  ".join(c.rjust(w) for c, w in zip(columns, widths, strict=True)), file=file)
     for row in cells:
         print("  ".join(v.rjust(w) for v, w in zip(row, widths, strict=True)), file=file)
-
-
-def write_json(path: Path, data) -> Path:
-    """Write JSON atomically."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".json")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(data, fh, indent=2, default=_json_default)
-    os.replace(tmp, path)
-    return path
-
-
-def _json_default(obj):
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return str(obj)
 
 
 def _risk_time(env, solution) -> float:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -12,21 +10,18 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from broil.io import atomic_write  # noqa: E402
+
 
 def save_figure(fig, path) -> Path:
-    """Write ``fig`` atomically (a temporary file, then a rename) and close it."""
+    """Write ``fig`` atomically and close it."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=path.suffix)
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=120, bbox_inches="tight")
-        os.replace(tmp, path)
+        return atomic_write(path, lambda fh: fig.savefig(
+            fh, format=path.suffix.lstrip(".") or "png", dpi=120, bbox_inches="tight"),
+            path.suffix)
     finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
         plt.close(fig)
-    return path
 
 
 def _draw_obstacles(ax, env):
