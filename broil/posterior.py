@@ -36,6 +36,20 @@ class RewardPosterior:
         """Equal-weight posterior over MCMC samples (shape (n, k))."""
         return cls(samples)
 
+    def save(self, path):
+        """Write weights and probabilities to ``.npz`` (atomically)."""
+        from broil.io import save_npz
+
+        return save_npz(path, weights=self.weights, probs=self.probs)
+
+    @classmethod
+    def load(cls, path) -> RewardPosterior:
+        """Read a posterior written by ``save`` (validated again on the way in)."""
+        with np.load(path) as data:
+            if "weights" not in data or "probs" not in data:
+                raise ValueError(f"{path} is not a saved RewardPosterior (needs weights, probs)")
+            return cls(data["weights"], data["probs"])
+
     @property
     def m(self) -> int:
         return self.weights.shape[0]

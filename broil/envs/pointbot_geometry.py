@@ -25,6 +25,8 @@ VELOCITY_DECAY = 0.8
 MAX_FORCE = 1.0
 STATE_NOISE = 0.05
 HORIZON = 100
+#: an episode ends once the position is this close to the goal
+GOAL_RADIUS = 5.0
 FEATURE_NAMES = ("distance_to_goal", "inside_obstacle", "outside_obstacle")
 
 #: the hand-crafted posterior over the collision cost (paper section 6.3.3; mean 5.5)
@@ -79,3 +81,20 @@ def collision_weights(collision_cost: float, outside_cost: float = 0.0) -> np.nd
 def reward(x, y, collision_cost: float, obstacles=(OBSTACLE,)) -> np.ndarray:
     """The environment reward of Eq. 20."""
     return features(x, y, obstacles) @ collision_weights(collision_cost)
+
+
+def step_dynamics(state, force, rng: np.random.Generator | None = None,
+                  noise: float = STATE_NOISE) -> np.ndarray:
+    """One PointBot step for states ``(..., 4)`` = (x, vx, y, vy) and forces ``(..., 2)``.
+
+    ``x' = x + vx``, ``vx' = 0.8 vx + fx`` (likewise y), force clipped to [-1, 1], plus
+    Gaussian noise of standard deviation ``noise`` on every state coordinate.
+    """
+    state = np.asarray(state, float)
+    f = np.clip(np.asarray(force, float), -MAX_FORCE, MAX_FORCE)
+    x, vx, y, vy = np.moveaxis(state, -1, 0)
+    out = np.stack([x + vx, VELOCITY_DECAY * vx + f[..., 0],
+                    y + vy, VELOCITY_DECAY * vy + f[..., 1]], axis=-1)
+    if rng is not None and noise > 0:
+        out = out + rng.normal(0.0, noise, size=out.shape)
+    return out

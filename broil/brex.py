@@ -1,0 +1,336 @@
+"""B-REX: Bayesian reward extrapolation from ranked demonstrations (paper section 4).
+
+A reward is linear in features, ``R_w(tau) = w . Phi_tau`` with ``Phi_tau = sum_t phi(s_t)``
+cached once per demonstration (Eq. 17). A preference ``(i, j)`` says ``tau_i < tau_j``;
+under a Boltzmann-rational demonstrator with confidence ``beta`` (Eq. 16, 18)
+
+    log P(prefs | w) = sum_{(i,j)} log sigmoid(beta * w . (Phi_j - Phi_i)).
+
+Metropolis-Hastings samples ``w`` on the unit sphere (uniform prior) with the proposal of
+Eq. 19, ``w' = normalise(w + step_size * N(0, I))``. That proposal is symmetric (its
+density depends only on the angle between w and w'), so the acceptance ratio is the
+likelihood ratio. All chains advance together in one compiled loop (numba), which is what
+makes the paper's 200,000-step chain take a fraction of a second.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+import warnings
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from broil._validation import as_finite_array
+from broil.io import save_npz
+from broil.posterior import RewardPosterior
+
+__all__ = [
+    "trajectory_features", "check_preferences", "log_likelihood", "sample_posterior",
+    "BrexResult", "to_posterior", "diagnostics",
+]
+
+
+# ----------------------------------------------------------------- features, likelihood
+def trajectory_features(step_features, discount: float = 1.0) -> np.ndarray:
+    """``Phi_tau = sum_t discount^t phi(s_t)`` for each demonstration.
+
+    ``step_features`` is a sequence of arrays of shape (T_i, k), one per demonstration
+    (lengths may differ). Returns (n_demos, k). ``discount = 1`` is the paper's sum.
+    """
+    if not 0.0 < discount <= 1.0:
+        raise ValueError(f"discount must be in (0, 1], got {discount}")
+    out = []
+    for i, steps in enumerate(step_features):
+        arr = as_finite_array(steps, f"step_features[{i}]", ndim=2)
+        out.append((discount ** np.arange(len(arr))) @ arr)
+    if not out:
+        raise ValueError("step_features must hold at least one demonstration")
+    k = {len(v) for v in out}
+    if len(k) != 1:
+        raise ValueError(f"every demonstration must have the same number of features, got {k}")
+    return np.stack(out)
+
+
+def check_preferences(preferences, n_demos: int) -> np.ndarray:
+    """Validate preferences as an (n_pairs, 2) int array of (worse, better) indices."""
+    try:
+        prefs = np.asarray(preferences, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError("preferences must be a sequence of (i, j) index pairs") from exc
+    if prefs.size == 0:
+        raise ValueError("preferences must not be empty: B-REX needs at least one pair")
+    if prefs.ndim != 2 or prefs.shape[1] != 2:
+        raise ValueError(f"preferences must have shape (n_pairs, 2), got {prefs.shape}")
+    if not np.all(np.isfinite(prefs)) or np.any(prefs != np.round(prefs)):
+        raise ValueError("preferences must hold integer indices")
+    prefs = prefs.astype(np.int64)
+    bad = (prefs < 0) | (prefs >= n_demos)
+    if bad.any():
+        row = int(np.argwhere(bad)[0, 0])
+        raise ValueError(f"preference {row} = {tuple(prefs[row])} has an index out of range "
+                         f"[0, {n_demos})")
+    same = np.flatnonzero(prefs[:, 0] == prefs[:, 1])
+    if same.size:
+        raise ValueError(f"preference {same[0]} pairs trajectory {prefs[same[0], 0]} with itself")
+    return prefs
+
+
+def _check_features(features) -> np.ndarray:
+    feats = as_finite_array(features, "features", ndim=2)
+    if feats.shape[0] < 2 or feats.shape[1] < 1:
+        raise ValueError(f"features must have shape (n_demos >= 2, k >= 1), got {feats.shape}")
+    return feats
+
+
+def log_likelihood(weights, features, preferences, beta: float = 1.0) -> np.ndarray:
+    """Eq. 18 in log form, vectorised over weights of shape (..., k); returns shape (...,)."""
+    feats = _check_features(features)
+    prefs = check_preferences(preferences, feats.shape[0])
+    beta = _check_beta(beta)
+    w = as_finite_array(weights, "weights")
+    margins = beta * (w @ (feats[prefs[:, 1]] - feats[prefs[:, 0]]).T)  # (..., n_pairs)
+    return -np.sum(np.logaddexp(0.0, -margins), axis=-1)
+
+
+def _check_beta(beta) -> float:
+    beta = float(beta)
+    if not (np.isfinite(beta) and beta > 0):
+        raise ValueError(f"beta (the demonstrator's confidence) must be positive, got {beta}")
+    return beta
+
+
+# ----------------------------------------------------------------- the sampler
+@numba.njit(cache=True, nogil=True)
+def _softplus_sum(diffs, w):
+    """sum_p log(1 + exp(-diffs[p] . w)), computed stably."""
+    total = 0.0
+    for p in range(diffs.shape[0]):
+        z = 0.0
+        for d in range(diffs.shape[1]):
+            z += diffs[p, d] * w[d]
+        if z > 0.0:
+            total += math.log1p(math.exp(-z))
+        else:
+            total += -z + math.log1p(math.exp(z))
+    return total
+
+
+@numba.njit(cache=True, nogil=True)
+def _metropolis(rng, w, ll, diffs, step_size, t_start, t_end, burn_in, thin,
+                samples, sample_ll, accepted):
+    """Advance every chain from step t_start to t_end (exclusive), in place.
+
+    w (C, k) current states, ll (C,) their log-likelihoods, diffs (P, k) = beta*(Phi_j-Phi_i);
+    kept draws (steps t >= burn_in with (t - burn_in) % thin == 0) go to samples (C, n, k)
+    and sample_ll (C, n); accepted (C,) counts accepted proposals.
+    """
+    n_chains, k = w.shape
+    proposal = np.empty(k)
+    for t in range(t_start, t_end):
+        for c in range(n_chains):
+            norm = 0.0
+            for d in range(k):
+                x = w[c, d] + step_size * rng.standard_normal()
+                proposal[d] = x
+                norm += x * x
+            norm = math.sqrt(norm)
+            for d in range(k):
+                proposal[d] /= norm
+            proposal_ll = -_softplus_sum(diffs, proposal)
+            if math.log(rng.random()) < proposal_ll - ll[c]:
+                for d in range(k):
+                    w[c, d] = proposal[d]
+                ll[c] = proposal_ll
+                accepted[c] += 1
+            if t >= burn_in and (t - burn_in) % thin == 0:
+                i = (t - burn_in) // thin
+                for d in range(k):
+                    samples[c, i, d] = w[c, d]
+                sample_ll[c, i] = ll[c]
+
+
+@dataclass
+class BrexResult:
+    """The output of ``sample_posterior``.
+
+    ``chains`` (n_chains, n_per_chain, k) are the kept draws of each chain; ``samples``
+    (n_chains * n_per_chain, k) all of them, chain after chain.
+    """
+
+    chains: np.ndarray
+    log_likelihoods: np.ndarray  # (n_chains, n_per_chain)
+    accept_rates: np.ndarray  # (n_chains,)
+    config: dict = field(default_factory=dict)
+    seconds: float = float("nan")
+
+    @property
+    def samples(self) -> np.ndarray:
+        return self.chains.reshape(-1, self.chains.shape[-1])
+
+    @property
+    def accept_rate(self) -> float:
+        return float(np.mean(self.accept_rates))
+
+    @property
+    def map_weights(self) -> np.ndarray:
+        """The kept draw of highest likelihood (the MAP under the uniform prior)."""
+        c, i = np.unravel_index(np.argmax(self.log_likelihoods), self.log_likelihoods.shape)
+        return self.chains[c, i]
+
+    @property
+    def mean_weights(self) -> np.ndarray:
+        """The posterior mean of w (inside the unit ball, not renormalised)."""
+        return self.samples.mean(axis=0)
+
+    def diagnostics(self) -> dict:
+        """Split R-hat and bulk ESS per coordinate (ArviZ)."""
+        return diagnostics(self.chains)
+
+    def to_posterior(self, bins: int = 50) -> RewardPosterior:
+        return to_posterior(self.samples, bins=bins)
+
+    def save(self, path) -> Path:
+        """Save chains, log-likelihoods, acceptance rates and config to ``.npz`` atomically."""
+        import json
+
+        return save_npz(path, chains=self.chains, log_likelihoods=self.log_likelihoods,
+                        accept_rates=self.accept_rates, seconds=self.seconds,
+                        config=np.array(json.dumps(self.config)))
+
+    @classmethod
+    def load(cls, path) -> BrexResult:
+        import json
+
+        with np.load(path) as data:
+            return cls(chains=data["chains"], log_likelihoods=data["log_likelihoods"],
+                       accept_rates=data["accept_rates"], seconds=float(data["seconds"]),
+                       config=json.loads(str(data["config"])))
+
+
+def diagnostics(chains) -> dict:
+    """Rank-normalised split R-hat and bulk effective sample size per coordinate.
+
+    ``chains`` has shape (n_chains, n_draws, k); a single chain is split in halves.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # ArviZ announces its 1.0 refactor
+        import arviz as az
+    chains = np.asarray(chains, float)
+    k = chains.shape[-1]
+    rhat = np.array([float(az.rhat(chains[..., d])) for d in range(k)])
+    ess = np.array([float(az.ess(chains[..., d])) for d in range(k)])
+    return {"rhat": rhat, "ess": ess}
+
+
+def sample_posterior(features, preferences, beta: float = 1.0, n_steps: int = 200_000,
+                     step_size: float = 0.5, burn_in: int = 5_000, thin: int = 20,
+                     chains: int = 1, seed=0, init=None, progress: bool = False,
+                     block: int = 20_000) -> BrexResult:
+    """Sample B-REX reward weights by Metropolis-Hastings on the unit sphere.
+
+    Parameters
+    ----------
+    features : (n_demos, k) trajectory feature counts (``trajectory_features``).
+    preferences : sequence of (i, j): demonstration i is worse than demonstration j.
+    beta : confidence of the Boltzmann-rational demonstrator (> 0).
+    n_steps, burn_in, thin : steps per chain; the first ``burn_in`` are dropped, then every
+        ``thin``-th is kept.
+    chains : independent chains, run together; each starts at a random unit vector
+        (or at ``init``, shape (k,) or (chains, k)).
+    seed : int or ``numpy.random.Generator``; the same seed gives the same chains.
+    progress : show a progress bar (tqdm).
+    """
+    feats = _check_features(features)
+    prefs = check_preferences(preferences, feats.shape[0])
+    beta = _check_beta(beta)
+    n_steps, burn_in, thin, chains = int(n_steps), int(burn_in), int(thin), int(chains)
+    if n_steps < 1:
+        raise ValueError(f"n_steps must be at least 1, got {n_steps}")
+    if not 0 <= burn_in < n_steps:
+        raise ValueError(f"burn_in must be in [0, n_steps={n_steps}), got {burn_in}")
+    if thin < 1:
+        raise ValueError(f"thin must be at least 1, got {thin}")
+    if chains < 1:
+        raise ValueError(f"chains must be at least 1, got {chains}")
+    if not (np.isfinite(step_size) and step_size > 0):
+        raise ValueError(f"step_size must be positive, got {step_size}")
+    # one generator per chain, so a chain's draws do not depend on how chains share threads
+    root = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    rngs = root.spawn(chains + 1)
+    k = feats.shape[1]
+    if init is None:
+        w = rngs[-1].standard_normal((chains, k))
+    else:
+        w = np.array(np.broadcast_to(as_finite_array(init, "init"), (chains, k)), dtype=float)
+    norms = np.linalg.norm(w, axis=1, keepdims=True)
+    if np.any(norms == 0):
+        raise ValueError("init must not be the zero vector")
+    w = np.ascontiguousarray(w / norms)
+
+    diffs = np.ascontiguousarray(beta * (feats[prefs[:, 1]] - feats[prefs[:, 0]]))
+    ll = -np.sum(np.logaddexp(0.0, -(w @ diffs.T)), axis=1)
+    n_kept = (n_steps - burn_in - 1) // thin + 1
+    samples = np.empty((chains, n_kept, k))
+    sample_ll = np.empty((chains, n_kept))
+    accepted = np.zeros(chains, dtype=np.int64)
+
+    def advance(c, t0, t1):  # the kernel releases the GIL: chains run on all cores
+        _metropolis(rngs[c], w[c:c + 1], ll[c:c + 1], diffs, float(step_size), t0, t1,
+                    burn_in, thin, samples[c:c + 1], sample_ll[c:c + 1], accepted[c:c + 1])
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n_steps, unit="step", desc=f"B-REX ({chains} chains)")
+    start = time.perf_counter()
+    workers = min(chains, os.cpu_count() or 1)
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        for t0 in range(0, n_steps, block):
+            t1 = min(n_steps, t0 + block)
+            list(pool.map(lambda c, a=t0, b=t1: advance(c, a, b), range(chains)))
+            if bar is not None:
+                bar.update(t1 - t0)
+    seconds = time.perf_counter() - start
+    if bar is not None:
+        bar.close()
+    config = {"beta": beta, "n_steps": n_steps, "step_size": float(step_size),
+              "burn_in": burn_in, "thin": thin, "chains": chains,
+              "n_demos": int(feats.shape[0]), "n_pairs": int(len(prefs)), "k": int(k)}
+    return BrexResult(chains=samples, log_likelihoods=sample_ll,
+                      accept_rates=accepted / n_steps, config=config, seconds=seconds)
+
+
+# ----------------------------------------------------------------- discretisation
+def to_posterior(samples, bins: int = 50, bounds=None) -> RewardPosterior:
+    """Discretise weight samples into boxes (the paper's 50 x 50 for two features).
+
+    Each coordinate's range (``bounds`` (k, 2), default the samples' min and max) is cut
+    into ``bins`` equal intervals; a box is represented by its centre with probability
+    equal to the fraction of samples inside it; empty boxes are dropped.
+    """
+    x = as_finite_array(samples, "samples", ndim=2)
+    if x.shape[0] == 0:
+        raise ValueError("samples must not be empty")
+    bins = int(bins)
+    if bins < 1:
+        raise ValueError(f"bins must be at least 1, got {bins}")
+    if bounds is None:
+        lo, hi = x.min(axis=0), x.max(axis=0)
+    else:
+        b = as_finite_array(bounds, "bounds", ndim=2)
+        if b.shape != (x.shape[1], 2) or np.any(b[:, 1] < b[:, 0]):
+            raise ValueError(f"bounds must have shape ({x.shape[1]}, 2) with low <= high")
+        lo, hi = b[:, 0], b[:, 1]
+    width = np.where(hi > lo, (hi - lo) / bins, 1.0)
+    index = np.clip(np.floor((x - lo) / width), 0, bins - 1).astype(np.int64)
+    boxes, counts = np.unique(index, axis=0, return_counts=True)
+    centres = lo + (boxes + 0.5) * width
+    centres = np.where(hi > lo, centres, lo)  # a constant coordinate stays exact
+    return RewardPosterior(centres, counts / counts.sum())
