@@ -59,6 +59,37 @@ def _parser() -> argparse.ArgumentParser:
     p_fr.add_argument("--lams", default=None,
                       help="comma-separated lam values (default: 0, 0.05, ..., 1). " + LAM_HELP)
     p_fr.set_defaults(func=cmd_frontier)
+
+    p_bx = sub.add_parser(
+        "brex", help="B-REX: posterior over reward weights from ranked demonstrations",
+        description="Sample reward weights from pairwise preferences over demonstrations "
+                    "(Metropolis-Hastings on the unit sphere); write the chain, the "
+                    "discretised posterior, a trace plot and a distribution plot.")
+    src = p_bx.add_mutually_exclusive_group(required=True)
+    src.add_argument("--demos", type=Path,
+                     help="trajectory feature counts, one row per demonstration (.npy, .npz "
+                          "with key 'features', or .csv)")
+    src.add_argument("--pointbot", action="store_true",
+                     help="use built-in PointBot demonstrations (features: inside, outside)")
+    p_bx.add_argument("--prefs", type=Path,
+                      help="preferences: lines 'i,j' (.csv/.txt) or a JSON list of [i, j]; "
+                           "(i, j) means demonstration i is worse than j")
+    p_bx.add_argument("--through", type=int, default=5, help="PointBot: demos through (5)")
+    p_bx.add_argument("--around", type=int, default=5, help="PointBot: demos around (5)")
+    p_bx.add_argument("--ranking-cost", type=float, default=-100.0,
+                      help="PointBot: rank demos by true return with this collision cost")
+    p_bx.add_argument("--beta", type=float, default=1.0, help="demonstrator confidence (1)")
+    p_bx.add_argument("--steps", type=int, default=200_000, help="MCMC steps per chain")
+    p_bx.add_argument("--burn-in", type=int, default=5_000)
+    p_bx.add_argument("--thin", type=int, default=20)
+    p_bx.add_argument("--step-size", type=float, default=0.5, help="proposal width (0.5)")
+    p_bx.add_argument("--chains", type=int, default=4)
+    p_bx.add_argument("--bins", type=int, default=50, help="boxes per weight coordinate (50)")
+    p_bx.add_argument("--seed", type=int, default=0)
+    p_bx.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p_bx.add_argument("--out", type=Path, default=Path("results/brex"),
+                      help="output folder (default results/brex)")
+    p_bx.set_defaults(func=cmd_brex)
     return parser
 
 
@@ -138,6 +169,81 @@ def cmd_frontier(args) -> int:
     plot = plot_frontier(front, out / "frontier.png", baselines=base,
                          title=f"{env.name}: exact BROIL frontier, alpha = {args.alpha}")
     print(f"wrote {out / 'frontier.json'} and {plot}")
+    return 0
+
+
+def load_demo_features(path: Path):
+    """Trajectory feature counts from .npy, .npz (key 'features') or .csv/.txt."""
+    import numpy as np
+
+    if not path.exists():
+        raise ValueError(f"--demos file {path} does not exist")
+    if path.suffix == ".npy":
+        return np.load(path)
+    if path.suffix == ".npz":
+        with np.load(path) as data:
+            if "features" not in data:
+                raise ValueError(f"--demos {path} has no array named 'features'")
+            return data["features"]
+    return np.loadtxt(path, delimiter=",", ndmin=2)
+
+
+def load_preferences(path: Path):
+    """Pairs (i, j) from a JSON list or from lines 'i,j'."""
+    import json
+
+    import numpy as np
+
+    if not path.exists():
+        raise ValueError(f"--prefs file {path} does not exist")
+    if path.suffix == ".json":
+        return json.loads(path.read_text())
+    return np.loadtxt(path, delimiter=",", ndmin=2)
+
+
+def cmd_brex(args) -> int:
+    from broil.brex import sample_posterior
+    from broil.plots import plot_distribution, plot_trace
+
+    if args.pointbot:
+        from broil.envs.pointbot_demos import demo_set, rank_by_return
+
+        demos = demo_set(args.through, args.around, seed=args.seed)
+        features = [d.features for d in demos]
+        prefs = rank_by_return(demos, args.ranking_cost) if args.prefs is None else \
+            load_preferences(args.prefs)
+        names = ["inside", "outside"]
+        print(f"PointBot: {args.through} demos through the obstacle, {args.around} around; "
+              f"{len(prefs)} preferences (ranked by true return, collision cost "
+              f"{args.ranking_cost:g})")
+    else:
+        if args.prefs is None:
+            raise ValueError("--prefs is required with --demos")
+        features, prefs, names = load_demo_features(args.demos), load_preferences(args.prefs), None
+    res = sample_posterior(features, prefs, beta=args.beta, n_steps=args.steps,
+                           step_size=args.step_size, burn_in=args.burn_in, thin=args.thin,
+                           chains=args.chains, seed=args.seed, progress=not args.no_progress)
+    post = res.to_posterior(bins=args.bins)
+    diag = res.diagnostics()
+    k = res.chains.shape[-1]
+    names = names or [f"w{d}" for d in range(k)]
+    print(f"{args.chains} chains x {args.steps} steps in {res.seconds:.2f} s; "
+          f"{res.samples.shape[0]} kept draws; acceptance rate {res.accept_rate:.3f}")
+    print_table([{"weight": names[d], "mean": float(res.mean_weights[d]),
+                  "map": float(res.map_weights[d]), "rhat": float(diag["rhat"][d]),
+                  "ess": float(diag["ess"][d])} for d in range(k)],
+                ["weight", "mean", "map", "rhat", "ess"])
+    out = args.out
+    res.save(out / "chain.npz")
+    post.save(out / "posterior.npz")
+    plot_trace(res, out / "trace.png", names)
+    plot_distribution(post, out / "posterior.png", names)
+    write_json(out / "summary.json", {
+        "config": res.config, "accept_rates": res.accept_rates, "rhat": diag["rhat"],
+        "ess": diag["ess"], "mean_weights": res.mean_weights, "map_weights": res.map_weights,
+        "posterior_boxes": post.m, "seconds": res.seconds})
+    print(f"wrote {out}/chain.npz, posterior.npz ({post.m} boxes), trace.png, posterior.png, "
+          "summary.json")
     return 0
 
 

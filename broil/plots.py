@@ -100,3 +100,56 @@ def plot_frontier(frontier, path, baselines=None, title: str | None = None) -> P
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return save_figure(fig, path)
+
+
+def draw_trace(ax, result, feature_names=None) -> None:
+    """MCMC trace of the first chain: each weight coordinate over the kept draws."""
+    k = result.chains.shape[-1]
+    names = feature_names or [f"w{d}" for d in range(k)]
+    for d in range(k):
+        ax.plot(result.chains[0, :, d], lw=0.4, color=f"C{d}", label=names[d])
+    ax.set_xlabel("kept draw (after burn-in and thinning)")
+    ax.set_ylabel("weight")
+    ax.set_title(f"MCMC trace, chain 1 of {len(result.chains)} "
+                 f"(acceptance {result.accept_rates[0]:.2f})")
+    ax.legend(fontsize=8, loc="upper right")
+
+
+def draw_distribution(ax, posterior, feature_names=None) -> None:
+    """The discretised reward distribution: box centres, area and colour by probability."""
+    names = feature_names or ["w0", "w1"]
+    if posterior.k != 2:
+        ax.bar(np.arange(posterior.m), posterior.probs)
+        ax.set_xlabel("box")
+        ax.set_ylabel("probability")
+        return
+    w, p = posterior.weights, posterior.probs
+    points = ax.scatter(w[:, 0], w[:, 1], s=10 + 300 * p / p.max(),
+                        c=p, cmap="viridis", alpha=0.8)
+    plt.colorbar(points, ax=ax, label="probability")
+    ax.set_xlabel(f"{names[0]} weight")
+    ax.set_ylabel(f"{names[1]} weight")
+    ax.set_title(f"discretised posterior ({posterior.m} boxes)")
+    ax.grid(alpha=0.3)
+
+
+def plot_trace(result, path, feature_names=None) -> Path:
+    fig, ax = plt.subplots(figsize=(7, 4))
+    draw_trace(ax, result, feature_names)
+    return save_figure(fig, path)
+
+
+def plot_distribution(posterior, path, feature_names=None) -> Path:
+    fig, ax = plt.subplots(figsize=(6, 5))
+    draw_distribution(ax, posterior, feature_names)
+    return save_figure(fig, path)
+
+
+def plot_brex(result, posterior, path, title=None, feature_names=None) -> Path:
+    """The paper's Figures 3-6 layout: trace on the left, distribution on the right."""
+    fig, (left, right) = plt.subplots(1, 2, figsize=(13, 4.5))
+    draw_trace(left, result, feature_names)
+    draw_distribution(right, posterior, feature_names)
+    if title:
+        fig.suptitle(title)
+    return save_figure(fig, path)

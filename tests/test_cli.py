@@ -47,3 +47,34 @@ def test_bad_input_exits_with_message(argv, match, capsys, tmp_path):
         main(argv + ["--out", str(tmp_path)])
     assert info.value.code == 2
     assert match in capsys.readouterr().err
+
+
+def test_brex_pointbot_writes_chain_posterior_and_plots(tmp_path, capsys):
+    assert main(["brex", "--pointbot", "--steps", "4000", "--burn-in", "200", "--thin", "5",
+                 "--chains", "2", "--no-progress", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "acceptance rate" in out and "rhat" in out and "ess" in out
+    for name in ("chain.npz", "posterior.npz", "trace.png", "posterior.png", "summary.json"):
+        assert (tmp_path / name).stat().st_size > 0
+    from broil import RewardPosterior
+
+    post = RewardPosterior.load(tmp_path / "posterior.npz")
+    assert post.k == 2 and post.probs.sum() == pytest.approx(1.0)
+    # the demonstrator disliked the obstacle: the inside weight is the more negative
+    assert post.mean_weights[0] < post.mean_weights[1]
+
+
+def test_brex_from_files(tmp_path, capsys):
+    import numpy as np
+
+    np.save(tmp_path / "demos.npy", np.array([[3.0, 1.0], [1.0, 2.0], [0.5, 4.0]]))
+    (tmp_path / "prefs.csv").write_text("0,1\n1,2\n")
+    assert main(["brex", "--demos", str(tmp_path / "demos.npy"), "--prefs",
+                 str(tmp_path / "prefs.csv"), "--steps", "2000", "--burn-in", "100",
+                 "--no-progress", "--out", str(tmp_path / "out")]) == 0
+    assert (tmp_path / "out" / "posterior.npz").exists()
+    (tmp_path / "bad.csv").write_text("0,7\n")
+    with pytest.raises(SystemExit) as info:
+        main(["brex", "--demos", str(tmp_path / "demos.npy"), "--prefs",
+              str(tmp_path / "bad.csv"), "--no-progress", "--out", str(tmp_path / "x")])
+    assert info.value.code == 2 and "out of range" in capsys.readouterr().err
