@@ -1,0 +1,102 @@
+"""Posterior rewards on gymnasium environments: features per step, true reward kept apart.
+
+Every posterior reward is linear in features, ``r_i(s, a) = phi(s, a) . w_i``. The
+``FeatureReward`` wrapper computes ``phi`` each step from a feature function and puts it in
+``info["features"]``, and keeps the environment's own reward in ``info["true_reward"]``
+("true return as determined by the environment"); the reward it returns is the posterior
+mean reward ``phi . w_bar`` (useful for plain RL baselines), never used by BROIL itself.
+
+A ``PosteriorSpec`` bundles a feature function with its ``RewardPosterior``; ``POSTERIORS``
+names the ones the command line knows.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from broil.posterior import RewardPosterior
+
+#: phi(obs, action, next_obs, reward, info) -> (k,) features of one step
+FeatureFn = Callable[[np.ndarray, np.ndarray, np.ndarray, float, dict], np.ndarray]
+
+
+@dataclass(frozen=True)
+class PosteriorSpec:
+    """A named posterior: the features it needs and the weights over them."""
+
+    name: str
+    feature_fn: FeatureFn
+    posterior: RewardPosterior
+    feature_names: tuple[str, ...]
+    description: str = ""
+
+
+class FeatureReward(gym.Wrapper):
+    """Expose per-step features ``phi(s, a)`` in ``info["features"]``.
+
+    ``info["true_reward"]`` is the wrapped environment's reward; the returned reward is
+    ``phi . mean_weights`` of the posterior (or 0 when no posterior is given).
+    """
+
+    def __init__(self, env: gym.Env, feature_fn: FeatureFn,
+                 posterior: RewardPosterior | None = None):
+        super().__init__(env)
+        self.feature_fn = feature_fn
+        self.mean_weights = None if posterior is None else posterior.mean_weights
+        self._obs = None
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._obs = obs
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        phi = np.asarray(self.feature_fn(self._obs, action, obs, reward, info), dtype=float)
+        if phi.ndim != 1 or not np.all(np.isfinite(phi)):
+            raise ValueError(f"feature_fn must return a finite 1-D vector, got {phi!r}")
+        self._obs = obs
+        info = dict(info, features=phi, true_reward=float(reward))
+        shaped = 0.0 if self.mean_weights is None else float(phi @ self.mean_weights)
+        return obs, shaped, terminated, truncated, info
+
+
+# ----------------------------------------------------------------- CartPole (section 6.2)
+def cartpole_features(obs, action, next_obs, reward, info) -> np.ndarray:
+    """[1{cart x < 0}, 1{cart x >= 0}] at the state the step leads to."""
+    left = float(next_obs[0] < 0.0)
+    return np.array([left, 1.0 - left])
+
+
+CARTPOLE = PosteriorSpec(
+    name="cartpole",
+    feature_fn=cartpole_features,
+    # left of the y-axis: 1 under both hypotheses; right: 2 (p = 0.95) or -2 (p = 0.05)
+    posterior=RewardPosterior([[1.0, 2.0], [1.0, -2.0]], [0.95, 0.05]),
+    feature_names=("left", "right"),
+    description="CartPole: reward 1 left of x = 0; right of it 2 (p 0.95) or -2 (p 0.05)",
+)
+
+
+def env_reward_features(obs, action, next_obs, reward, info) -> np.ndarray:
+    """The environment's own reward as a single feature."""
+    return np.array([float(reward)])
+
+
+#: lam = 1 with this one-sample posterior is plain RL on the environment reward
+ENV_REWARD = PosteriorSpec(
+    name="env", feature_fn=env_reward_features, posterior=RewardPosterior([[1.0]]),
+    feature_names=("env_reward",), description="the environment's own reward (one sample)",
+)
+
+POSTERIORS = {spec.name: spec for spec in (CARTPOLE, ENV_REWARD)}
+
+
+def get_posterior(name: str) -> PosteriorSpec:
+    if name not in POSTERIORS:
+        raise ValueError(f"posterior must be one of {sorted(POSTERIORS)}, got {name!r}")
+    return POSTERIORS[name]

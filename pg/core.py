@@ -1,0 +1,142 @@
+"""Pieces shared by BROIL reward-to-go, VPG and PPO: networks, GAE, the BROIL advantage.
+
+Shapes: T time steps, E parallel environments, k features, m posterior samples.
+
+Because every posterior reward is linear in the same features, ``r_i = phi . w_i``, the
+BROIL advantage ``sum_i c_i A_i(s, a)`` equals ``A_phi(s, a) . w_bar`` with
+``w_bar = W^T c``, where ``A_phi`` is the GAE of the feature stream computed with a critic
+that predicts the k discounted feature sums (successor features). One critic, one GAE of
+k channels: the cost of an update does not depend on m; only ``psi = W mu`` (m x k per
+epoch) does.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+from torch.distributions import Categorical, Normal
+
+from broil.posterior import RewardPosterior
+from broil.risk import broil_weights, cvar, var
+
+
+# ----------------------------------------------------------------- networks
+def mlp(sizes, activation=nn.Tanh, output_activation=nn.Identity) -> nn.Sequential:
+    layers = []
+    for i in range(len(sizes) - 1):
+        act = activation if i < len(sizes) - 2 else output_activation
+        layers += [nn.Linear(sizes[i], sizes[i + 1]), act()]
+    return nn.Sequential(*layers)
+
+
+class CategoricalActor(nn.Module):
+    def __init__(self, obs_dim: int, n_actions: int, hidden=(64, 64)):
+        super().__init__()
+        self.logits = mlp([obs_dim, *hidden, n_actions])
+
+    def distribution(self, obs: torch.Tensor):
+        return Categorical(logits=self.logits(obs))
+
+    def log_prob(self, dist, act: torch.Tensor) -> torch.Tensor:
+        return dist.log_prob(act)
+
+
+class GaussianActor(nn.Module):
+    """Diagonal Gaussian policy with a state-independent log standard deviation."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden=(64, 64)):
+        super().__init__()
+        self.mu = mlp([obs_dim, *hidden, act_dim])
+        self.log_std = nn.Parameter(-0.5 * torch.ones(act_dim))
+
+    def distribution(self, obs: torch.Tensor):
+        return Normal(self.mu(obs), torch.exp(self.log_std))
+
+    def log_prob(self, dist, act: torch.Tensor) -> torch.Tensor:
+        return dist.log_prob(act).sum(axis=-1)
+
+
+class SuccessorCritic(nn.Module):
+    """psi(s): the k discounted feature sums from s, so V_i(s) = psi(s) . w_i for every i."""
+
+    def __init__(self, obs_dim: int, k: int, hidden=(64, 64)):
+        super().__init__()
+        self.net = mlp([obs_dim, *hidden, k])
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs)
+
+
+# ----------------------------------------------------------------- advantages
+def feature_gae(features, values, next_values, terminated, done, gamma: float, lam: float):
+    """GAE(lambda) of the feature stream, vectorised over environments and features.
+
+    features (T, E, k): phi of step t; values (T, E, k): psi(s_t); next_values (T, E, k):
+    psi of the state after step t (the true final state when an episode was truncated);
+    terminated (T, E): the episode ended in a terminal state (no bootstrap); done (T, E):
+    the episode ended for any reason (GAE does not run across it).
+    Returns (advantages, returns), both (T, E, k); returns are the critic's targets.
+    """
+    not_terminal = (1.0 - terminated)[..., None]
+    deltas = features + gamma * not_terminal * next_values - values
+    carry = (1.0 - done)[..., None]
+    adv = np.zeros_like(deltas)
+    last = np.zeros_like(deltas[0])
+    for t in range(len(deltas) - 1, -1, -1):
+        last = deltas[t] + gamma * lam * carry[t] * last
+        adv[t] = last
+    return adv, adv + values
+
+
+def reward_to_go(features, done, gamma: float):
+    """Discounted feature reward-to-go within episodes, (T, E, k); no bootstrap."""
+    rtg = np.zeros_like(features)
+    last = np.zeros_like(features[0])
+    carry = (1.0 - done)[..., None]
+    for t in range(len(features) - 1, -1, -1):
+        last = features[t] + gamma * carry[t] * last
+        rtg[t] = last
+    return rtg
+
+
+def broil_advantage(feature_advantages, w_bar) -> np.ndarray:
+    """The BROIL advantage: the feature advantage projected on ``w_bar = W^T c``.
+
+    Equal to ``sum_i c_i A_i`` (Eq. 13 with the exact weights of DESIGN.md) because each
+    A_i is the same linear function of its reward ``phi . w_i``.
+    """
+    return np.asarray(feature_advantages) @ np.asarray(w_bar)
+
+
+def broil_step_weights(episode_features, posterior: RewardPosterior, alpha: float,
+                       lam: float) -> dict:
+    """Per-epoch BROIL statistics from the episodes of the batch (Eq. 8).
+
+    episode_features (n_episodes, k): discounted feature sums of each episode. Returns psi
+    (m,) (the estimated return under each hypothesis), the exact BROIL weights c (m,) from
+    ``broil.risk``, ``w_bar = W^T c`` (k,), and the expected return, CVaR and VaR.
+    """
+    mu = np.mean(np.asarray(episode_features, float), axis=0)
+    psi = posterior.returns(mu)
+    p = posterior.probs
+    c = broil_weights(psi, p, alpha, lam)
+    return {
+        "psi": psi, "c": c, "w_bar": posterior.weights.T @ c,
+        "expected_return": float(psi @ p), "cvar": cvar(psi, p, alpha),
+        "var": var(psi, p, alpha), "objective": float(c @ psi),
+    }
+
+
+def ppo_policy_loss(logp, logp_old, advantages, clip_ratio: float):
+    """The clipped surrogate (to minimise) and the approximate KL, as in Spinning Up."""
+    ratio = torch.exp(logp - logp_old)
+    clipped = torch.clamp(ratio, 1 - clip_ratio, 1 + clip_ratio) * advantages
+    loss = -torch.min(ratio * advantages, clipped).mean()
+    approx_kl = (logp_old - logp).mean()
+    return loss, approx_kl
+
+
+def seed_everything(seed: int) -> np.random.Generator:
+    torch.manual_seed(seed)
+    return np.random.default_rng(seed)

@@ -1,0 +1,434 @@
+"""Policy-gradient BROIL: reward-to-go (Eq. 9-10), VPG (Eq. 11-13) and PPO, in one loop.
+
+Each epoch:
+  1. roll out ``steps_per_epoch`` steps on ``n_envs`` vectorised environments, recording
+     the per-step features phi (the wrapper's ``info["features"]``) and the true reward;
+  2. estimate psi_i, the return of each posterior sample, from the batch's episodes
+     (Eq. 8), and the exact BROIL weights c and ``w_bar = W^T c`` (``broil.risk``);
+  3. the BROIL advantage is the feature advantage projected on w_bar
+     (``pg.core.broil_advantage``): feature GAE with the successor-feature critic for VPG
+     and PPO, the feature reward-to-go for RTG;
+  4. update the policy (one gradient step for RTG and VPG; clipped surrogate with KL
+     early stopping for PPO) and fit the critic to the feature returns.
+
+Defaults follow Spinning Up. ``train`` writes a run directory (``pg.runs``) and can resume
+a killed run from its last checkpoint: every epoch starts from freshly reset environments
+seeded by (seed, epoch), so a resumed run continues exactly as the uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from broil._validation import check_alpha, check_lam
+from broil.envs.wrappers import FeatureReward, PosteriorSpec, get_posterior
+from pg import runs
+from pg.core import (
+    CategoricalActor,
+    GaussianActor,
+    SuccessorCritic,
+    broil_advantage,
+    broil_step_weights,
+    feature_gae,
+    ppo_policy_loss,
+    reward_to_go,
+    seed_everything,
+)
+
+ALGOS = ("rtg", "vpg", "ppo")
+
+
+@dataclass
+class Config:
+    env: str = "CartPole-v1"
+    posterior: str = "cartpole"
+    algo: str = "ppo"  # rtg | vpg | ppo
+    alpha: float = 0.95  # CVaR tail level; higher = more risk-averse
+    lam: float = 0.5  # weight on E[return]; 1 = risk-neutral, 0 = pure CVaR
+    epochs: int = 50
+    steps_per_epoch: int = 4000
+    n_envs: int = 4
+    gamma: float = 0.99
+    gae_lambda: float = 0.97
+    pi_lr: float = 3e-4
+    vf_lr: float = 1e-3
+    train_pi_iters: int = 80
+    train_v_iters: int = 80
+    clip_ratio: float = 0.2
+    target_kl: float = 0.01
+    hidden: tuple = (64, 64)
+    seed: int = 0
+    checkpoint_every: int = 10
+    max_episode_steps: int | None = None
+    tensorboard: bool = False
+
+    def __post_init__(self):
+        self.alpha, self.lam = check_alpha(self.alpha), check_lam(self.lam)
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
+        for name in ("epochs", "steps_per_epoch", "n_envs", "train_pi_iters", "train_v_iters",
+                     "checkpoint_every"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.steps_per_epoch < self.n_envs:
+            raise ValueError("steps_per_epoch must be at least n_envs")
+        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
+            raise ValueError("gamma and gae_lambda must be in [0, 1]")
+        self.hidden = tuple(int(h) for h in self.hidden)
+
+
+def make_env(config: Config, spec: PosteriorSpec, env_fn: Callable[[], gym.Env] | None):
+    env = env_fn() if env_fn is not None else gym.make(
+        config.env, max_episode_steps=config.max_episode_steps)
+    return FeatureReward(env, spec.feature_fn, spec.posterior)
+
+
+def make_vector_env(config, spec, env_fn):
+    return gym.vector.SyncVectorEnv(
+        [lambda: make_env(config, spec, env_fn) for _ in range(config.n_envs)],
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+
+
+def make_actor(space: gym.Space, obs_dim: int, hidden) -> torch.nn.Module:
+    if isinstance(space, gym.spaces.Discrete):
+        return CategoricalActor(obs_dim, int(space.n), hidden)
+    if isinstance(space, gym.spaces.Box):
+        return GaussianActor(obs_dim, int(np.prod(space.shape)), hidden)
+    raise ValueError(f"unsupported action space {space}")
+
+
+def step_features(info: dict, done: np.ndarray, key: str = "features") -> np.ndarray:
+    """The per-step array ``info[key]``; for environments that just reset (same-step
+    autoreset) it lives in ``info["final_info"]``."""
+    if key in info:
+        value = np.array(info[key], dtype=float)
+    else:  # every environment reset at this step
+        value = np.zeros_like(np.asarray(info["final_info"][key], dtype=float))
+    if done.any():
+        value[done] = np.asarray(info["final_info"][key], dtype=float)[done]
+    return value
+
+
+# ----------------------------------------------------------------- one epoch of experience
+def collect(envs, actor, critic, config: Config, epoch: int, k: int) -> dict:
+    """Roll out one epoch; returns arrays of shape (T, E, ...) and the finished episodes."""
+    E, T = config.n_envs, config.steps_per_epoch // config.n_envs
+    seeds = [config.seed * 1_000_003 + epoch * E + e for e in range(E)]
+    obs, _ = envs.reset(seed=seeds)
+    space = envs.single_action_space
+    buf = {name: [] for name in ("obs", "act", "logp", "features", "values", "next_values",
+                                 "terminated", "done")}
+    running_features = np.zeros((E, k))  # discounted feature sums of the open episodes
+    discount = np.ones(E)
+    running_true, lengths = np.zeros(E), np.zeros(E, dtype=int)
+    episodes = {"features": [], "undiscounted": [], "true_return": [], "length": []}
+    running_undisc = np.zeros((E, k))
+    def psi_of(x):
+        if critic is None:
+            return np.zeros((len(x), k))
+        return critic(torch.as_tensor(x, dtype=torch.float32)).numpy()
+
+    with torch.no_grad():
+        values = psi_of(obs)
+        for _ in range(T):
+            obs_t = torch.as_tensor(obs, dtype=torch.float32)
+            dist = actor.distribution(obs_t)
+            act = dist.sample()
+            logp = actor.log_prob(dist, act)
+            act_np = act.numpy()
+            env_act = np.clip(act_np, space.low, space.high) if isinstance(
+                space, gym.spaces.Box) else act_np
+            next_obs, _, terminated, truncated, info = envs.step(env_act)
+            done = terminated | truncated
+            phi = step_features(info, done)
+            true_r = step_features(info, done, "true_reward")
+            final_obs = next_obs.copy()
+            if done.any():
+                final_obs[done] = np.stack(info["final_obs"][done])
+            upcoming = psi_of(next_obs)  # psi(s_{t+1}); after a reset, of the new start
+            next_values = upcoming.copy()
+            if done.any():
+                next_values[done] = psi_of(final_obs[done])
+            for name, value in (("obs", obs), ("act", act_np), ("logp", logp.numpy()),
+                                ("features", phi), ("values", values),
+                                ("next_values", next_values),
+                                ("terminated", terminated.astype(float)),
+                                ("done", done.astype(float))):
+                buf[name].append(value)
+            running_features += discount[:, None] * phi
+            running_undisc += phi
+            discount *= config.gamma
+            running_true += true_r
+            lengths += 1
+            for e in np.flatnonzero(done):
+                episodes["features"].append(running_features[e].copy())
+                episodes["undiscounted"].append(running_undisc[e].copy())
+                episodes["true_return"].append(running_true[e])
+                episodes["length"].append(lengths[e])
+                running_features[e], running_undisc[e] = 0.0, 0.0
+                discount[e], running_true[e], lengths[e] = 1.0, 0.0, 0
+            obs, values = next_obs, upcoming
+    batch = {name: np.asarray(v) for name, v in buf.items()}
+    # the last step of each environment ends the segment: GAE stops and bootstraps there
+    batch["done"][-1] = 1.0
+    if not episodes["features"]:
+        # no episode finished: estimate psi from the open ones, bootstrapped by the critic
+        tail = discount[:, None] * batch["next_values"][-1] if critic is not None else 0.0
+        episodes["features"] = list(running_features + tail)
+    batch["episodes"] = {name: np.asarray(v) for name, v in episodes.items()}
+    return batch
+
+
+# ----------------------------------------------------------------- the update
+def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: int) -> dict:
+    if config.algo == "rtg":
+        feature_adv = reward_to_go(batch["features"], batch["done"], config.gamma)
+        targets = None
+    else:
+        feature_adv, targets = feature_gae(
+            batch["features"], batch["values"], batch["next_values"], batch["terminated"],
+            batch["done"], config.gamma, config.gae_lambda)
+    adv = broil_advantage(feature_adv, stats["w_bar"]).reshape(-1)
+    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+
+    obs = torch.as_tensor(batch["obs"].reshape(-1, batch["obs"].shape[-1]), dtype=torch.float32)
+    act = torch.as_tensor(batch["act"].reshape(-1, *batch["act"].shape[2:]))
+    logp_old = torch.as_tensor(batch["logp"].reshape(-1))
+    adv_t = torch.as_tensor(adv, dtype=torch.float32)
+
+    pi_iters = 1 if config.algo in ("rtg", "vpg") else config.train_pi_iters
+    kl, n_updates = torch.tensor(0.0), 0
+    for _ in range(pi_iters):
+        dist = actor.distribution(obs)
+        logp = actor.log_prob(dist, act)
+        if config.algo == "ppo":
+            pi_loss, kl = ppo_policy_loss(logp, logp_old, adv_t, config.clip_ratio)
+            if kl.item() > 1.5 * config.target_kl:
+                break  # early stop: the policy moved far enough
+        else:
+            pi_loss = -(logp * adv_t).mean()
+            kl = (logp_old - logp).mean()
+        _check_finite(pi_loss, "policy loss", epoch)
+        pi_opt.zero_grad()
+        pi_loss.backward()
+        pi_opt.step()
+        n_updates += 1
+    with torch.no_grad():
+        dist = actor.distribution(obs)
+        entropy = dist.entropy()
+        entropy = (entropy.sum(-1) if isinstance(actor, GaussianActor) else entropy).mean()
+        kl = (logp_old - actor.log_prob(dist, act)).mean()
+
+    v_loss = torch.tensor(float("nan"))
+    if critic is not None:
+        target = torch.as_tensor(targets.reshape(-1, targets.shape[-1]), dtype=torch.float32)
+        for _ in range(config.train_v_iters):
+            v_loss = ((critic(obs) - target) ** 2).mean()
+            _check_finite(v_loss, "value loss", epoch)
+            vf_opt.zero_grad()
+            v_loss.backward()
+            vf_opt.step()
+    return {"pi_loss": float(pi_loss.item()), "v_loss": float(v_loss.item()),
+            "kl": float(kl.item()), "entropy": float(entropy), "pi_iters": n_updates}
+
+
+def _check_finite(loss, what: str, epoch: int) -> None:
+    if not torch.isfinite(loss):
+        raise FloatingPointError(
+            f"non-finite {what} at epoch {epoch}: stopping before it reaches the weights "
+            "(the run directory keeps the last checkpoint; try a lower learning rate)")
+
+
+# ----------------------------------------------------------------- the training loop
+@dataclass
+class TrainResult:
+    actor: torch.nn.Module
+    critic: torch.nn.Module | None
+    history: list[dict]
+    run_dir: Path | None
+    config: Config
+
+
+def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
+          env_fn: Callable[[], gym.Env] | None = None, progress: bool = True,
+          resume: bool = False) -> TrainResult:
+    """Train a BROIL policy. ``spec`` overrides ``config.posterior``; ``env_fn`` builds
+    the environment instead of ``gym.make(config.env)``."""
+    spec = spec or get_posterior(config.posterior)
+    posterior, k = spec.posterior, spec.posterior.k
+    run_dir = None if run_dir is None else Path(run_dir)
+    rng = seed_everything(config.seed)
+    envs = make_vector_env(config, spec, env_fn)
+    obs_dim = int(np.prod(envs.single_observation_space.shape))
+    actor = make_actor(envs.single_action_space, obs_dim, config.hidden)
+    critic = None if config.algo == "rtg" else SuccessorCritic(obs_dim, k, config.hidden)
+    pi_opt = torch.optim.Adam(actor.parameters(), lr=config.pi_lr)
+    vf_opt = torch.optim.Adam(critic.parameters(), lr=config.vf_lr) if critic else None
+    history, start_epoch = [], 0
+
+    checkpoint = None if run_dir is None else run_dir / "checkpoint.pt"
+    if resume:
+        if checkpoint is None or not checkpoint.exists():
+            raise ValueError(f"cannot resume: no checkpoint in {run_dir}")
+        state = runs.load_torch(checkpoint)
+        if state["config"] != dataclasses.asdict(config):
+            raise ValueError("cannot resume: the config differs from the checkpoint's")
+        actor.load_state_dict(state["actor"])
+        pi_opt.load_state_dict(state["pi_opt"])
+        if critic is not None:
+            critic.load_state_dict(state["critic"])
+            vf_opt.load_state_dict(state["vf_opt"])
+        torch.set_rng_state(state["torch_rng"])
+        rng = runs.from_numpy_state(state["numpy_rng"])
+        history, start_epoch = state["history"], state["epoch"]
+    if run_dir is not None:
+        runs.write_config(run_dir, dataclasses.asdict(config) | {"posterior_spec": spec.name})
+    writer = _tensorboard(run_dir) if config.tensorboard else None
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=config.epochs, initial=start_epoch, unit="epoch",
+                   desc=f"BROIL-{config.algo.upper()} alpha={config.alpha} lam={config.lam}")
+    for epoch in range(start_epoch, config.epochs):
+        t0 = time.perf_counter()
+        batch = collect(envs, actor, critic, config, epoch, k)
+        if not np.all(np.isfinite(batch["episodes"]["features"])):
+            raise FloatingPointError(f"non-finite feature sums at epoch {epoch}: check the "
+                                     "feature function (the weights were not updated)")
+        stats = broil_step_weights(batch["episodes"]["features"], posterior, config.alpha,
+                                   config.lam)
+        losses = update(actor, critic, pi_opt, vf_opt, batch, stats, config, epoch)
+        seconds = time.perf_counter() - t0
+        eps = batch["episodes"]
+        row = {
+            "epoch": epoch + 1, "steps": (epoch + 1) * config.steps_per_epoch,
+            "true_return": float(np.mean(eps["true_return"])) if len(eps["true_return"])
+            else float("nan"),
+            "episode_length": float(np.mean(eps["length"])) if len(eps["length"])
+            else float("nan"),
+            "episodes": len(eps["length"]),
+            "expected_return": stats["expected_return"], "cvar": stats["cvar"],
+            "var": stats["var"], "objective": stats["objective"], **losses,
+            "steps_per_second": config.steps_per_epoch / seconds, "seconds": seconds,
+        }
+        history.append(row)
+        if writer is not None:
+            for key, value in row.items():
+                writer.add_scalar(key, value, row["steps"])
+        if run_dir is not None:
+            runs.write_metrics(run_dir / "metrics.csv", history)
+            if (epoch + 1) % config.checkpoint_every == 0 or epoch + 1 == config.epochs:
+                runs.save_torch(checkpoint, {
+                    "config": dataclasses.asdict(config), "epoch": epoch + 1,
+                    "actor": actor.state_dict(), "pi_opt": pi_opt.state_dict(),
+                    "critic": None if critic is None else critic.state_dict(),
+                    "vf_opt": None if vf_opt is None else vf_opt.state_dict(),
+                    "torch_rng": torch.get_rng_state(),
+                    "numpy_rng": runs.to_numpy_state(rng), "history": history,
+                })
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(true_return=f"{row['true_return']:.1f}",
+                            cvar=f"{row['cvar']:.2f}", kl=f"{row['kl']:.4f}")
+    if bar is not None:
+        bar.close()
+    envs.close()
+    if run_dir is not None:
+        save_policy(run_dir / "policy.pt", actor, config, spec, envs)
+    return TrainResult(actor, critic, history, run_dir, config)
+
+
+def _tensorboard(run_dir):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError as exc:
+        raise ValueError("tensorboard=True needs the tensorboard package "
+                         "(pip install tensorboard)") from exc
+    return SummaryWriter(log_dir=str(run_dir / "tensorboard"))
+
+
+# ----------------------------------------------------------------- saved policies
+def save_policy(path, actor, config: Config, spec: PosteriorSpec, envs) -> Path:
+    return runs.save_torch(path, {
+        "actor": actor.state_dict(), "config": dataclasses.asdict(config),
+        "posterior_spec": spec.name,
+        "action_space": envs.single_action_space, "obs_dim":
+        int(np.prod(envs.single_observation_space.shape)),
+    })
+
+
+def load_policy(path):
+    """(actor, Config) from a ``policy.pt`` file or a run directory."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "policy.pt"
+    if not path.exists():
+        raise ValueError(f"no saved policy at {path}")
+    state = runs.load_torch(path)
+    config = Config(**state["config"])
+    actor = make_actor(state["action_space"], state["obs_dim"], config.hidden)
+    actor.load_state_dict(state["actor"])
+    actor.eval()
+    return actor, config
+
+
+def evaluate(path, episodes: int = 20, seed: int = 12345, spec: PosteriorSpec | None = None,
+             env_fn=None, deterministic: bool = False, record_obs: bool = False) -> dict:
+    """Run a saved policy for ``episodes`` episodes.
+
+    Reports the true (environment) return, and the posterior's expected return, CVaR and
+    VaR of the undiscounted feature sums (the same at the policy's alpha and lam).
+    """
+    from broil.risk import cvar, var
+
+    if episodes < 1:
+        raise ValueError(f"episodes must be at least 1, got {episodes}")
+    actor, config = load_policy(path)
+    spec = spec or get_posterior(config.posterior)
+    env = make_env(config, spec, env_fn)
+    feature_sums, true_returns, observations = [], [], []
+    with torch.no_grad():
+        for ep in range(episodes):
+            obs, _ = env.reset(seed=seed + ep)
+            total_phi, total_true, done = 0.0, 0.0, False
+            while not done:
+                dist = actor.distribution(torch.as_tensor(obs, dtype=torch.float32))
+                if deterministic:
+                    act = (dist.probs.argmax() if isinstance(actor, CategoricalActor)
+                           else dist.mean)
+                else:
+                    act = dist.sample()
+                act = act.numpy()
+                if isinstance(env.action_space, gym.spaces.Box):
+                    act = np.clip(act, env.action_space.low, env.action_space.high)
+                obs, _, terminated, truncated, info = env.step(act)
+                if record_obs:
+                    observations.append(obs)
+                total_phi = total_phi + info["features"]
+                total_true += info["true_reward"]
+                done = terminated or truncated
+            feature_sums.append(total_phi)
+            true_returns.append(total_true)
+    psi_per_episode = np.asarray(feature_sums) @ spec.posterior.weights.T  # (N, m)
+    psi = psi_per_episode.mean(axis=0)
+    p = spec.posterior.probs
+    out = {
+        "episodes": episodes, "true_return": float(np.mean(true_returns)),
+        "true_return_std": float(np.std(true_returns)), "expected_return": float(psi @ p),
+        "cvar": cvar(psi, p, config.alpha), "var": var(psi, p, config.alpha),
+        "alpha": config.alpha, "lam": config.lam, "psi": psi,
+    }
+    if record_obs:
+        out["observations"] = np.asarray(observations)
+    env.close()
+    return out

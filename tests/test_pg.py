@@ -1,0 +1,205 @@
+"""Policy-gradient BROIL: weights, advantages, PPO loss, GAE, runs, resume, learning."""
+
+import dataclasses
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import pg.policy_gradient as train_module
+from broil import RewardPosterior
+from broil.envs.wrappers import CARTPOLE, ENV_REWARD, FeatureReward, PosteriorSpec
+from broil.risk import broil_objective, broil_weights
+from pg import Config, evaluate, train
+from pg.core import broil_advantage, broil_step_weights, feature_gae, ppo_policy_loss
+from pg.reference import paper_weights, per_sample_broil_advantage
+from pg.runs import read_metrics
+
+
+# ----------------------------------------------------------------- weights and advantages
+@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("alpha, lam", [(0.0, 0.3), (0.5, 0.5), (0.9, 0.0), (0.95, 0.7)])
+def test_broil_weights_are_the_finite_difference_gradient(seed, alpha, lam):
+    rng = np.random.default_rng(seed)
+    psi, p = rng.normal(size=7), rng.dirichlet(np.ones(7))
+    eps = 1e-6
+    grad = [(broil_objective(psi + eps * e, p, alpha, lam)
+             - broil_objective(psi - eps * e, p, alpha, lam)) / (2 * eps) for e in np.eye(7)]
+    np.testing.assert_allclose(broil_weights(psi, p, alpha, lam), grad, atol=1e-6)
+
+
+def random_batch(rng, T=30, E=3, k=4):
+    features = rng.normal(size=(T, E, k))
+    values = rng.normal(size=(T, E, k))
+    next_values = np.concatenate([values[1:], rng.normal(size=(1, E, k))])
+    done = (rng.random((T, E)) < 0.1).astype(float)
+    terminated = done * (rng.random((T, E)) < 0.5)
+    next_values[done == 1] = rng.normal(size=(int(done.sum()), k))
+    done[-1] = 1.0
+    return features, values, next_values, terminated, done
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_projected_feature_advantage_equals_per_sample_eq13(seed):
+    rng = np.random.default_rng(seed)
+    batch = random_batch(rng)
+    post = RewardPosterior(rng.normal(size=(25, 4)), rng.dirichlet(np.ones(25)))
+    psi = rng.normal(size=25)
+    alpha, lam, gamma, gae_lam = 0.9, 0.3, 0.99, 0.95
+    feature_adv, _ = feature_gae(*batch, gamma, gae_lam)
+    c = broil_weights(psi, post.probs, alpha, lam)
+    fast = broil_advantage(feature_adv, post.weights.T @ c)
+    slow = per_sample_broil_advantage(*batch, post, psi, alpha, lam, gamma, gae_lam)
+    np.testing.assert_allclose(fast, slow, atol=1e-10)
+
+
+def test_paper_weights_overweight_the_boundary_atom():
+    psi, p = np.array([0.0, 1.0, 2.0]), np.array([0.5, 0.25, 0.25])
+    # alpha = 0.75: the tail is the worst 0.25 of the mass, half of the atom at 0
+    exact, paper = broil_weights(psi, p, 0.75, 0.0), paper_weights(psi, p, 0.75, 0.0)
+    np.testing.assert_allclose(exact, [1, 0, 0])
+    np.testing.assert_allclose(paper, [2, 0, 0])  # sums to 2: the paper's Eq. 9
+
+
+def test_gae_hand_computed():
+    # one env, one feature, rewards 1, 2, 3, terminal at the end; gamma 0.5, lambda 0.5
+    features = np.array([1.0, 2.0, 3.0])[:, None, None]
+    values = np.array([0.5, 1.0, 1.5])[:, None, None]
+    next_values = np.array([1.0, 1.5, 9.9])[:, None, None]  # 9.9 ignored: terminal
+    terminated = np.array([0.0, 0.0, 1.0])[:, None]
+    deltas = [1 + 0.5 * 1.0 - 0.5, 2 + 0.5 * 1.5 - 1.0, 3 - 1.5]  # 1.0, 1.75, 1.5
+    a2 = deltas[2]
+    a1 = deltas[1] + 0.25 * a2
+    a0 = deltas[0] + 0.25 * a1
+    adv, ret = feature_gae(features, values, next_values, terminated, terminated, 0.5, 0.5)
+    np.testing.assert_allclose(adv[:, 0, 0], [a0, a1, a2])
+    np.testing.assert_allclose(ret[:, 0, 0], [a0 + 0.5, a1 + 1.0, a2 + 1.5])
+
+
+def test_lam_one_single_sample_is_the_standard_ppo_loss():
+    """BROIL advantage with lam = 1 and one hypothesis = plain GAE; the loss is PPO's."""
+    rng = np.random.default_rng(0)
+    T = 40
+    rewards = rng.normal(size=T)
+    values = rng.normal(size=T + 1)
+    dones = np.zeros(T)
+    dones[[12, 30]] = 1.0
+    # plain PPO advantage, written out independently (CleanRL-style backward loop)
+    gae, plain = 0.0, np.zeros(T)
+    for t in reversed(range(T)):
+        nonterminal = 1.0 - dones[t]
+        delta = rewards[t] + 0.99 * values[t + 1] * nonterminal - values[t]
+        gae = delta + 0.99 * 0.97 * nonterminal * gae
+        plain[t] = gae
+    stats = broil_step_weights(np.array([[5.0], [7.0]]), ENV_REWARD.posterior, 0.95, 1.0)
+    next_values = values[1:].copy()
+    feature_adv, _ = feature_gae(rewards[:, None, None], values[:-1, None, None],
+                                 next_values[:, None, None], dones[:, None], dones[:, None],
+                                 0.99, 0.97)
+    ours = broil_advantage(feature_adv, stats["w_bar"])[:, 0]
+    np.testing.assert_allclose(ours, plain, atol=1e-12)
+    logp_old, logp = torch.randn(T), torch.randn(T)
+    adv = torch.as_tensor(plain, dtype=torch.float32)
+    ratio = torch.exp(logp - logp_old)
+    standard = -torch.min(ratio * adv, torch.clamp(ratio, 0.8, 1.2) * adv).mean()
+    loss, _ = ppo_policy_loss(logp, logp_old, torch.as_tensor(ours, dtype=torch.float32), 0.2)
+    torch.testing.assert_close(loss, standard)
+
+
+# ----------------------------------------------------------------- wrapper
+def test_feature_wrapper_keeps_the_true_reward():
+    env = FeatureReward(gym.make("CartPole-v1"), CARTPOLE.feature_fn, CARTPOLE.posterior)
+    obs, _ = env.reset(seed=0)
+    obs, shaped, *_, info = env.step(0)
+    assert info["true_reward"] == 1.0
+    np.testing.assert_array_equal(info["features"], [float(obs[0] < 0), float(obs[0] >= 0)])
+    assert shaped == pytest.approx(info["features"] @ CARTPOLE.posterior.mean_weights)
+    # posterior means: 1 on the left, 1.8 on the right
+    np.testing.assert_allclose(CARTPOLE.posterior.mean_weights, [1.0, 1.8])
+
+
+# ----------------------------------------------------------------- runs
+TINY = dict(epochs=4, steps_per_epoch=400, n_envs=2, train_pi_iters=5, train_v_iters=5,
+            checkpoint_every=2, hidden=(16, 16))
+
+
+def test_resume_after_a_kill_continues_identically(tmp_path, monkeypatch):
+    config = Config(**TINY, seed=3)
+    full = train(config, run_dir=tmp_path / "full", progress=False)
+
+    real_update, calls = train_module.update, {"n": 0}
+
+    def dies_in_epoch_four(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise KeyboardInterrupt  # killed after the epoch-2 checkpoint, mid epoch 4
+        return real_update(*args, **kwargs)
+
+    monkeypatch.setattr(train_module, "update", dies_in_epoch_four)
+    with pytest.raises(KeyboardInterrupt):
+        train(config, run_dir=tmp_path / "killed", progress=False)
+    monkeypatch.setattr(train_module, "update", real_update)
+    resumed = train(config, run_dir=tmp_path / "killed", progress=False, resume=True)
+
+    drop = {"steps_per_second", "seconds"}
+    clean = [{k: v for k, v in row.items() if k not in drop} for row in full.history]
+    again = [{k: v for k, v in row.items() if k not in drop} for row in resumed.history]
+    assert again == clean
+    for a, b in zip(full.actor.parameters(), resumed.actor.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert len(read_metrics(tmp_path / "killed" / "metrics.csv")) == 4
+
+
+def test_resume_needs_a_checkpoint(tmp_path):
+    with pytest.raises(ValueError, match="no checkpoint"):
+        train(Config(**TINY), run_dir=tmp_path, progress=False, resume=True)
+
+
+def test_evaluate_reports_true_return_and_posterior_risk(tmp_path):
+    train(Config(**TINY, algo="vpg"), run_dir=tmp_path, progress=False)
+    out = evaluate(tmp_path, episodes=5)
+    assert out["episodes"] == 5 and out["true_return"] > 0
+    assert out["cvar"] <= out["expected_return"] + 1e-9
+    assert out["psi"].shape == (2,)
+
+
+def test_non_finite_loss_stops_the_run(tmp_path):
+    huge = PosteriorSpec("huge", lambda *a: np.array([1e30, 1e30]), CARTPOLE.posterior,
+                         ("a", "b"))  # finite features whose squared errors overflow float32
+    with pytest.raises(FloatingPointError, match="non-finite"):
+        train(Config(**TINY), run_dir=tmp_path, spec=huge, progress=False)
+    assert not (tmp_path / "policy.pt").exists()
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(alpha=1.0), "alpha"), (dict(lam=2.0), "lam"), (dict(algo="sac"), "algo"),
+    (dict(epochs=0), "epochs"), (dict(steps_per_epoch=1, n_envs=4), "steps_per_epoch"),
+])
+def test_bad_config(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        Config(**kwargs)
+
+
+def test_bad_posterior_name():
+    with pytest.raises(ValueError, match="posterior must be one of"):
+        train(Config(**TINY, posterior="nope"), progress=False)
+
+
+@pytest.mark.parametrize("algo", ["rtg", "vpg"])
+def test_other_algorithms_run(algo, tmp_path):
+    res = train(Config(**TINY, algo=algo), run_dir=tmp_path, progress=False)
+    assert len(res.history) == 4 and np.isfinite(res.history[-1]["pi_loss"])
+
+
+def test_cartpole_ppo_learns():
+    """Plain PPO (lam = 1, the environment reward as the one hypothesis) on CartPole."""
+    config = Config(epochs=12, seed=0, lam=1.0, posterior="env")
+    history = train(config, progress=False).history
+    first, last = history[0]["true_return"], np.mean([r["true_return"] for r in history[-3:]])
+    assert last > 3 * first and last > 100
+
+
+def test_config_round_trips():
+    config = Config(**TINY)
+    assert Config(**dataclasses.asdict(config)) == config
