@@ -90,6 +90,41 @@ def _parser() -> argparse.ArgumentParser:
     p_bx.add_argument("--out", type=Path, default=Path("results/brex"),
                       help="output folder (default results/brex)")
     p_bx.set_defaults(func=cmd_brex)
+
+    p_pg = sub.add_parser(
+        "pg", help="policy-gradient BROIL (RTG / VPG / PPO) on a gymnasium environment",
+        description="Train a BROIL policy with policy gradients. Writes RUN_DIR with "
+                    "config.json, metrics.csv (per epoch), checkpoint.pt and policy.pt.")
+    p_pg.add_argument("--env", default="CartPole-v1", help="gymnasium id (CartPole-v1)")
+    p_pg.add_argument("--posterior", default="cartpole",
+                      help="reward posterior: cartpole, or env (the environment reward)")
+    p_pg.add_argument("--algo", default="ppo", choices=["rtg", "vpg", "ppo"])
+    p_pg.add_argument("--alpha", type=float, default=0.95, help=ALPHA_HELP + " (0.95)")
+    p_pg.add_argument("--lam", type=float, default=0.5, help=LAM_HELP + " (0.5)")
+    p_pg.add_argument("--epochs", type=int, default=50)
+    p_pg.add_argument("--steps-per-epoch", type=int, default=4000)
+    p_pg.add_argument("--n-envs", type=int, default=4, help="vectorised environments (4)")
+    p_pg.add_argument("--gamma", type=float, default=0.99)
+    p_pg.add_argument("--pi-lr", type=float, default=3e-4)
+    p_pg.add_argument("--vf-lr", type=float, default=1e-3)
+    p_pg.add_argument("--seed", type=int, default=0, help="seeds torch, numpy and the envs")
+    p_pg.add_argument("--checkpoint-every", type=int, default=10, help="epochs (10)")
+    p_pg.add_argument("--resume", action="store_true",
+                      help="continue the run in --out from its last checkpoint")
+    p_pg.add_argument("--tensorboard", action="store_true", help="also log to TensorBoard")
+    p_pg.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p_pg.add_argument("--out", type=Path, default=None,
+                      help="run directory (default results/pg/ENV-POSTERIOR-ALGO-a-l-s)")
+    p_pg.set_defaults(func=cmd_pg)
+
+    p_ev = sub.add_parser("evaluate", help="evaluate a trained policy from its run directory",
+                          description="Run a saved policy and report its true return and "
+                                      "the posterior's expected return, CVaR and VaR.")
+    p_ev.add_argument("run_dir", type=Path)
+    p_ev.add_argument("--episodes", type=int, default=20)
+    p_ev.add_argument("--seed", type=int, default=12345)
+    p_ev.add_argument("--deterministic", action="store_true", help="greedy actions")
+    p_ev.set_defaults(func=cmd_evaluate)
     return parser
 
 
@@ -244,6 +279,44 @@ def cmd_brex(args) -> int:
         "posterior_boxes": post.m, "seconds": res.seconds})
     print(f"wrote {out}/chain.npz, posterior.npz ({post.m} boxes), trace.png, posterior.png, "
           "summary.json")
+    return 0
+
+
+def cmd_pg(args) -> int:
+    from pg import Config, evaluate, train
+
+    config = Config(env=args.env, posterior=args.posterior, algo=args.algo, alpha=args.alpha,
+                    lam=args.lam, epochs=args.epochs, steps_per_epoch=args.steps_per_epoch,
+                    n_envs=args.n_envs, gamma=args.gamma, pi_lr=args.pi_lr, vf_lr=args.vf_lr,
+                    seed=args.seed, checkpoint_every=args.checkpoint_every,
+                    tensorboard=args.tensorboard)
+    out = args.out or Path("results/pg") / (
+        f"{args.env}-{args.posterior}-{args.algo}-a{args.alpha:g}-l{args.lam:g}-s{args.seed}")
+    if not args.resume and (out / "checkpoint.pt").exists():
+        raise ValueError(f"{out} already holds a run: pass --resume to continue it, or --out")
+    result = train(config, run_dir=out, progress=not args.no_progress, resume=args.resume)
+    last = result.history[-1]
+    print_table([{k: last[k] for k in ("epoch", "true_return", "expected_return", "cvar",
+                                       "var", "kl", "entropy", "steps_per_second")}],
+                ["epoch", "true_return", "expected_return", "cvar", "var", "kl", "entropy",
+                 "steps_per_second"])
+    ev = evaluate(out, episodes=10)
+    print(f"evaluation over 10 episodes: true return {ev['true_return']:.1f}, posterior "
+          f"E {ev['expected_return']:.1f}, CVaR {ev['cvar']:.1f}")
+    print(f"wrote {out}/ (config.json, metrics.csv, checkpoint.pt, policy.pt)")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from pg import evaluate
+
+    ev = evaluate(args.run_dir, episodes=args.episodes, seed=args.seed,
+                  deterministic=args.deterministic)
+    print_table([{k: ev[k] for k in ("episodes", "alpha", "lam", "true_return",
+                                     "true_return_std", "expected_return", "cvar", "var")}],
+                ["episodes", "alpha", "lam", "true_return", "true_return_std",
+                 "expected_return", "cvar", "var"])
+    write_json(args.run_dir / "evaluation.json", ev)
     return 0
 
 

@@ -78,3 +78,18 @@ def test_brex_from_files(tmp_path, capsys):
         main(["brex", "--demos", str(tmp_path / "demos.npy"), "--prefs",
               str(tmp_path / "bad.csv"), "--no-progress", "--out", str(tmp_path / "x")])
     assert info.value.code == 2 and "out of range" in capsys.readouterr().err
+
+
+def test_pg_and_evaluate(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["pg", "--epochs", "2", "--steps-per-epoch", "400", "--no-progress",
+                 "--out", str(run)]) == 0
+    assert "evaluation over 10 episodes" in capsys.readouterr().out
+    for name in ("config.json", "metrics.csv", "checkpoint.pt", "policy.pt"):
+        assert (run / name).exists()
+    assert main(["evaluate", str(run), "--episodes", "3"]) == 0
+    assert "cvar" in capsys.readouterr().out and (run / "evaluation.json").exists()
+    with pytest.raises(SystemExit):  # refuses to overwrite without --resume
+        main(["pg", "--epochs", "2", "--steps-per-epoch", "400", "--no-progress",
+              "--out", str(run)])
+    assert "--resume" in capsys.readouterr().err
