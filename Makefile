@@ -3,11 +3,15 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 PYTHON ?= python3
+# torch: a CPU build where one lies on local disk (as on the project's machines), else
+# whatever pip picks for this platform. Override with `make TORCH=... test`.
+TORCH  ?= $(if $(wildcard /opt/wheels/torch-2.13.0+cpu-*.whl),torch==2.13.0,torch)
 
 .PHONY: demo test lint bench figures clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet "$(TORCH)"
 	$(PY) -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
@@ -21,8 +25,11 @@ test: $(STAMP)  ## the whole test suite
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
-bench: $(STAMP)  ## LP scaling benchmark (minutes)
+bench: $(STAMP)  ## benchmarks (tens of minutes; pg_speed needs the [bench] extra)
 	$(PY) benchmarks/lp_scaling.py
+	$(PY) benchmarks/brex_speed.py
+	$(PY) -m pip install --quiet -e ".[bench]"
+	$(PY) benchmarks/pg_speed.py
 
 figures: $(STAMP)  ## regenerate every figure (quick versions)
 	for f in paper_figures/fig_*.py; do $(PY) $$f --quick || exit 1; done

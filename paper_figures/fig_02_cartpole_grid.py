@@ -40,10 +40,11 @@ def main(argv=None):
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
     for i, alpha in enumerate(alphas):
         sel = [r for r in rows if r["alpha"] == alpha]
-        axes[0].plot([r["lam"] for r in sel], [r["expected_return"] for r in sel], "-o",
-                     color=f"C{i}", label=f"alpha = {alpha:g}")
-        axes[1].plot([r["lam"] for r in sel], [r["cvar"] for r in sel], "-s",
-                     color=f"C{i}", label=f"alpha = {alpha:g}")
+        style = dict(color=f"C{i}", ls=("-", "--", ":", "-.")[i % 4], ms=9 - 2 * (i % 4),
+                     label=f"alpha = {alpha:g}")  # lines that coincide stay visible
+        axes[0].plot([r["lam"] for r in sel], [r["expected_return"] for r in sel], marker="o",
+                     **style)
+        axes[1].plot([r["lam"] for r in sel], [r["cvar"] for r in sel], marker="s", **style)
     axes[0].set_title("posterior expected return")
     axes[1].set_title("CVaR_alpha of the return")
     for ax in axes:
