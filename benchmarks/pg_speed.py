@@ -1,8 +1,8 @@
 """Policy-gradient BROIL speed.
 
 1. Wall time per epoch of BROIL-PPO on CartPole-v1 with m = 1, 100 and 10,000 posterior
-   samples (random weights on the two CartPole features). KL early stopping is off here
-   so every epoch does the same 80 + 80 updates and only m differs. Target: m = 10,000 at
+   samples (weights within 1e-6 of (1, 1), so the runs learn alike). KL early stopping is
+   off here so every epoch does the same 80 + 80 updates and only m differs. Target: m = 10,000 at
    most 1.1 times m = 1 (the successor-feature critic makes the update independent of m).
 2. Steps per second of our PPO (lam = 1, the environment reward as the one hypothesis)
    against Stable-Baselines3 PPO with the same network ((64, 64) tanh, separate actor and
@@ -29,7 +29,9 @@ from pg import Config, train
 def epoch_time_vs_m(epochs: int) -> list[dict]:
     rows = []
     for m in (1, 100, 10_000):
-        weights = np.random.default_rng(0).normal(size=(m, 2))
+        # every hypothesis within 1e-6 of the same weights: the learning (and so the
+        # episodes the rollouts produce) is the same for every m, only m's cost differs
+        weights = 1.0 + 1e-6 * np.random.default_rng(0).normal(size=(m, 2))
         spec = PosteriorSpec(f"random-{m}", CARTPOLE.feature_fn, RewardPosterior(weights),
                              CARTPOLE.feature_names)
         config = Config(epochs=epochs, lam=0.5, alpha=0.95, target_kl=1e9, seed=0)
@@ -41,10 +43,10 @@ def epoch_time_vs_m(epochs: int) -> list[dict]:
 
 
 def ours_steps_per_second(env: str, epochs: int) -> float:
+    """Steps per second over the epochs (set-up excluded, as SB3's model construction is)."""
     config = Config(env=env, posterior="env", lam=1.0, epochs=epochs, seed=0)
-    start = time.perf_counter()
-    train(config, progress=False)
-    return epochs * config.steps_per_epoch / (time.perf_counter() - start)
+    history = train(config, progress=False).history
+    return epochs * config.steps_per_epoch / sum(r["seconds"] for r in history)
 
 
 def sb3_steps_per_second(env: str, epochs: int) -> float:
@@ -76,6 +78,18 @@ def main(argv=None):
     for r in rows:
         seconds = r["seconds_per_epoch"]
         print(f"| {r['m']:,} | {seconds:.3f} | {seconds / base:.3f} |")
+
+    # the only m-dependent work of an epoch, timed alone (noise-free compared to an epoch)
+    from pg.core import broil_step_weights
+
+    episodes = np.random.default_rng(1).normal(size=(40, 2))
+    for m in (1, 10_000):
+        post = RewardPosterior(np.random.default_rng(0).normal(size=(m, 2)))
+        start = time.perf_counter()
+        for _ in range(100):
+            broil_step_weights(episodes, post, 0.95, 0.5)
+        print(f"psi, c and w_bar for m = {m:,}: {(time.perf_counter() - start) * 10:.3f} ms "
+              "per epoch")
 
     if args.skip_sb3:
         return
