@@ -36,7 +36,7 @@ class CategoricalActor(nn.Module):
         self.logits = mlp([obs_dim, *hidden, n_actions])
 
     def distribution(self, obs: torch.Tensor):
-        return Categorical(logits=self.logits(obs))
+        return Categorical(logits=self.logits(obs), validate_args=False)
 
     def log_prob(self, dist, act: torch.Tensor) -> torch.Tensor:
         return dist.log_prob(act)
@@ -51,7 +51,7 @@ class GaussianActor(nn.Module):
         self.log_std = nn.Parameter(-0.5 * torch.ones(act_dim))
 
     def distribution(self, obs: torch.Tensor):
-        return Normal(self.mu(obs), torch.exp(self.log_std))
+        return Normal(self.mu(obs), torch.exp(self.log_std), validate_args=False)
 
     def log_prob(self, dist, act: torch.Tensor) -> torch.Tensor:
         return dist.log_prob(act).sum(axis=-1)
