@@ -203,3 +203,13 @@ def test_cartpole_ppo_learns():
 def test_config_round_trips():
     config = Config(**TINY)
     assert Config(**dataclasses.asdict(config)) == config
+
+
+def test_gaussian_policy_on_a_continuous_env(tmp_path):
+    from broil.envs.wrappers import ENV_REWARD
+
+    config = Config(**TINY, env="Pendulum-v1", posterior="env", lam=1.0)
+    res = train(config, run_dir=tmp_path, spec=ENV_REWARD, progress=False)
+    assert isinstance(res.actor, train_module.GaussianActor)
+    out = evaluate(tmp_path, episodes=2)
+    assert np.isfinite(out["true_return"]) and out["true_return"] < 0  # Pendulum costs
