@@ -259,9 +259,10 @@ class TrainResult:
 
 def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
           env_fn: Callable[[], gym.Env] | None = None, progress: bool = True,
-          resume: bool = False) -> TrainResult:
+          resume: bool = False, epoch_callback=None) -> TrainResult:
     """Train a BROIL policy. ``spec`` overrides ``config.posterior``; ``env_fn`` builds
-    the environment instead of ``gym.make(config.env)``."""
+    the environment instead of ``gym.make(config.env)``; ``epoch_callback(actor, epoch)``
+    is called after every epoch's update."""
     spec = spec or get_posterior(config.posterior)
     posterior, k = spec.posterior, spec.posterior.k
     run_dir = None if run_dir is None else Path(run_dir)
@@ -322,6 +323,8 @@ def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
             "steps_per_second": config.steps_per_epoch / seconds, "seconds": seconds,
         }
         history.append(row)
+        if epoch_callback is not None:
+            epoch_callback(actor, epoch + 1)
         if writer is not None:
             for key, value in row.items():
                 writer.add_scalar(key, value, row["steps"])

@@ -1,0 +1,72 @@
+"""A gymnasium view of a ``TabularMDP``: one-hot observations, discrete actions.
+
+Each step's features ``phi(s, a)`` are returned in ``info["phi"]`` (the feature function of
+``tabular_posterior_spec`` reads them), so the same ``FeatureReward`` wrapper and the same
+policy-gradient code as on any gymnasium environment apply. Entering an absorbing state
+whose features are all zero terminates the episode (nothing more can be earned); otherwise
+the episode is truncated after ``horizon`` steps.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+from broil.envs.wrappers import PosteriorSpec
+from broil.mdp import TabularMDP
+from broil.posterior import RewardPosterior
+
+
+def _terminal_states(mdp: TabularMDP) -> np.ndarray:
+    T = mdp.transition_matrix
+    S, A = mdp.n_states, mdp.n_actions
+    self_loop = np.array([T[s * A:(s + 1) * A, s].toarray().ravel() for s in range(S)])
+    absorbing = np.all(np.isclose(self_loop, 1.0), axis=1)
+    return absorbing & np.all(mdp.features == 0, axis=(1, 2))
+
+
+class TabularGymEnv(gym.Env):
+    metadata = {"render_modes": []}
+
+    def __init__(self, mdp: TabularMDP, horizon: int = 1000):
+        if horizon < 1:
+            raise ValueError(f"horizon must be at least 1, got {horizon}")
+        self.mdp, self.horizon = mdp, int(horizon)
+        self.observation_space = gym.spaces.Box(0.0, 1.0, (mdp.n_states,), dtype=np.float32)
+        self.action_space = gym.spaces.Discrete(mdp.n_actions)
+        self._terminal = _terminal_states(mdp)
+        T = mdp.transition_matrix
+        self._next = [(T.indices[T.indptr[r]:T.indptr[r + 1]],
+                       T.data[T.indptr[r]:T.indptr[r + 1]]) for r in range(T.shape[0])]
+        self._state, self._t = 0, 0
+
+    def _obs(self) -> np.ndarray:
+        obs = np.zeros(self.mdp.n_states, dtype=np.float32)
+        obs[self._state] = 1.0
+        return obs
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._state = int(self.np_random.choice(self.mdp.n_states, p=self.mdp.initial))
+        self._t = 0
+        return self._obs(), {"state": self._state}
+
+    def step(self, action):
+        s, a = self._state, int(action)
+        phi = self.mdp.features[s, a]
+        states, probs = self._next[s * self.mdp.n_actions + a]
+        self._state = int(states[np.searchsorted(np.cumsum(probs), self.np_random.random()
+                                                 * probs.sum(), side="right").clip(
+            max=len(states) - 1)])
+        self._t += 1
+        terminated = bool(self._terminal[self._state])
+        truncated = not terminated and self._t >= self.horizon
+        return self._obs(), 0.0, terminated, truncated, {"phi": phi.copy(),
+                                                         "state": self._state}
+
+
+def tabular_posterior_spec(posterior: RewardPosterior) -> PosteriorSpec:
+    """A ``PosteriorSpec`` whose feature function reads ``info["phi"]`` of the tabular env."""
+    return PosteriorSpec(name="tabular", feature_fn=lambda obs, a, nxt, r, info: info["phi"],
+                         posterior=posterior,
+                         feature_names=tuple(f"phi{i}" for i in range(posterior.k)))

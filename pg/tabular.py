@@ -1,0 +1,119 @@
+"""Policy-gradient BROIL on tabular MDPs, to validate the estimators against the exact LP.
+
+``train(mdp, posterior, alpha, lam, method=...)`` returns an (S, A) policy:
+
+* ``method="exact"``: a softmax policy improved with exact quantities only: the occupancy
+  by a linear solve, psi = W mu, the exact BROIL weights c from ``broil.risk``, and the
+  natural policy gradient of the BROIL objective, which for a softmax policy is the
+  advantage ``A(s, a)`` of the reward ``phi . (W^T c)`` (Kakade 2001; no sampling).
+  The step size decays as 1 / sqrt(t) because the objective has kinks (CVaR); the best of
+  the iterates and of the averaged occupancy of the later iterates is returned.
+* ``method="ppo" | "vpg" | "rtg"``: the very same estimator code as on gymnasium
+  environments (``pg.policy_gradient.train``), on ``TabularGymEnv``: one-hot observations,
+  the features of each step in ``info``, and the MDP's own discount in the algorithm, so
+  the discounted feature sums of sampled episodes estimate the LP's discounted return
+  without bias (episodes end in absorbing zero-feature states, or are truncated after
+  ``horizon`` steps, where gamma^horizon is negligible, and bootstrapped by the critic).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from broil import RewardPosterior, TabularMDP
+from broil._validation import check_alpha, check_lam
+from broil.envs.tabular_gym import TabularGymEnv, tabular_posterior_spec
+from broil.evaluation import evaluate_policy
+from broil.risk import broil_weights
+
+METHODS = ("exact", "ppo", "vpg", "rtg")
+
+
+def softmax(logits: np.ndarray) -> np.ndarray:
+    z = logits - logits.max(axis=1, keepdims=True)
+    e = np.exp(z)
+    return e / e.sum(axis=1, keepdims=True)
+
+
+def exact_natural_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: float,
+                           lam: float, iterations: int = 3000, step_size: float = 10.0,
+                           tol: float = 1e-10, history: list | None = None) -> np.ndarray:
+    """Softmax policy by exact natural policy gradient ascent on the BROIL objective."""
+    S, A = mdp.n_states, mdp.n_actions
+    logits = np.zeros((S, A))
+    best_policy, best_value = None, -np.inf
+    # at a kink of the objective the iterates oscillate around the optimum; the objective
+    # is concave in the occupancy, so the (step-weighted) average occupancy of the later
+    # iterates is at least as good as their average value, and converges
+    average, weight = np.zeros((S, A)), 0.0
+    for t in range(iterations):
+        policy = softmax(logits)
+        ev = evaluate_policy(mdp, posterior, policy, alpha, lam)
+        if ev.objective > best_value:
+            best_policy, best_value = policy, ev.objective
+        if history is not None:
+            history.append(max(ev.objective, best_value))
+        eta = step_size / np.sqrt(1.0 + t)
+        if t >= iterations // 4:
+            average += eta * ev.occupancy
+            weight += eta
+            if t % 50 == 0 or t == iterations - 1:
+                mixed = mdp.policy_from_occupancy(average / weight)
+                value = evaluate_policy(mdp, posterior, mixed, alpha, lam).objective
+                if value > best_value:
+                    best_policy, best_value = mixed, value
+        c = broil_weights(ev.returns, posterior.probs, alpha, lam)
+        reward = mdp.reward(posterior.weights.T @ c)  # r = phi . w_bar
+        values = mdp.evaluate(policy, reward)
+        q = reward + mdp.gamma * (mdp.transition_matrix @ values).reshape(S, A)
+        advantage = q - values[:, None]
+        if advantage.max() <= tol * max(1.0, np.abs(q).max()):
+            break  # no action improves on the current policy for these weights
+        logits += eta * advantage
+        logits -= logits.max(axis=1, keepdims=True)  # keep exp() in range
+    return best_policy
+
+
+def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
+          lam: float = 0.5, method: str = "exact", seed: int = 0, epochs: int = 50,
+          steps_per_epoch: int = 4000, horizon: int | None = None, history=None,
+          **options) -> np.ndarray:
+    """A BROIL policy (S, A) for a tabular MDP; see the module docstring for the methods.
+
+    ``options`` go to ``exact_natural_gradient`` (iterations, step_size) or to
+    ``pg.policy_gradient.Config`` (pi_lr, n_envs, ...). ``history``, a list, receives the
+    exact objective after every iteration (exact) or epoch (sampled methods).
+    """
+    alpha, lam = check_alpha(alpha), check_lam(lam)
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if posterior.k != mdp.k:
+        raise ValueError(f"posterior has k={posterior.k} features, the MDP has k={mdp.k}")
+    if method == "exact":
+        return exact_natural_gradient(mdp, posterior, alpha, lam, history=history, **options)
+
+    from pg.policy_gradient import Config
+    from pg.policy_gradient import train as pg_train
+
+    horizon = horizon or int(np.ceil(np.log(1e-4) / np.log(max(mdp.gamma, 1e-12))))
+    config = Config(env="tabular", posterior="tabular", algo=method, alpha=alpha, lam=lam,
+                    epochs=epochs, steps_per_epoch=steps_per_epoch, gamma=mdp.gamma,
+                    seed=seed, **options)
+    spec = tabular_posterior_spec(posterior)
+    callback = None
+    if history is not None:
+        def callback(actor, epoch):
+            history.append(evaluate_policy(mdp, posterior, policy_table(actor, mdp), alpha,
+                                           lam).objective)
+    result = pg_train(config, spec=spec, env_fn=lambda: TabularGymEnv(mdp, horizon),
+                      progress=False, epoch_callback=callback)
+    return policy_table(result.actor, mdp)
+
+
+def policy_table(actor, mdp: TabularMDP) -> np.ndarray:
+    """The (S, A) action probabilities of a trained actor on one-hot observations."""
+    import torch
+
+    with torch.no_grad():
+        dist = actor.distribution(torch.eye(mdp.n_states, dtype=torch.float32))
+        return dist.probs.double().numpy()
