@@ -125,6 +125,22 @@ def _parser() -> argparse.ArgumentParser:
     p_ev.add_argument("--seed", type=int, default=12345)
     p_ev.add_argument("--deterministic", action="store_true", help="greedy actions")
     p_ev.set_defaults(func=cmd_evaluate)
+
+    p_va = sub.add_parser(
+        "validate", help="LP versus policy gradient: the relative gap to the exact optimum",
+        description="Train BROIL with a policy-gradient method on a tabular MDP for each "
+                    "(alpha, lam), evaluate the policy exactly, and compare with the LP: "
+                    "gap = (LP - PG) / (LP - uniform policy).")
+    p_va.add_argument("--env", default="lava",
+                      choices=["lava", "gridworld", "pointbot-grid", "random-mdp"])
+    p_va.add_argument("--method", default="ppo", choices=["exact", "ppo", "vpg", "rtg"])
+    p_va.add_argument("--alphas", default="0,0.5,0.9,0.95,0.99", help=ALPHA_HELP)
+    p_va.add_argument("--lams", default="0,0.25,0.5,0.75,1", help=LAM_HELP)
+    p_va.add_argument("--epochs", type=int, default=30, help="epochs per run (sampled methods)")
+    p_va.add_argument("--seed", type=int, default=0)
+    p_va.add_argument("--out", type=Path, default=None,
+                      help="output folder (default results/validate-ENV-METHOD)")
+    p_va.set_defaults(func=cmd_validate)
     return parser
 
 
@@ -317,6 +333,40 @@ def cmd_evaluate(args) -> int:
                 ["episodes", "alpha", "lam", "true_return", "true_return_std",
                  "expected_return", "cvar", "var"])
     write_json(args.run_dir / "evaluation.json", ev)
+    return 0
+
+
+def cmd_validate(args) -> int:
+    from broil.agreement import TARGETS, make_env, measure
+    from broil.plots import plot_agreement_frontier, plot_gap_history
+    from lp import frontier
+
+    alphas, lams = _parse_floats(args.alphas, "--alphas"), _parse_floats(args.lams, "--lams")
+    out = args.out or Path("results") / f"validate-{args.env}-{args.method}"
+    target = TARGETS[args.method]
+    print(f"{args.env}, {args.method}: gap = (LP - PG) / (LP - uniform); target < {target:g}")
+
+    def progress(row):
+        print(f"  alpha={row['alpha']:g} lam={row['lam']:g}: gap {row['gap']:.2e} "
+              f"({row['seconds']:.1f} s)", file=sys.stderr, flush=True)
+
+    rows = measure(args.env, args.method, alphas, lams, seed=args.seed, epochs=args.epochs,
+                   progress=progress)
+    print_table([{k: r[k] for k in ("alpha", "lam", "lp_objective", "objective", "gap")}
+                 | {"ok": "yes" if r["gap"] < target else "NO"} for r in rows],
+                ["alpha", "lam", "lp_objective", "objective", "gap", "ok"])
+    n_ok = sum(r["gap"] < target for r in rows)
+    print(f"{n_ok} of {len(rows)} settings within the target; worst gap "
+          f"{max(r['gap'] for r in rows):.2e}")
+    write_json(out / "agreement.json", rows)
+    mdp, post = make_env(args.env, args.seed)
+    plot_alpha = 0.95 if 0.95 in alphas else alphas[-1]
+    front = frontier(mdp, post, plot_alpha, sorted(set(lams) | {0.0, 0.5, 1.0}))
+    plot_agreement_frontier(front, rows, out / "frontier.png",
+                            title=f"{args.env}: {args.method} on the exact frontier")
+    plot_gap_history(rows, out / "gap_history.png",
+                     title=f"{args.env}: {args.method}, gap to the LP over training")
+    print(f"wrote {out}/agreement.json, frontier.png, gap_history.png")
     return 0
 
 

@@ -153,3 +153,42 @@ def plot_brex(result, posterior, path, title=None, feature_names=None) -> Path:
     if title:
         fig.suptitle(title)
     return save_figure(fig, path)
+
+
+def plot_agreement_frontier(frontier, rows, path, title=None) -> Path:
+    """The LP's expected-return-versus-CVaR frontier with policy-gradient policies on it."""
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    ax.plot(frontier.cvars, frontier.expected_returns, "-", color="k", lw=1.5,
+            label="exact LP frontier", zorder=1)
+    markers = {"exact": "o", "ppo": "s", "vpg": "^", "rtg": "D"}
+    for i, method in enumerate(sorted({r["method"] for r in rows})):
+        sel = [r for r in rows if r["method"] == method and r["alpha"] == frontier.alpha]
+        ax.scatter([r["cvar"] for r in sel], [r["expected_return"] for r in sel],
+                   marker=markers.get(method, "o"), s=50, color=f"C{i}", label=method,
+                   zorder=2)
+        for r in sel:
+            ax.annotate(f"{r['lam']:g}", (r["cvar"], r["expected_return"]),
+                        textcoords="offset points", xytext=(4, -10), fontsize=7)
+    ax.set_xlabel(f"CVaR (alpha = {frontier.alpha})")
+    ax.set_ylabel("expected return")
+    ax.set_title(title or "policy-gradient BROIL on the exact frontier (labels: lam)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return save_figure(fig, path)
+
+
+def plot_gap_history(rows, path, title=None) -> Path:
+    """Relative gap to the LP optimum over training, one line per (alpha, lam)."""
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for i, r in enumerate(rows):
+        gaps = np.maximum(np.asarray(r["gap_history"]), 1e-9)
+        ax.plot(np.arange(1, len(gaps) + 1), gaps, color=plt.cm.viridis(i / max(1, len(rows))),
+                lw=1, label=f"alpha {r['alpha']:g}, lam {r['lam']:g}" if len(rows) <= 10 else None)
+    ax.set_yscale("log")
+    ax.set_xlabel("iteration" if rows and rows[0]["method"] == "exact" else "epoch")
+    ax.set_ylabel("relative gap to the LP optimum")
+    ax.set_title(title or "gap over training")
+    ax.grid(alpha=0.3, which="both")
+    if len(rows) <= 10:
+        ax.legend(fontsize=7)
+    return save_figure(fig, path)

@@ -1,0 +1,78 @@
+"""LP versus policy gradient: how close each estimator gets to the exact BROIL optimum.
+
+The relative gap of a policy pi is
+
+    (LP optimum - objective of pi, evaluated exactly) / (LP optimum - objective of uniform)
+
+so 0 is optimal and 1 is no better than acting at random. This module is an integration
+layer (like the command line): it imports ``lp`` and ``pg`` when called, while the rest of
+``broil`` depends on neither.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from broil.envs import make_tabular
+from broil.evaluation import evaluate_policy
+
+ALPHAS = (0.0, 0.5, 0.9, 0.95, 0.99)
+LAMS = (0.0, 0.25, 0.5, 0.75, 1.0)
+ENVS = ("lava", "gridworld", "pointbot-grid", "random-mdp")
+
+
+def make_env(name: str, seed: int = 0):
+    """(mdp, posterior) for the agreement grid; ``random-mdp`` is a small random MDP."""
+    if name == "random-mdp":
+        from broil import RewardPosterior, TabularMDP
+
+        rng = np.random.default_rng(seed)
+        S, A, k, m = 6, 3, 3, 10
+        mdp = TabularMDP(rng.dirichlet(np.ones(S) * 0.5, size=(S, A)),
+                         rng.dirichlet(np.ones(S)), 0.9, rng.normal(size=(S, A, k)))
+        return mdp, RewardPosterior(rng.normal(size=(m, k)), rng.dirichlet(np.ones(m)))
+    env = make_tabular(name)
+    return env.mdp, env.posterior
+
+
+def relative_gap(best: float, uniform: float, value: float) -> float:
+    return (best - value) / max(best - uniform, 1e-12)
+
+
+def measure(env_name: str, method: str, alphas=ALPHAS, lams=LAMS, seed: int = 0,
+            epochs: int = 30, progress=None, **options) -> list[dict]:
+    """One row per (alpha, lam): LP optimum, uniform policy, the method's policy, the gap,
+    and the gap after every iteration / epoch (``gap_history``)."""
+    from lp import solve_broil
+    from pg import tabular
+
+    mdp, post = make_env(env_name, seed)
+    uniform = np.full((mdp.n_states, mdp.n_actions), 1.0 / mdp.n_actions)
+    rows = []
+    for alpha in alphas:
+        for lam in lams:
+            best = solve_broil(mdp, post, alpha, lam)
+            base = evaluate_policy(mdp, post, uniform, alpha, lam).objective
+            history: list[float] = []
+            start = time.perf_counter()
+            kwargs = dict(options) if method == "exact" else dict(options, epochs=epochs)
+            policy = tabular.train(mdp, post, alpha, lam, method=method, seed=seed,
+                                   history=history, **kwargs)
+            seconds = time.perf_counter() - start
+            ev = evaluate_policy(mdp, post, policy, alpha, lam)
+            rows.append({
+                "env": env_name, "method": method, "alpha": alpha, "lam": lam,
+                "lp_objective": best.objective, "uniform_objective": base,
+                "objective": ev.objective, "expected_return": ev.expected_return,
+                "cvar": ev.cvar, "gap": relative_gap(best.objective, base, ev.objective),
+                "seconds": seconds,
+                "gap_history": [relative_gap(best.objective, base, v) for v in history],
+            })
+            if progress is not None:
+                progress(rows[-1])
+    return rows
+
+
+TARGETS = {"exact": 1e-3, "ppo": 0.02, "vpg": 0.02, "rtg": 0.05}
