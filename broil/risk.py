@@ -25,7 +25,8 @@ import numpy as np
 
 from broil._validation import as_finite_array, check_alpha, check_lam, check_probabilities
 
-__all__ = ["var", "cvar", "broil_objective", "broil_weights", "tail_weights"]
+__all__ = ["var", "cvar", "broil_objective", "broil_weights", "tail_weights",
+           "project_to_envelope"]
 
 # cumulative sums are compared against the tail mass with this slack, so that a boundary
 # that is exact in decimal (p = 0.05, alpha = 0.95) is not missed by float rounding
@@ -108,3 +109,23 @@ def broil_objective(values, probs=None, alpha=0.95, lam=0.5):
     _, sorted_values, weights, _ = _sorted_tail(values, probs, alpha)
     mean = values @ probs
     return _scalar(lam * mean + (1.0 - lam) * np.sum(weights * sorted_values, axis=-1))
+
+
+def project_to_envelope(y, probs, alpha):
+    """Euclidean projection of y onto the CVaR risk envelope
+    ``{q : 0 <= q_i <= p_i / (1 - alpha), sum(q) = 1}``.
+
+    CVaR is the minimum of ``q . values`` over this set (the tail weights attain it); a
+    saddle-point method moves q by a gradient step and projects it back here.
+    """
+    y = as_finite_array(y, "y", ndim=1)
+    probs = check_probabilities(probs, "probs", size=y.size)
+    cap = probs / (1.0 - check_alpha(alpha))
+    lo, hi = y.min() - 1.0, y.max()  # sum(clip(y - tau, 0, cap)) is 1 in between
+    for _ in range(200):  # bisection on the shift tau
+        tau = 0.5 * (lo + hi)
+        if np.clip(y - tau, 0.0, cap).sum() > 1.0:
+            lo = tau
+        else:
+            hi = tau
+    return np.clip(y - 0.5 * (lo + hi), 0.0, cap)

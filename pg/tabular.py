@@ -3,11 +3,10 @@
 ``train(mdp, posterior, alpha, lam, method=...)`` returns an (S, A) policy:
 
 * ``method="exact"``: a softmax policy improved with exact quantities only: the occupancy
-  by a linear solve, psi = W mu, the exact BROIL weights c from ``broil.risk``, and the
-  natural policy gradient of the BROIL objective, which for a softmax policy is the
-  advantage ``A(s, a)`` of the reward ``phi . (W^T c)`` (Kakade 2001; no sampling).
-  The step size decays as 1 / sqrt(t) because the objective has kinks (CVaR); the best of
-  the iterates and of the averaged occupancy of the later iterates is returned.
+  by a linear solve, psi = W mu, and the natural policy gradient, which for a softmax
+  policy is the advantage ``A(s, a)`` of the reward ``phi . (W^T c)`` (Kakade 2001; no
+  sampling), against CVaR weights that move by optimistic projected gradient steps so the
+  iterates settle at kinks of the objective (``exact_natural_gradient``).
 * ``method="ppo" | "vpg" | "rtg"``: the very same estimator code as on gymnasium
   environments (``pg.policy_gradient.train``), on ``TabularGymEnv``: one-hot observations,
   the features of each step in ``info``, and the MDP's own discount in the algorithm, so
@@ -24,7 +23,7 @@ from broil import RewardPosterior, TabularMDP
 from broil._validation import check_alpha, check_lam
 from broil.envs.tabular_gym import TabularGymEnv, tabular_posterior_spec
 from broil.evaluation import evaluate_policy
-from broil.risk import broil_weights
+from broil.risk import project_to_envelope
 
 METHODS = ("exact", "ppo", "vpg", "rtg")
 
@@ -36,41 +35,51 @@ def softmax(logits: np.ndarray) -> np.ndarray:
 
 
 def exact_natural_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: float,
-                           lam: float, iterations: int = 3000, step_size: float = 10.0,
-                           tol: float = 1e-10, history: list | None = None) -> np.ndarray:
-    """Softmax policy by exact natural policy gradient ascent on the BROIL objective."""
+                           lam: float, iterations: int = 3000, step_size: float = 3.0,
+                           adversary_step: float = 0.1, history: list | None = None
+                           ) -> np.ndarray:
+    """Softmax policy by exact natural policy gradient on the BROIL objective.
+
+    BROIL is ``min over q in the CVaR envelope`` of ``sum_i (lam p_i + (1 - lam) q_i) psi_i``,
+    a game between the policy and an adversary q. Answering each policy with the exact
+    tail weights makes the iterates oscillate where several hypotheses tie at the optimum
+    (a kink); instead q takes optimistic projected gradient steps
+    (``broil.risk.project_to_envelope``) while the policy takes natural-gradient steps
+    ``logits += step * A(s, a) / scale`` for the reward ``phi . W^T c``. Steps are scaled
+    by the size of the returns. The best iterate (by exact objective) or the average
+    occupancy of the second half, whichever is better, is returned.
+    """
     S, A = mdp.n_states, mdp.n_actions
-    logits = np.zeros((S, A))
-    best_policy, best_value = None, -np.inf
-    # at a kink of the objective the iterates oscillate around the optimum; the objective
-    # is concave in the occupancy, so the (step-weighted) average occupancy of the later
-    # iterates is at least as good as their average value, and converges
-    average, weight = np.zeros((S, A)), 0.0
+    p = posterior.probs
+    logits, q = np.zeros((S, A)), p.copy()
+    best_policy, best_value, previous, scale = None, -np.inf, None, None
+    average, count = np.zeros((S, A)), 0
     for t in range(iterations):
         policy = softmax(logits)
         ev = evaluate_policy(mdp, posterior, policy, alpha, lam)
         if ev.objective > best_value:
             best_policy, best_value = policy, ev.objective
         if history is not None:
-            history.append(max(ev.objective, best_value))
-        eta = step_size / np.sqrt(1.0 + t)
-        if t >= iterations // 4:
-            average += eta * ev.occupancy
-            weight += eta
-            if t % 50 == 0 or t == iterations - 1:
-                mixed = mdp.policy_from_occupancy(average / weight)
-                value = evaluate_policy(mdp, posterior, mixed, alpha, lam).objective
-                if value > best_value:
-                    best_policy, best_value = mixed, value
-        c = broil_weights(ev.returns, posterior.probs, alpha, lam)
+            history.append(best_value)
+        psi = ev.returns
+        if scale is None:
+            scale = max(float(np.abs(psi).max()), float(np.ptp(psi)), 1e-12)
+        optimistic = psi if previous is None else 2.0 * psi - previous
+        previous = psi
+        q = project_to_envelope(q - adversary_step / scale * optimistic, p, alpha)
+        c = lam * p + (1.0 - lam) * q
         reward = mdp.reward(posterior.weights.T @ c)  # r = phi . w_bar
         values = mdp.evaluate(policy, reward)
-        q = reward + mdp.gamma * (mdp.transition_matrix @ values).reshape(S, A)
-        advantage = q - values[:, None]
-        if advantage.max() <= tol * max(1.0, np.abs(q).max()):
-            break  # no action improves on the current policy for these weights
-        logits += eta * advantage
+        advantage = reward + mdp.gamma * (mdp.transition_matrix @ values).reshape(S, A) \
+            - values[:, None]
+        logits += step_size / scale * advantage
         logits -= logits.max(axis=1, keepdims=True)  # keep exp() in range
+        if t >= iterations // 2:
+            average += ev.occupancy
+            count += 1
+    mixed = mdp.policy_from_occupancy(average / max(count, 1))
+    if evaluate_policy(mdp, posterior, mixed, alpha, lam).objective > best_value:
+        best_policy = mixed
     return best_policy
 
 

@@ -93,3 +93,12 @@ def test_pg_and_evaluate(tmp_path, capsys):
         main(["pg", "--epochs", "2", "--steps-per-epoch", "400", "--no-progress",
               "--out", str(run)])
     assert "--resume" in capsys.readouterr().err
+
+
+def test_validate_exact_on_lava(tmp_path, capsys):
+    assert main(["validate", "--env", "lava", "--method", "exact", "--alphas", "0.9",
+                 "--lams", "0,1", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "2 of 2 settings within the target" in out
+    for name in ("agreement.json", "frontier.png", "gap_history.png"):
+        assert (tmp_path / name).stat().st_size > 0

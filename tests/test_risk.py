@@ -178,3 +178,17 @@ def test_bad_lam(lam):
         broil_objective([1.0, 2.0], None, 0.5, lam)
     with pytest.raises(ValueError, match="lam"):
         broil_weights([1.0, 2.0], None, 0.5, lam)
+
+
+@given(distributions(), st.sampled_from([0.0, 0.5, 0.9, 0.95]))
+def test_projection_onto_the_risk_envelope(dist, alpha):
+    from broil.risk import project_to_envelope
+
+    values, probs = dist
+    rng = np.random.default_rng(0)
+    q = project_to_envelope(rng.normal(size=values.size), probs, alpha)
+    assert q.sum() == pytest.approx(1.0) and np.all(q >= 0)
+    assert np.all(q <= probs / (1 - alpha) + 1e-12)
+    # a far step against the values lands on the minimiser: q . values = CVaR
+    far = project_to_envelope(-1e6 * (values - values.mean()), probs, alpha)
+    assert far @ values == pytest.approx(cvar(values, probs, alpha), abs=1e-6)

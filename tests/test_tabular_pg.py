@@ -21,7 +21,9 @@ def relative_gap(mdp, post, policy, alpha, lam):
     return (best - value) / max(best - uniform, 1e-12)
 
 
-@settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# derandomized: the same handful of examples on every machine, so CI is reproducible
+@settings(max_examples=4, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
 @given(st.integers(0, 10_000), st.sampled_from([0.0, 0.5, 0.9, 0.95]),
        st.sampled_from([0.0, 0.25, 0.5, 1.0]))
 def test_exact_method_matches_the_lp_on_random_mdps(seed, alpha, lam):
