@@ -129,8 +129,7 @@ def collect(envs, actor, critic, config: Config, epoch: int, k: int) -> dict:
     running_features = np.zeros((E, k))  # discounted feature sums of the open episodes
     discount = np.ones(E)
     running_true, lengths = np.zeros(E), np.zeros(E, dtype=int)
-    episodes = {"features": [], "undiscounted": [], "true_return": [], "length": []}
-    running_undisc = np.zeros((E, k))
+    episodes = {"features": [], "true_return": [], "length": []}
     def psi_of(x):
         if critic is None:
             return np.zeros((len(x), k))
@@ -164,16 +163,14 @@ def collect(envs, actor, critic, config: Config, epoch: int, k: int) -> dict:
                                 ("done", done.astype(float))):
                 buf[name].append(value)
             running_features += discount[:, None] * phi
-            running_undisc += phi
             discount *= config.gamma
             running_true += true_r
             lengths += 1
             for e in np.flatnonzero(done):
                 episodes["features"].append(running_features[e].copy())
-                episodes["undiscounted"].append(running_undisc[e].copy())
                 episodes["true_return"].append(running_true[e])
                 episodes["length"].append(lengths[e])
-                running_features[e], running_undisc[e] = 0.0, 0.0
+                running_features[e] = 0.0
                 discount[e], running_true[e], lengths[e] = 1.0, 0.0, 0
             obs, values = next_obs, upcoming
     batch = {name: np.asarray(v) for name, v in buf.items()}
