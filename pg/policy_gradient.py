@@ -130,6 +130,7 @@ def collect(envs, actor, critic, config: Config, epoch: int, k: int) -> dict:
     discount = np.ones(E)
     running_true, lengths = np.zeros(E), np.zeros(E, dtype=int)
     episodes = {"features": [], "true_return": [], "length": []}
+
     def psi_of(x):
         if critic is None:
             return np.zeros((len(x), k))
