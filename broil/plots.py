@@ -84,20 +84,27 @@ def _group_points(frontier, digits: int = 6) -> dict:
     return groups
 
 
+def _frontier_axes(frontier, title: str, **line):
+    """A figure with the LP's expected-return-versus-CVaR frontier drawn and labelled."""
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    ax.plot(frontier.cvars, frontier.expected_returns, **line)
+    ax.set_xlabel(f"CVaR (alpha = {frontier.alpha})")
+    ax.set_ylabel("expected return")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    return fig, ax
+
+
 def plot_frontier(frontier, path, baselines=None, title: str | None = None) -> Path:
     """Expected return against CVaR over lam, with the baselines as labelled points."""
-    fig, ax = plt.subplots(figsize=(6, 4.5))
-    ax.plot(frontier.cvars, frontier.expected_returns, "-o", color="C0", ms=4,
-            label="BROIL (exact LP)")
+    fig, ax = _frontier_axes(frontier, title or "BROIL frontier over lam (lam = 1 is "
+                             "risk-neutral)", ls="-", marker="o", color="C0", ms=4,
+                             label="BROIL (exact LP)")
     for (x, y), lams in _group_points(frontier).items():
         label = f"lam {lams[0]:g}" if len(lams) == 1 else f"lam {lams[0]:g}-{lams[-1]:g}"
         ax.annotate(label, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
     for i, (name, ev) in enumerate((baselines or {}).items()):
         ax.plot(ev.cvar, ev.expected_return, "s", color=f"C{i + 1}", ms=8, label=name)
-    ax.set_xlabel(f"CVaR (alpha = {frontier.alpha})")
-    ax.set_ylabel("expected return")
-    ax.set_title(title or "BROIL frontier over lam (lam = 1 is risk-neutral)")
-    ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return save_figure(fig, path)
 
@@ -157,9 +164,9 @@ def plot_brex(result, posterior, path, title=None, feature_names=None) -> Path:
 
 def plot_agreement_frontier(frontier, rows, path, title=None) -> Path:
     """The LP's expected-return-versus-CVaR frontier with policy-gradient policies on it."""
-    fig, ax = plt.subplots(figsize=(6, 4.5))
-    ax.plot(frontier.cvars, frontier.expected_returns, "-", color="k", lw=1.5,
-            label="exact LP frontier", zorder=1)
+    fig, ax = _frontier_axes(frontier, title or "policy-gradient BROIL on the exact frontier "
+                             "(labels: lam)", ls="-", color="k", lw=1.5,
+                             label="exact LP frontier", zorder=1)
     markers = {"exact": "o", "ppo": "s", "vpg": "^", "rtg": "D"}
     for i, method in enumerate(sorted({r["method"] for r in rows})):
         sel = [r for r in rows if r["method"] == method and r["alpha"] == frontier.alpha]
@@ -169,10 +176,6 @@ def plot_agreement_frontier(frontier, rows, path, title=None) -> Path:
         for r in sel:
             ax.annotate(f"{r['lam']:g}", (r["cvar"], r["expected_return"]),
                         textcoords="offset points", xytext=(4, -10), fontsize=7)
-    ax.set_xlabel(f"CVaR (alpha = {frontier.alpha})")
-    ax.set_ylabel("expected return")
-    ax.set_title(title or "policy-gradient BROIL on the exact frontier (labels: lam)")
-    ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return save_figure(fig, path)
 

@@ -84,6 +84,15 @@ def _check_pair(mdp, posterior):
         raise ValueError(f"posterior has k={posterior.k} features, the MDP has k={mdp.k}")
 
 
+def occupancy_polytope(mdp: TabularMDP):
+    """Variables u >= 0 (S*A) and mu (k) with the constraints M u = p0 (Bellman flow,
+    Eq. 3) and mu = Phi^T u: every achievable feature expectation, as cvxpy objects."""
+    u = cp.Variable(mdp.n_states * mdp.n_actions, nonneg=True, name="u")
+    mu = cp.Variable(mdp.k, name="mu")
+    Phi_T = sp.csr_matrix(mdp.feature_matrix().T)  # (k, S*A); sparse for one-hot features
+    return u, mu, [mdp.flow_matrix() @ u == mdp.initial, Phi_T @ u == mu]
+
+
 class BroilLP:
     """Eq. 7 compiled once for an (mdp, posterior, alpha); ``solve(lam)`` re-solves it.
 
@@ -105,10 +114,7 @@ class BroilLP:
     def _eq7(self):
         mdp, W, p = self.mdp, self.posterior.weights, self.posterior.probs
         lam, alpha = self.lam, self.alpha
-        Phi_T = sp.csr_matrix(mdp.feature_matrix().T)  # (k, S*A); sparse for one-hot features
-
-        u = cp.Variable(mdp.n_states * mdp.n_actions, nonneg=True, name="u")
-        mu = cp.Variable(mdp.k, name="mu")
+        u, mu, polytope = occupancy_polytope(mdp)
         sigma = cp.Variable(name="sigma")
         z = cp.Variable(self.posterior.m, nonneg=True, name="z")
         psi = W @ mu
@@ -116,11 +122,7 @@ class BroilLP:
         expected_return = p @ psi
         cvar = sigma - (1.0 / (1.0 - alpha)) * (p @ z)
         objective = cp.Maximize(lam * expected_return + (1 - lam) * cvar)
-        constraints = [
-            mdp.flow_matrix() @ u == mdp.initial,
-            Phi_T @ u == mu,
-            z >= sigma - psi,
-        ]
+        constraints = [*polytope, z >= sigma - psi]
         return cp.Problem(objective, constraints), u
 
     def solve(self, lam: float, **solver_options) -> BroilSolution:
@@ -161,14 +163,9 @@ def solve_maxmin(mdp: TabularMDP, posterior: RewardPosterior, solver: str = "cla
     """
     _check_pair(mdp, posterior)
     solver = _check_solver(solver)
-    u = cp.Variable(mdp.n_states * mdp.n_actions, nonneg=True)
-    mu = cp.Variable(mdp.k)
+    u, mu, polytope = occupancy_polytope(mdp)
     worst = cp.Variable()
-    problem = cp.Problem(cp.Maximize(worst), [
-        mdp.flow_matrix() @ u == mdp.initial,
-        sp.csr_matrix(mdp.feature_matrix().T) @ u == mu,
-        posterior.weights @ mu >= worst,
-    ])
+    problem = cp.Problem(cp.Maximize(worst), [*polytope, posterior.weights @ mu >= worst])
     try:
         problem.solve(solver=SOLVERS[solver], **_solver_options(solver, solver_options))
     except cp.error.SolverError as exc:

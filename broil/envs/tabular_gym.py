@@ -18,11 +18,11 @@ from broil.posterior import RewardPosterior
 
 
 def _terminal_states(mdp: TabularMDP) -> np.ndarray:
-    T = mdp.transition_matrix
+    """Absorbing states (every action stays, with probability 1) whose features are zero."""
     S, A = mdp.n_states, mdp.n_actions
-    self_loop = np.array([T[s * A:(s + 1) * A, s].toarray().ravel() for s in range(S)])
-    absorbing = np.all(np.isclose(self_loop, 1.0), axis=1)
-    return absorbing & np.all(mdp.features == 0, axis=(1, 2))
+    rows = np.arange(S * A)
+    stay = np.asarray(mdp.transition_matrix[rows, rows // A]).reshape(S, A)
+    return np.all(np.isclose(stay, 1.0), axis=1) & np.all(mdp.features == 0, axis=(1, 2))
 
 
 class TabularGymEnv(gym.Env):
@@ -36,8 +36,10 @@ class TabularGymEnv(gym.Env):
         self.action_space = gym.spaces.Discrete(mdp.n_actions)
         self._terminal = _terminal_states(mdp)
         T = mdp.transition_matrix
+        # per (s, a): the successor states and their cumulative probabilities
         self._next = [(T.indices[T.indptr[r]:T.indptr[r + 1]],
-                       T.data[T.indptr[r]:T.indptr[r + 1]]) for r in range(T.shape[0])]
+                       np.cumsum(T.data[T.indptr[r]:T.indptr[r + 1]]))
+                      for r in range(T.shape[0])]
         self._state, self._t = 0, 0
 
     def _obs(self) -> np.ndarray:
@@ -54,10 +56,9 @@ class TabularGymEnv(gym.Env):
     def step(self, action):
         s, a = self._state, int(action)
         phi = self.mdp.features[s, a]
-        states, probs = self._next[s * self.mdp.n_actions + a]
-        self._state = int(states[np.searchsorted(np.cumsum(probs), self.np_random.random()
-                                                 * probs.sum(), side="right").clip(
-            max=len(states) - 1)])
+        states, cum = self._next[s * self.mdp.n_actions + a]
+        pick = np.searchsorted(cum, self.np_random.random() * cum[-1], side="right")
+        self._state = int(states[min(pick, len(states) - 1)])
         self._t += 1
         terminated = bool(self._terminal[self._state])
         truncated = not terminated and self._t >= self.horizon
