@@ -75,11 +75,13 @@ def _action_vectors(env) -> np.ndarray:
     return np.stack([GRID_MOVES[:, 1], -GRID_MOVES[:, 0]], axis=1).astype(float)
 
 
-def _group_points(frontier, digits: int = 6) -> dict:
-    """Frontier points that coincide (to ``digits`` significant digits) -> their lams."""
+def _group_points(frontier, rel: float = 1e-6) -> dict:
+    """Frontier points that coincide (to ``rel`` of the frontier's extent) -> their lams."""
+    x, y = frontier.cvars, frontier.expected_returns
+    step = rel * max(np.ptp(x), np.ptp(y), np.abs(x).max(), np.abs(y).max(), 1e-12)
     groups: dict = {}
-    for lam, x, y in zip(frontier.lams, frontier.cvars, frontier.expected_returns, strict=True):
-        key = (float(f"{x:.{digits}g}"), float(f"{y:.{digits}g}"))
+    for lam, xi, yi in zip(frontier.lams, x, y, strict=True):
+        key = (round(xi / step) * step, round(yi / step) * step)
         groups.setdefault(key, []).append(float(lam))
     return groups
 
