@@ -15,8 +15,8 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
-demo: $(STAMP)  ## the main job: exact BROIL frontier on the discretised PointBot
-	$(VENV)/bin/broil frontier --env pointbot-grid --alpha 0.95
+demo: $(STAMP)  ## the main job: PointBot demonstrations -> B-REX -> exact BROIL -> PPO -> report
+	$(VENV)/bin/broil pipeline
 
 test: $(STAMP)  ## the whole test suite
 	$(VENV)/bin/ruff check .

@@ -97,7 +97,9 @@ def _parser() -> argparse.ArgumentParser:
                     "config.json, metrics.csv (per epoch), checkpoint.pt and policy.pt.")
     p_pg.add_argument("--env", default="CartPole-v1", help="gymnasium id (CartPole-v1)")
     p_pg.add_argument("--posterior", default="cartpole",
-                      help="reward posterior: cartpole, or env (the environment reward)")
+                      help="reward posterior: cartpole, pointbot (the hand-crafted collision "
+                           "cost of section 6.3.3, with --env PointBot-v0), or env (the "
+                           "environment reward)")
     p_pg.add_argument("--algo", default="ppo", choices=["rtg", "vpg", "ppo"])
     p_pg.add_argument("--alpha", type=float, default=0.95, help=ALPHA_HELP + " (0.95)")
     p_pg.add_argument("--lam", type=float, default=0.5, help=LAM_HELP + " (0.5)")
@@ -111,6 +113,9 @@ def _parser() -> argparse.ArgumentParser:
     p_pg.add_argument("--checkpoint-every", type=int, default=10, help="epochs (10)")
     p_pg.add_argument("--resume", action="store_true",
                       help="continue the run in --out from its last checkpoint")
+    p_pg.add_argument("--normalize-obs", action="store_true",
+                      help="standardise observations by running statistics (use it for "
+                           "PointBot and MuJoCo, whose raw states are large)")
     p_pg.add_argument("--tensorboard", action="store_true", help="also log to TensorBoard")
     p_pg.add_argument("--no-progress", action="store_true", help="no progress bar")
     p_pg.add_argument("--out", type=Path, default=None,
@@ -137,10 +142,33 @@ def _parser() -> argparse.ArgumentParser:
     p_va.add_argument("--alphas", default="0,0.5,0.9,0.95,0.99", help=ALPHA_HELP)
     p_va.add_argument("--lams", default="0,0.25,0.5,0.75,1", help=LAM_HELP)
     p_va.add_argument("--epochs", type=int, default=30, help="epochs per run (sampled methods)")
+    p_va.add_argument("--pi-lr", type=float, default=None,
+                      help="policy learning rate of the sampled methods (default: 3e-4 for "
+                           "PPO, 1e-2 for VPG and RTG, which take one step per epoch)")
     p_va.add_argument("--seed", type=int, default=0)
     p_va.add_argument("--out", type=Path, default=None,
                       help="output folder (default results/validate-ENV-METHOD)")
     p_va.set_defaults(func=cmd_validate)
+
+    p_pi = sub.add_parser(
+        "pipeline", help="PointBot end to end: demonstrations -> B-REX -> exact BROIL -> PPO",
+        description="The main job on PointBot: make and rank demonstrations, sample the B-REX "
+                    "posterior, solve the exact BROIL frontier on the discretised arena, "
+                    "train BROIL-PPO on the continuous one, and write OUT/report.md. Each "
+                    "stage saves its output; a second run with the same settings reuses it. "
+                    "The defaults take about 5 minutes on 2 CPU cores.")
+    defaults = _pipeline_defaults()
+    p_pi.add_argument("--out", type=Path, default=Path("results/pipeline"),
+                      help="output folder (default results/pipeline)")
+    for name, value in defaults.items():
+        flag = "--" + name.replace("_", "-")
+        help_text = {"alpha": ALPHA_HELP, "lam": LAM_HELP + " (of the PPO policy)"}.get(name)
+        p_pi.add_argument(flag, type=type(value), default=value,
+                          help=(help_text + " " if help_text else "") + f"(default {value:g})")
+    p_pi.add_argument("--quick", action="store_true",
+                      help="tiny budgets (seconds): checks that every stage runs")
+    p_pi.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p_pi.set_defaults(func=cmd_pipeline)
     return parser
 
 
@@ -305,7 +333,7 @@ def cmd_pg(args) -> int:
                     lam=args.lam, epochs=args.epochs, steps_per_epoch=args.steps_per_epoch,
                     n_envs=args.n_envs, gamma=args.gamma, pi_lr=args.pi_lr, vf_lr=args.vf_lr,
                     seed=args.seed, checkpoint_every=args.checkpoint_every,
-                    tensorboard=args.tensorboard)
+                    normalize_obs=args.normalize_obs, tensorboard=args.tensorboard)
     out = args.out or Path("results/pg") / (
         f"{args.env}-{args.posterior}-{args.algo}-a{args.alpha:g}-l{args.lam:g}-s{args.seed}")
     if not args.resume and (out / "checkpoint.pt").exists():
@@ -350,8 +378,9 @@ def cmd_validate(args) -> int:
         print(f"  alpha={row['alpha']:g} lam={row['lam']:g}: gap {row['gap']:.2e} "
               f"({row['seconds']:.1f} s)", file=sys.stderr, flush=True)
 
+    options = {} if args.pi_lr is None else {"pi_lr": args.pi_lr}
     rows = measure(args.env, args.method, alphas, lams, seed=args.seed, epochs=args.epochs,
-                   progress=progress)
+                   progress=progress, **options)
     print_table([{k: r[k] for k in ("alpha", "lam", "lp_objective", "objective", "gap")}
                  | {"ok": "yes" if r["gap"] < target else "NO"} for r in rows],
                 ["alpha", "lam", "lp_objective", "objective", "gap", "ok"])
@@ -367,6 +396,34 @@ def cmd_validate(args) -> int:
     plot_gap_history(rows, out / "gap_history.png",
                      title=f"{args.env}: {args.method}, gap to the LP over training")
     print(f"wrote {out}/agreement.json, frontier.png, gap_history.png")
+    return 0
+
+
+def _pipeline_defaults() -> dict:
+    from dataclasses import asdict
+
+    from broil.pipeline import PipelineConfig
+
+    return asdict(PipelineConfig())
+
+
+QUICK_PIPELINE = {"brex_steps": 2_000, "brex_chains": 2, "lp_lams": 3, "pg_epochs": 2,
+                  "pg_steps_per_epoch": 400, "eval_episodes": 3}
+
+
+def cmd_pipeline(args) -> int:
+    from broil.pipeline import PipelineConfig, run_pipeline
+
+    settings = {name: getattr(args, name) for name in _pipeline_defaults()}
+    if args.quick:
+        settings |= QUICK_PIPELINE
+        if args.out == Path("results/pipeline"):
+            args.out = Path("results/pipeline-quick")
+    summary = run_pipeline(args.out, PipelineConfig(**settings), progress=not args.no_progress)
+    pg = summary["pg"]
+    print(f"PPO policy: true return {pg['true_return']:.1f}, posterior E "
+          f"{pg['expected_return']:.1f}, CVaR {pg['cvar']:.1f}, "
+          f"{pg['through']:.0%} of episodes enter the obstacle")
     return 0
 
 

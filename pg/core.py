@@ -30,13 +30,41 @@ def mlp(sizes, activation=nn.Tanh, output_activation=nn.Identity) -> nn.Sequenti
     return nn.Sequential(*layers)
 
 
+class ObservationNormalizer(nn.Module):
+    """Running mean / variance of observations (buffers, so checkpoints carry them);
+    ``forward`` standardises and clips to [-clip, clip]. ``update`` merges a batch
+    (Chan et al.'s parallel variance)."""
+
+    def __init__(self, obs_dim: int, clip: float = 10.0):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(obs_dim, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(obs_dim, dtype=torch.float64))
+        self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
+        self.clip = clip
+
+    def update(self, obs) -> None:
+        x = torch.as_tensor(np.asarray(obs, dtype=float).reshape(-1, self.mean.numel()))
+        n, batch_mean, batch_var = len(x), x.mean(0), x.var(0, unbiased=False)
+        total = self.count + n
+        delta = batch_mean - self.mean
+        self.var.copy_((self.var * self.count + batch_var * n
+                        + delta ** 2 * self.count * n / total) / total)
+        self.mean.copy_(self.mean + delta * n / total)
+        self.count.copy_(total)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        z = (obs - self.mean.to(obs.dtype)) / torch.sqrt(self.var.to(obs.dtype) + 1e-8)
+        return torch.clamp(z, -self.clip, self.clip)
+
+
 class CategoricalActor(nn.Module):
-    def __init__(self, obs_dim: int, n_actions: int, hidden=(64, 64)):
+    def __init__(self, obs_dim: int, n_actions: int, hidden=(64, 64), obs_norm=None):
         super().__init__()
         self.logits = mlp([obs_dim, *hidden, n_actions])
+        self.obs_norm = obs_norm if obs_norm is not None else nn.Identity()
 
     def distribution(self, obs: torch.Tensor):
-        return Categorical(logits=self.logits(obs), validate_args=False)
+        return Categorical(logits=self.logits(self.obs_norm(obs)), validate_args=False)
 
     def log_prob(self, dist, act: torch.Tensor) -> torch.Tensor:
         return dist.log_prob(act)
@@ -45,13 +73,15 @@ class CategoricalActor(nn.Module):
 class GaussianActor(nn.Module):
     """Diagonal Gaussian policy with a state-independent log standard deviation."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden=(64, 64)):
+    def __init__(self, obs_dim: int, act_dim: int, hidden=(64, 64), obs_norm=None):
         super().__init__()
         self.mu = mlp([obs_dim, *hidden, act_dim])
         self.log_std = nn.Parameter(-0.5 * torch.ones(act_dim))
+        self.obs_norm = obs_norm if obs_norm is not None else nn.Identity()
 
     def distribution(self, obs: torch.Tensor):
-        return Normal(self.mu(obs), torch.exp(self.log_std), validate_args=False)
+        return Normal(self.mu(self.obs_norm(obs)), torch.exp(self.log_std),
+                      validate_args=False)
 
     def log_prob(self, dist, act: torch.Tensor) -> torch.Tensor:
         return dist.log_prob(act).sum(axis=-1)
@@ -60,12 +90,13 @@ class GaussianActor(nn.Module):
 class SuccessorCritic(nn.Module):
     """psi(s): the k discounted feature sums from s, so V_i(s) = psi(s) . w_i for every i."""
 
-    def __init__(self, obs_dim: int, k: int, hidden=(64, 64)):
+    def __init__(self, obs_dim: int, k: int, hidden=(64, 64), obs_norm=None):
         super().__init__()
         self.net = mlp([obs_dim, *hidden, k])
+        self.obs_norm = obs_norm if obs_norm is not None else nn.Identity()
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(obs)
+        return self.net(self.obs_norm(obs))
 
 
 # ----------------------------------------------------------------- advantages

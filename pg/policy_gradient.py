@@ -34,6 +34,7 @@ from pg import runs
 from pg.core import (
     CategoricalActor,
     GaussianActor,
+    ObservationNormalizer,
     SuccessorCritic,
     broil_advantage,
     broil_step_weights,
@@ -68,6 +69,7 @@ class Config:
     seed: int = 0
     checkpoint_every: int = 10
     max_episode_steps: int | None = None
+    normalize_obs: bool = False  # running mean / std of observations (PointBot, MuJoCo)
     tensorboard: bool = False
 
     def __post_init__(self):
@@ -97,11 +99,13 @@ def make_vector_env(config, spec, env_fn):
         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
 
 
-def make_actor(space: gym.Space, obs_dim: int, hidden) -> torch.nn.Module:
+def make_actor(space: gym.Space, obs_dim: int, hidden, normalize_obs: bool = False
+               ) -> torch.nn.Module:
+    obs_norm = ObservationNormalizer(obs_dim) if normalize_obs else None
     if isinstance(space, gym.spaces.Discrete):
-        return CategoricalActor(obs_dim, int(space.n), hidden)
+        return CategoricalActor(obs_dim, int(space.n), hidden, obs_norm)
     if isinstance(space, gym.spaces.Box):
-        return GaussianActor(obs_dim, int(np.prod(space.shape)), hidden)
+        return GaussianActor(obs_dim, int(np.prod(space.shape)), hidden, obs_norm)
     raise ValueError(f"unsupported action space {space}")
 
 
@@ -238,6 +242,16 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
             "kl": float(kl.item()), "entropy": float(entropy), "pi_iters": n_updates}
 
 
+def refresh_normalizer(actor, batch) -> None:
+    """Fold the batch's observations into the running statistics, then recompute the
+    batch's log-probabilities under them so PPO's ratio starts at 1."""
+    actor.obs_norm.update(batch["obs"])
+    obs = torch.as_tensor(batch["obs"], dtype=torch.float32)
+    with torch.no_grad():
+        logp = actor.log_prob(actor.distribution(obs), torch.as_tensor(batch["act"]))
+    batch["logp"] = logp.numpy()
+
+
 def _check_finite(loss, what: str, epoch: int) -> None:
     if not torch.isfinite(loss):
         raise FloatingPointError(
@@ -267,8 +281,10 @@ def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
     rng = seed_everything(config.seed)
     envs = make_vector_env(config, spec, env_fn)
     obs_dim = int(np.prod(envs.single_observation_space.shape))
-    actor = make_actor(envs.single_action_space, obs_dim, config.hidden)
-    critic = None if config.algo == "rtg" else SuccessorCritic(obs_dim, k, config.hidden)
+    actor = make_actor(envs.single_action_space, obs_dim, config.hidden, config.normalize_obs)
+    # the critic shares the actor's normaliser (one set of statistics)
+    critic = None if config.algo == "rtg" else SuccessorCritic(
+        obs_dim, k, config.hidden, actor.obs_norm if config.normalize_obs else None)
     pi_opt = torch.optim.Adam(actor.parameters(), lr=config.pi_lr)
     vf_opt = torch.optim.Adam(critic.parameters(), lr=config.vf_lr) if critic else None
     history, start_epoch = [], 0
@@ -306,6 +322,8 @@ def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
                                      "feature function (the weights were not updated)")
         stats = broil_step_weights(batch["episodes"]["features"], posterior, config.alpha,
                                    config.lam)
+        if config.normalize_obs:
+            refresh_normalizer(actor, batch)
         losses = update(actor, critic, pi_opt, vf_opt, batch, stats, config, epoch)
         seconds = time.perf_counter() - t0
         eps = batch["episodes"]
@@ -377,7 +395,8 @@ def load_policy(path):
         raise ValueError(f"no saved policy at {path}")
     state = runs.load_torch(path)
     config = Config(**state["config"])
-    actor = make_actor(state["action_space"], state["obs_dim"], config.hidden)
+    actor = make_actor(state["action_space"], state["obs_dim"], config.hidden,
+                       config.normalize_obs)
     actor.load_state_dict(state["actor"])
     actor.eval()
     return actor, config

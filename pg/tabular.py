@@ -104,6 +104,10 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
     from pg.policy_gradient import Config
     from pg.policy_gradient import train as pg_train
 
+    if method in ("vpg", "rtg"):
+        # one policy step per epoch: Spinning Up's 3e-4 barely moves a one-hot softmax in
+        # tens of epochs (lava: gap 0.96 after 20 epochs at 3e-4, below 1e-6 after 40 at 1e-2)
+        options.setdefault("pi_lr", 1e-2)
     horizon = horizon or int(np.ceil(np.log(1e-4) / np.log(max(mdp.gamma, 1e-12))))
     config = Config(env="tabular", posterior="tabular", algo=method, alpha=alpha, lam=lam,
                     epochs=epochs, steps_per_epoch=steps_per_epoch, gamma=mdp.gamma,

@@ -1,6 +1,6 @@
 """Environments: tabular MDPs for the exact LP and the shared PointBot geometry."""
 
-from broil.envs import pointbot_geometry
+from broil.envs import pointbot, pointbot_geometry
 from broil.envs.tabular import (
     TABULAR_ENVS,
     TabularEnv,
@@ -16,5 +16,7 @@ from broil.envs.tabular import (
 __all__ = [
     "TabularEnv", "TABULAR_ENVS", "make_tabular", "grid_transitions", "gridworld",
     "random_gridworld", "lava_corridor", "pointbot_grid", "pointbot_posterior",
-    "pointbot_geometry",
+    "pointbot_geometry", "pointbot",
 ]
+
+pointbot.register()

@@ -16,7 +16,7 @@ from broil.envs import pointbot_geometry as geo
 
 ROUTES = ("through", "above", "below")
 #: the collision cost the default ranking uses: the demonstrator dislikes the obstacle
-RANKING_COST = -100.0
+RANKING_COST = geo.TRUE_COLLISION_COST
 _MAX_SPEED = 4.0
 _MARGIN = 6.0
 

@@ -29,6 +29,9 @@ HORIZON = 100
 GOAL_RADIUS = 5.0
 FEATURE_NAMES = ("distance_to_goal", "inside_obstacle", "outside_obstacle")
 
+#: the collision cost of the environment's own ("true") reward, and of the default
+#: ranking of demonstrations: the demonstrator dislikes the obstacle
+TRUE_COLLISION_COST = -100.0
 #: the hand-crafted posterior over the collision cost (paper section 6.3.3; mean 5.5)
 COLLISION_COSTS = (20.0, 10.0, 0.0, -10.0, -100.0)
 COLLISION_PROBS = (0.4, 0.3, 0.2, 0.05, 0.05)

@@ -93,7 +93,56 @@ ENV_REWARD = PosteriorSpec(
     feature_names=("env_reward",), description="the environment's own reward (one sample)",
 )
 
-POSTERIORS = {spec.name: spec for spec in (CARTPOLE, ENV_REWARD)}
+# ----------------------------------------------------------------- PointBot (section 6.3)
+def pointbot_features(obs, action, next_obs, reward, info) -> np.ndarray:
+    """[distance_to_goal, inside, outside] at the state the step leads to (``info["phi"]``)."""
+    return np.asarray(info["phi"], dtype=float)
+
+
+def pointbot_collision_spec(costs=None, probs=None, name: str = "pointbot") -> PosteriorSpec:
+    """A posterior over the collision cost c: reward ``-distance + c * inside`` (Eq. 20)."""
+    from broil.envs import pointbot_geometry as geo
+
+    costs = geo.COLLISION_COSTS if costs is None else costs
+    probs = geo.COLLISION_PROBS if probs is None else probs
+    weights = np.stack([geo.collision_weights(c) for c in costs])
+    return PosteriorSpec(
+        name=name, feature_fn=pointbot_features, posterior=RewardPosterior(weights, probs),
+        feature_names=geo.FEATURE_NAMES,
+        description="PointBot: -distance + c * inside, c in "
+                    + " / ".join(f"{c:g}" for c in costs) + " with probabilities "
+                    + " / ".join(f"{p:g}" for p in probs))
+
+
+#: B-REX weights are unit vectors; Eq. 21's costs are this multiple of them (the
+#: demonstrations were ranked with a collision cost of -100, so 100 puts them on the
+#: scale of the distance term)
+BREX_COST_SCALE = 100.0
+
+
+def pointbot_brex_spec(brex_posterior: RewardPosterior, cost_scale: float = BREX_COST_SCALE,
+                       name: str = "pointbot-brex") -> PosteriorSpec:
+    """Eq. 21 from a B-REX posterior over (inside, outside) weights:
+    ``-distance + cost_scale * (w_in * inside + w_out * outside)``."""
+    from broil.envs import pointbot_geometry as geo
+
+    if brex_posterior.k != 2:
+        raise ValueError(f"brex_posterior must be over 2 features (inside, outside), "
+                         f"got k={brex_posterior.k}")
+    if not cost_scale > 0:
+        raise ValueError(f"cost_scale must be positive, got {cost_scale}")
+    w = brex_posterior.weights
+    weights = np.column_stack([-np.ones(len(w)), cost_scale * w])
+    return PosteriorSpec(
+        name=name, feature_fn=pointbot_features,
+        posterior=RewardPosterior(weights, brex_posterior.probs),
+        feature_names=geo.FEATURE_NAMES,
+        description=f"PointBot, Eq. 21: -distance + {cost_scale:g} x B-REX (inside, outside)")
+
+
+POINTBOT = pointbot_collision_spec()
+
+POSTERIORS = {spec.name: spec for spec in (CARTPOLE, ENV_REWARD, POINTBOT)}
 
 
 def get_posterior(name: str) -> PosteriorSpec:

@@ -1,0 +1,379 @@
+"""PointBot end to end: ranked demonstrations -> B-REX -> exact BROIL -> BROIL-PPO -> report.
+
+``run_pipeline(out)`` (``broil pipeline``, ``make demo``) runs five stages, each saving its
+output under ``out`` and reused by a later run with the same settings (a stage whose
+settings changed runs again, and so does every stage after it):
+
+  1. ``demos``: scripted demonstrations through / around the obstacle, ranked by their true
+     return (collision cost -100): ``demos.npz``, ``preferences.json``;
+  2. ``brex``: the B-REX posterior over the (inside, outside) weights: ``brex_chain.npz``,
+     ``posterior.npz``, ``brex.png``;
+  3. ``lp``: the exact BROIL frontier over lam on the discretised arena for the Eq. 21
+     reward built from that posterior: ``lp_frontier.json``, ``lp_frontier.png``;
+  4. ``pg``: a short BROIL-PPO run on the continuous ``PointBot-v0`` with the same reward
+     posterior: run directory ``ppo/`` (resumable), ``pg_rollouts.json``,
+     ``pg_trajectories.png``;
+  5. ``report``: ``report.md``, one page with the figures and a table.
+
+Like ``broil.agreement`` this is an integration layer: it imports ``lp`` and ``pg`` when
+called. The helpers (``rollouts``, ``summarize_rollouts``, ``lp_switch_lam``,
+``plot_trajectories``) are shared with ``paper_figures/`` (Figures 7-11).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from broil.envs import pointbot_geometry as geo
+from broil.io import save_npz, write_json
+from broil.posterior import RewardPosterior
+from broil.risk import cvar, var
+
+STAGES = ("demos", "brex", "lp", "pg", "report")
+
+
+# ----------------------------------------------------------------- shared helpers
+def rollouts(run_dir, spec, episodes: int = 5, seed: int = 12345, env_id: str | None = None,
+             deterministic: bool = False) -> list[dict]:
+    """Run a trained PointBot policy: per episode the positions (T, 2), the steps inside an
+    obstacle, the true (environment) return and the undiscounted feature sums (k,)."""
+    import gymnasium as gym
+    import torch
+
+    from pg import load_policy
+
+    actor, config = load_policy(run_dir)
+    env = gym.make(env_id or config.env)
+    out = []
+    with torch.no_grad():
+        for ep in range(episodes):
+            obs, info = env.reset(seed=seed + ep)
+            positions, phis, true_return, done = [info["position"]], [], 0.0, False
+            while not done:
+                dist = actor.distribution(torch.as_tensor(obs, dtype=torch.float32))
+                act = (dist.mean if deterministic else dist.sample()).numpy()
+                obs, reward, terminated, truncated, info = env.step(np.clip(act, -1, 1))
+                positions.append(info["position"])
+                phis.append(spec.feature_fn(None, act, obs, reward, info))
+                true_return += reward
+                done = terminated or truncated
+            phis = np.asarray(phis)
+            out.append({"positions": np.asarray(positions), "inside": float(phis[:, 1].sum()),
+                        "true_return": float(true_return), "features": phis.sum(axis=0)})
+    env.close()
+    return out
+
+
+def summarize_rollouts(episodes: list[dict], posterior: RewardPosterior, alpha: float,
+                       lam: float) -> dict:
+    """True return, and the posterior's expected return / CVaR / VaR / BROIL objective of
+    the mean undiscounted feature sums; ``through`` = fraction of episodes that enter an
+    obstacle."""
+    psi = posterior.returns(np.mean([e["features"] for e in episodes], axis=0))
+    p = posterior.probs
+    expected, tail = float(psi @ p), cvar(psi, p, alpha)
+    return {"alpha": alpha, "lam": lam, "episodes": len(episodes),
+            "true_return": float(np.mean([e["true_return"] for e in episodes])),
+            "expected_return": expected, "cvar": tail, "var": var(psi, p, alpha),
+            "objective": lam * expected + (1 - lam) * tail,
+            "through": float(np.mean([e["inside"] > 0 for e in episodes])),
+            "steps_inside": float(np.mean([e["inside"] for e in episodes]))}
+
+
+def lp_switch_lam(posterior: RewardPosterior | None = None, alpha: float = 0.95,
+                  lams=None, obstacles=(geo.OBSTACLE,), threshold: float = 1e-3):
+    """Exact BROIL on the discretised PointBot over ``lams``: (the smallest lam whose
+    optimal policy spends more than ``threshold`` discounted steps in an obstacle, or None;
+    the frontier's rows, each with ``time_in_obstacle``)."""
+    from broil.envs import pointbot_grid
+    from lp import frontier
+
+    env = pointbot_grid(obstacles=obstacles, posterior=posterior)
+    lams = np.round(np.linspace(0, 1, 101), 2) if lams is None else np.asarray(lams, float)
+    front = frontier(env.mdp, env.posterior, alpha, lams)
+    rows = [s.summary() | {"time_in_obstacle": float(s.feature_expectations[1])}
+            for s in front.solutions]
+    switch = next((r["lam"] for r in rows if r["time_in_obstacle"] > threshold), None)
+    return switch, rows, front
+
+
+def plot_trajectories(ax, episodes: list[dict], obstacles=(geo.OBSTACLE,), title=None):
+    """The arena with its obstacle(s), start, goal and each episode's path."""
+    from matplotlib.patches import Circle, Rectangle
+
+    for box in obstacles:
+        ax.add_patch(Rectangle((box.x_min, box.y_min), box.x_max - box.x_min,
+                               box.y_max - box.y_min, color="red", alpha=0.3, lw=0))
+    for i, e in enumerate(episodes):
+        ax.plot(*e["positions"].T, lw=1.2, color=f"C{i % 10}")
+    ax.add_patch(Circle(geo.GOAL, geo.GOAL_RADIUS, color="green", alpha=0.4))
+    ax.plot(*geo.START, "ks", ms=5)
+    x0, x1, y0, y1 = geo.ARENA
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+    ax.tick_params(labelsize=7)
+    if title:
+        ax.set_title(title, fontsize=9)
+
+
+def train_pointbot(spec, run_dir, algo: str = "ppo", alpha: float = 0.95, lam: float = 0.5,
+                   seed: int = 0, epochs: int = 60, steps_per_epoch: int = 4000,
+                   env_id: str = "PointBot-v0", progress: bool = False, threads: int = 1):
+    """Train (or finish, or reuse) one BROIL policy on the continuous PointBot."""
+    import torch
+
+    from pg import Config, train
+
+    torch.set_num_threads(threads)
+    run_dir = Path(run_dir)
+    if (run_dir / "policy.pt").exists():
+        return run_dir
+    config = Config(env=env_id, posterior=spec.name, algo=algo, alpha=alpha, lam=lam,
+                    epochs=epochs, steps_per_epoch=steps_per_epoch, seed=seed,
+                    normalize_obs=True)
+    train(config, run_dir=run_dir, spec=spec, progress=progress,
+          resume=(run_dir / "checkpoint.pt").exists())
+    return run_dir
+
+
+# ----------------------------------------------------------------- the main job
+@dataclass
+class PipelineConfig:
+    """Defaults finish in about 5 minutes on 2 CPU cores."""
+
+    seed: int = 0
+    n_through: int = 5  # demonstrations through the obstacle (Figure 6's set)
+    n_around: int = 5
+    brex_steps: int = 200_000
+    brex_chains: int = 4
+    cost_scale: float = 100.0  # Eq. 21 costs = cost_scale x the unit B-REX weights
+    alpha: float = 0.95
+    lam: float = 0.5  # of the PPO policy
+    lp_lams: int = 21  # frontier points
+    pg_epochs: int = 100
+    pg_steps_per_epoch: int = 4000
+    eval_episodes: int = 20
+
+    def __post_init__(self):
+        from broil._validation import check_alpha, check_lam
+
+        self.alpha, self.lam = check_alpha(self.alpha), check_lam(self.lam)
+        for name in ("n_through", "n_around", "brex_steps", "brex_chains", "lp_lams",
+                     "pg_epochs", "pg_steps_per_epoch", "eval_episodes"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.n_through + self.n_around < 2:
+            raise ValueError("need at least two demonstrations to rank")
+        if not self.cost_scale > 0:
+            raise ValueError(f"cost_scale must be positive, got {self.cost_scale}")
+
+    def stage_settings(self, stage: str) -> dict:
+        """The settings a stage's output depends on (its own and every earlier stage's)."""
+        keys = {"demos": ("seed", "n_through", "n_around"),
+                "brex": ("brex_steps", "brex_chains"),
+                "lp": ("cost_scale", "alpha", "lp_lams"),
+                "pg": ("lam", "pg_epochs", "pg_steps_per_epoch", "eval_episodes"),
+                "report": ()}
+        out = {}
+        for name in STAGES[: STAGES.index(stage) + 1]:
+            out |= {k: getattr(self, k) for k in keys[name]}
+        return out
+
+
+class _Stages:
+    """Bookkeeping: ``done(stage)`` is true when its marker holds the same settings."""
+
+    def __init__(self, out: Path, config: PipelineConfig, log):
+        self.out, self.config, self.log = out, config, log
+
+    def marker(self, stage: str) -> Path:
+        return self.out / "stages" / f"{stage}.json"
+
+    def done(self, stage: str) -> bool:
+        path = self.marker(stage)
+        return path.exists() and json.loads(path.read_text()) == self.config.stage_settings(
+            stage)
+
+    def finish(self, stage: str, seconds: float) -> None:
+        write_json(self.marker(stage), self.config.stage_settings(stage))
+        self.log(f"[{stage}] done in {seconds:.1f} s")
+
+
+def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
+                 log=print, progress: bool = True) -> dict:
+    """Run (or finish) the five stages; returns the summary written into the report."""
+    from broil.brex import BrexResult, sample_posterior
+    from broil.envs import pointbot_grid
+    from broil.envs.pointbot_demos import demo_set, rank_by_return
+    from broil.envs.wrappers import pointbot_brex_spec
+    from broil.plots import plot_brex, plot_frontier, plt, save_figure
+
+    config = config or PipelineConfig()
+    out = Path(out)
+    stages = _Stages(out, config, log)
+    t_all = time.perf_counter()
+
+    # 1. demonstrations and preferences
+    t0 = time.perf_counter()
+    if not stages.done("demos"):
+        log(f"[demos] {config.n_through} through, {config.n_around} around the obstacle")
+        demos = demo_set(config.n_through, config.n_around, seed=config.seed)
+        prefs = rank_by_return(demos)
+        save_npz(out / "demos.npz", features=np.stack([d.features for d in demos]),
+                 routes=np.array([d.route for d in demos]),
+                 true_returns=np.array([d.true_return(geo.TRUE_COLLISION_COST)
+                                        for d in demos]))
+        write_json(out / "preferences.json", [list(map(int, p)) for p in prefs])
+        stages.finish("demos", time.perf_counter() - t0)
+    else:
+        log("[demos] reused")
+    with np.load(out / "demos.npz") as data:
+        demo_features, routes = data["features"], data["routes"]
+    prefs = [tuple(p) for p in json.loads((out / "preferences.json").read_text())]
+
+    # 2. B-REX
+    t0 = time.perf_counter()
+    if not stages.done("brex"):
+        log(f"[brex] {config.brex_steps:,} MCMC steps x {config.brex_chains} chains, "
+            f"{len(prefs)} preferences")
+        res = sample_posterior(demo_features, prefs, n_steps=config.brex_steps,
+                               burn_in=min(5_000, config.brex_steps // 10),
+                               thin=20 if config.brex_steps >= 20_000 else 1,
+                               chains=config.brex_chains, seed=config.seed,
+                               progress=progress)
+        post = res.to_posterior(bins=50)
+        res.save(out / "brex_chain.npz")
+        post.save(out / "posterior.npz")
+        plot_brex(res, post, out / "brex.png", feature_names=["inside", "outside"],
+                  title=f"B-REX: {len(routes)} demonstrations, {len(prefs)} preferences")
+        stages.finish("brex", time.perf_counter() - t0)
+    else:
+        log("[brex] reused")
+    res, brex_post = BrexResult.load(out / "brex_chain.npz"), RewardPosterior.load(
+        out / "posterior.npz")
+    diag = res.diagnostics()
+    spec = pointbot_brex_spec(brex_post, config.cost_scale)
+
+    # 3. exact BROIL on the discretised arena
+    t0 = time.perf_counter()
+    if not stages.done("lp"):
+        from lp import frontier
+
+        lams = np.linspace(0, 1, config.lp_lams)
+        log(f"[lp] exact BROIL frontier, {len(lams)} lams, alpha = {config.alpha}")
+        env = pointbot_grid(posterior=spec.posterior)
+        front = frontier(env.mdp, env.posterior, config.alpha, lams)
+        rows = [s.summary() | {"time_in_obstacle": float(s.feature_expectations[1])}
+                for s in front.solutions]
+        write_json(out / "lp_frontier.json", rows)
+        plot_frontier(front, out / "lp_frontier.png",
+                      title=f"exact BROIL, discretised PointBot, alpha = {config.alpha}")
+        stages.finish("lp", time.perf_counter() - t0)
+    else:
+        log("[lp] reused")
+    lp_rows = json.loads((out / "lp_frontier.json").read_text())
+
+    # 4. BROIL-PPO on the continuous PointBot
+    t0 = time.perf_counter()
+    if not stages.done("pg"):
+        log(f"[pg] BROIL-PPO on PointBot-v0: {config.pg_epochs} epochs x "
+            f"{config.pg_steps_per_epoch} steps, alpha = {config.alpha}, lam = {config.lam}")
+        run_dir = out / "ppo"
+        if (run_dir / "policy.pt").exists() and not _same_run(run_dir, config):
+            import shutil
+
+            shutil.rmtree(run_dir)  # settings changed: train again
+        train_pointbot(spec, run_dir, "ppo", config.alpha, config.lam, config.seed,
+                       config.pg_epochs, config.pg_steps_per_epoch, progress=progress,
+                       threads=2)
+        episodes = rollouts(run_dir, spec, config.eval_episodes)
+        summary = summarize_rollouts(episodes, spec.posterior, config.alpha, config.lam)
+        write_json(out / "pg_summary.json", summary)
+        fig, ax = plt.subplots(figsize=(6, 4))
+        plot_trajectories(ax, episodes[:5], title=f"BROIL-PPO, alpha = {config.alpha}, "
+                                                  f"lam = {config.lam}: 5 episodes")
+        save_figure(fig, out / "pg_trajectories.png")
+        stages.finish("pg", time.perf_counter() - t0)
+    else:
+        log("[pg] reused")
+    pg = json.loads((out / "pg_summary.json").read_text())
+
+    # 5. the report
+    summary = {
+        "config": asdict(config),
+        "demos": {"n": int(len(routes)), "through": int(np.sum(routes == "through")),
+                  "preferences": len(prefs)},
+        "brex": {"accept_rate": float(res.accept_rate), "boxes": int(brex_post.m),
+                 "mean_weights": res.mean_weights.tolist(),
+                 "map_weights": res.map_weights.tolist(),
+                 "rhat_max": float(np.max(diag["rhat"]))},
+        "lp": lp_rows, "pg": pg, "seconds": time.perf_counter() - t_all,
+    }
+    write_json(out / "summary.json", summary)
+    (out / "report.md").write_text(_report(summary))
+    stages.finish("report", 0.0)
+    log(f"wrote {out / 'report.md'}")
+    return summary
+
+
+def _same_run(run_dir: Path, config: PipelineConfig) -> bool:
+    from pg.runs import read_config
+
+    saved = read_config(run_dir)
+    return (saved.get("epochs"), saved.get("steps_per_epoch"), saved.get("lam"),
+            saved.get("seed")) == (config.pg_epochs, config.pg_steps_per_epoch, config.lam,
+                                   config.seed)
+
+
+def _report(s: dict) -> str:
+    c, b, pg = s["config"], s["brex"], s["pg"]
+    lp_at = min(s["lp"], key=lambda r: abs(r["lam"] - c["lam"]))
+    switch = next((r["lam"] for r in s["lp"] if r["time_in_obstacle"] > 1e-3), None)
+    w_in, w_out = (c["cost_scale"] * w for w in b["mean_weights"])
+    lines = [
+        "# broil pipeline: PointBot from ranked demonstrations to a robust policy", "",
+        f"Seed {c['seed']}; total {s['seconds']:.0f} s (stages reused from an earlier run "
+        "count as 0).", "",
+        "## 1. Demonstrations and B-REX", "",
+        f"{s['demos']['n']} scripted demonstrations ({s['demos']['through']} through the "
+        f"obstacle), ranked by their true return (collision cost "
+        f"{geo.TRUE_COLLISION_COST:g}): {s['demos']['preferences']} preferences. B-REX: "
+        f"{c['brex_steps']:,} steps x {c['brex_chains']} chains, acceptance "
+        f"{b['accept_rate']:.2f}, max split R-hat {b['rhat_max']:.4f}, {b['boxes']} boxes of "
+        f"the 50 x 50 grid. Mean (inside, outside) weights ({b['mean_weights'][0]:.3f}, "
+        f"{b['mean_weights'][1]:.3f}); Eq. 21 reward: -distance {w_in:+.1f} x inside "
+        f"{w_out:+.1f} x outside (mean, x {c['cost_scale']:g}).", "",
+        "![B-REX](brex.png)", "",
+        "## 2. Exact BROIL on the discretised arena", "",
+        f"alpha = {c['alpha']}; discounted (gamma 0.99) returns. The optimal policy first "
+        "enters the obstacle at lam = " + ("never (it avoids it for every lam)"
+                                           if switch is None else f"{switch:g}") + ".", "",
+        "| lam | E[return] | CVaR | objective | time in obstacle |",
+        "|---:|---:|---:|---:|---:|",
+        *[f"| {r['lam']:.2f} | {r['expected_return']:.1f} | {r['cvar']:.1f} | "
+          f"{r['objective']:.1f} | {r['time_in_obstacle']:.3f} |" for r in s["lp"][::5]],
+        "", "![LP frontier](lp_frontier.png)", "",
+        "## 3. BROIL-PPO on the continuous PointBot", "",
+        f"{c['pg_epochs']} epochs x {c['pg_steps_per_epoch']} steps, alpha = {c['alpha']}, "
+        f"lam = {c['lam']}; {pg['episodes']} evaluation episodes (undiscounted).", "",
+        "| quantity | PPO policy (continuous) | exact optimum (discretised, discounted) |",
+        "|---|---:|---:|",
+        f"| true return (collision cost {geo.TRUE_COLLISION_COST:g}) | "
+        f"{pg['true_return']:.1f} | - |",
+        f"| posterior E[return] | {pg['expected_return']:.1f} | "
+        f"{lp_at['expected_return']:.1f} |",
+        f"| CVaR_{c['alpha']} | {pg['cvar']:.1f} | {lp_at['cvar']:.1f} |",
+        f"| episodes entering the obstacle | {pg['through']:.0%} | "
+        f"{'yes' if lp_at['time_in_obstacle'] > 1e-3 else 'no'} |",
+        "", "![PPO trajectories](pg_trajectories.png)", "",
+        "The continuous and discretised numbers differ in kind (undiscounted episode sums "
+        "with velocity dynamics versus discounted returns on a 5-unit grid); compare "
+        "their decisions, not their values.", "",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,91 @@
+"""Shared by Figures 7-11: BROIL policies on the continuous PointBot, one run directory per
+(tag, algo, alpha, lam, seed) under results/pointbot/, trained in parallel processes,
+reused when done and resumed from the checkpoint when a run was interrupted; then 5
+trajectories of each policy over the arena and its true return / CVaR against lam."""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from broil.envs import pointbot_geometry as geo
+from broil.io import write_json
+from broil.pipeline import plot_trajectories, rollouts, summarize_rollouts, train_pointbot
+from broil.plots import plt, save_figure
+
+ROOT = Path("results/pointbot")
+
+
+def settings(quick: bool) -> dict:
+    return dict(epochs=3, steps_per_epoch=1000) if quick else dict(epochs=60)
+
+
+def run_dir(tag, algo, alpha, lam, seed, quick) -> Path:
+    return ROOT / ("quick" if quick else "full") / f"{tag}-{algo}-a{alpha:g}-l{lam:g}-s{seed}"
+
+
+def _train_one(job) -> str:
+    tag, spec, env_id, algo, alpha, lam, seed, quick = job
+    out = run_dir(tag, algo, alpha, lam, seed, quick)
+    train_pointbot(spec, out, algo, alpha, lam, seed, env_id=env_id, **settings(quick))
+    return str(out)
+
+
+def train_all(jobs, workers: int | None = None) -> None:
+    workers = workers or os.cpu_count() or 1
+    todo = [j for j in jobs if not (run_dir(j[0], *j[3:]) / "policy.pt").exists()]
+    if todo:
+        print(f"training {len(todo)} PointBot runs on {workers} processes ...", flush=True)
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            for i, path in enumerate(pool.map(_train_one, todo), 1):
+                print(f"  [{i}/{len(todo)}] {path}", flush=True)
+
+
+def figure(number: int, tag: str, spec, algo: str, lams, alpha: float = 0.95, seed: int = 0,
+           quick: bool = False, env_id: str = "PointBot-v0", obstacles=(geo.OBSTACLE,),
+           out=Path("results/figures"), episodes: int = 20) -> list[dict]:
+    """Train (or reuse) one policy per lam, plot 5 trajectories of each and the true
+    return / CVaR against lam; returns one summary row per lam."""
+    train_all([(tag, spec, env_id, algo, alpha, lam, seed, quick) for lam in lams])
+    rows, trajectories = [], []
+    for lam in lams:
+        eps = rollouts(run_dir(tag, algo, alpha, lam, seed, quick), spec, episodes,
+                       env_id=env_id)
+        rows.append(summarize_rollouts(eps, spec.posterior, alpha, lam))
+        trajectories.append(eps[:5])
+        r = rows[-1]
+        print(f"Figure {number} {algo} lam={lam:g}: true return {r['true_return']:.0f}, "
+              f"E {r['expected_return']:.0f}, CVaR {r['cvar']:.0f}, "
+              f"{r['through']:.0%} of episodes enter the obstacle", flush=True)
+    n = len(lams)
+    cols = min(n, 4)
+    n_rows = int(np.ceil(n / cols)) + 1
+    fig = plt.figure(figsize=(3.4 * cols, 2.5 * n_rows))
+    for i, (lam, eps) in enumerate(zip(lams, trajectories, strict=True)):
+        ax = fig.add_subplot(n_rows, cols, i + 1)
+        plot_trajectories(ax, eps, obstacles,
+                          title=f"lam = {lam:g} ({rows[i]['through']:.0%} enter)")
+    ax = fig.add_subplot(n_rows, 1, n_rows)
+    ax.plot(lams, [r["true_return"] for r in rows], "o-", label="true return (cost -100)")
+    ax.plot(lams, [r["expected_return"] for r in rows], "^--", label="posterior E[return]")
+    ax.plot(lams, [r["cvar"] for r in rows], "s-", label=f"CVaR_{alpha:g}")
+    ax.set_xlabel("lam (1 = risk-neutral)")
+    ax.set_ylabel("undiscounted return")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.suptitle(f"Figure {number}: BROIL-{algo.upper()} on PointBot ({spec.description}), "
+                 f"alpha = {alpha:g}", fontsize=10)
+    fig.tight_layout()
+    stem = out / f"fig{number:02d}_pointbot_{tag}_{algo}{'_quick' if quick else ''}"
+    save_figure(fig, stem.with_suffix(".png"))
+    write_json(stem.with_suffix(".json"), rows)
+    print(f"wrote {stem}.png")
+    return rows
+
+
+def switch_lam(rows, threshold: float = 0.5):
+    """The smallest lam whose policy enters the obstacle in more than half its episodes."""
+    return next((r["lam"] for r in rows if r["through"] > threshold), None)
