@@ -43,6 +43,9 @@ def _parser() -> argparse.ArgumentParser:
             p.add_argument("--lam", type=float, default=0.5, help=LAM_HELP + " (default 0.5)")
         p.add_argument("--solver", default="clarabel", choices=["clarabel", "highs"],
                        help="LP solver (default: clarabel)")
+        p.add_argument("--method", default="auto", choices=["auto", "lp", "colgen"],
+                       help="lp: Eq. 7; colgen: column generation with a certified gap; "
+                            "auto (default): colgen from 10,000 state-action pairs")
         p.add_argument("--out", type=Path, default=None,
                        help="output folder (default: results/<command>-<env>)")
 
@@ -206,7 +209,8 @@ def cmd_lp(args) -> int:
 
     env = make_tabular(args.env)
     out = args.out or Path("results") / f"lp-{args.env}"
-    sol = solve_broil(env.mdp, env.posterior, alpha=args.alpha, lam=args.lam, solver=args.solver)
+    sol = solve_broil(env.mdp, env.posterior, alpha=args.alpha, lam=args.lam,
+                      solver=args.solver, method=args.method)
     row = _row(env, sol)
     print(f"{env.name}: {env.mdp}, posterior of m={env.posterior.m} rewards")
     print_table([row], list(row))
@@ -232,6 +236,7 @@ def cmd_frontier(args) -> int:
         print(f"\r  solved {i}/{n} (lam={sol.lam:g})", end="", file=sys.stderr, flush=True)
 
     front = frontier(env.mdp, env.posterior, args.alpha, lams, solver=args.solver,
+                     method=args.method,
                      progress=progress)
     print(file=sys.stderr)
     rows = [_row(env, s) for s in front.solutions]

@@ -20,7 +20,9 @@ from broil.posterior import RewardPosterior
 
 ROW_SUM_TOL = 1e-6
 #: systems larger than this are solved by BiCGSTAB (warm-started) instead of sparse LU
-DIRECT_SOLVE_MAX = 20_000
+DIRECT_SOLVE_MAX = 5_000
+#: above this, a failed BiCGSTAB falls back to GMRES before sparse LU (whose fill-in grows)
+GMRES_MIN = 100_000
 
 
 def solve_discounted(A: sp.csc_matrix, b: np.ndarray, x0=None) -> np.ndarray:
@@ -29,14 +31,22 @@ def solve_discounted(A: sp.csc_matrix, b: np.ndarray, x0=None) -> np.ndarray:
     Small systems use sparse LU. Large ones use BiCGSTAB: A is diagonally dominant with
     condition number at most (1 + gamma) / (1 - gamma), so a Krylov method converges in
     a few dozen sparse products, far cheaper than LU fill-in on 10^5-10^6 states. The
-    residual is checked, and LU is the fallback if the iteration does not converge.
+    residual is checked; BiCGSTAB can break down on the permutation-like systems of
+    deterministic policies, and then GMRES (which cannot) takes over, LU last.
     """
     if A.shape[0] <= DIRECT_SOLVE_MAX:
         return np.atleast_1d(spla.spsolve(A, b))
+    bound = 1e-10 * max(1.0, np.linalg.norm(b))
     x, info = spla.bicgstab(A, b, x0=x0, rtol=1e-13, atol=0.0, maxiter=10_000)
-    if info != 0 or np.linalg.norm(A @ x - b) > 1e-10 * max(1.0, np.linalg.norm(b)):
+    if info == 0 and np.linalg.norm(A @ x - b) <= bound:
+        return x
+    if A.shape[0] <= GMRES_MIN:
         return np.atleast_1d(spla.spsolve(A, b))
-    return x
+    start = x if np.all(np.isfinite(x)) else x0
+    x, info = spla.gmres(A, b, x0=start, rtol=1e-13, atol=0.0, restart=50, maxiter=200)
+    if info == 0 and np.linalg.norm(A @ x - b) <= bound:
+        return x
+    return np.atleast_1d(spla.spsolve(A, b))
 
 
 @dataclass(frozen=True)
@@ -251,17 +261,24 @@ class TabularMDP:
         return r
 
     # ----------------------------------------------------------------- planning
-    def policy_iteration(self, reward, max_iter: int = 10_000, tol: float = 1e-10):
+    def policy_iteration(self, reward, max_iter: int = 10_000, tol: float = 1e-10,
+                         initial_actions=None):
         """Optimal deterministic policy for one reward (S, A) by Howard's policy iteration.
 
         Each iteration is one sparse linear solve and one sparse matrix-vector product;
-        the number of iterations is typically small and independent of S.
+        the number of iterations is typically small and independent of S. It starts from
+        ``initial_actions`` (S,) when given (a warm start), else from the greedy policy.
         """
         r = self._check_reward(reward)
         S, A = self.n_states, self.n_actions
         T = self.transition_matrix
         rows = np.arange(S)
-        actions = np.argmax(r, axis=1)  # greedy start
+        if initial_actions is None:
+            actions = np.argmax(r, axis=1)  # greedy start
+        else:
+            actions = np.asarray(initial_actions, dtype=np.int64)
+            if actions.shape != (S,) or actions.min() < 0 or actions.max() >= A:
+                raise ValueError(f"initial_actions must be {S} integers in [0, {A})")
         V = None
         for iterations in range(1, max_iter + 1):  # noqa: B007 (reported below)
             P_pi = T[rows * A + actions]

@@ -42,6 +42,12 @@ class BroilSolution(PolicyEvaluation):
     solver: str = ""
     build_time: float = 0.0  # seconds to build and compile the cvxpy problem
     solve_time: float = 0.0  # seconds inside problem.solve (canonicalisation + solver)
+    # column generation only: the certified relative optimality gap, the upper bound it
+    # comes from, master iterations, and deterministic policies in the mixture
+    certified_gap: float = float("nan")
+    upper_bound: float = float("nan")
+    iterations: int = 0
+    columns: int = 0
 
 
 def check_status(problem: cp.Problem, solver: str) -> None:
@@ -145,13 +151,37 @@ class BroilLP:
         )
 
 
+METHODS = ("auto", "lp", "colgen")
+#: ``method="auto"`` uses column generation from this many state-action pairs up
+#: (benchmarks/lp_scaling.py: the LP is faster on 20 x 20 gridworlds, column generation
+#: from about 50 x 50 on)
+COLGEN_MIN_STATE_ACTIONS = 10_000
+
+
+def choose_method(mdp: TabularMDP, method: str) -> str:
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if method == "auto":
+        big = mdp.n_states * mdp.n_actions >= COLGEN_MIN_STATE_ACTIONS
+        return "colgen" if big else "lp"
+    return method
+
+
 def solve_broil(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
-                lam: float = 0.5, solver: str = "clarabel", **solver_options) -> BroilSolution:
+                lam: float = 0.5, solver: str = "clarabel", method: str = "auto",
+                tol: float = 1e-6, **solver_options) -> BroilSolution:
     """Exact BROIL policy: maximise ``lam * E[return] + (1 - lam) * CVaR_alpha[return]``.
 
-    lam = 1 is risk-neutral (posterior mean), lam = 0 pure CVaR. ``solver`` is
-    ``"clarabel"`` (default, interior point) or ``"highs"``.
+    lam = 1 is risk-neutral (posterior mean), lam = 0 pure CVaR. ``method``: ``"lp"``
+    solves Eq. 7 with ``solver`` (``"clarabel"``, interior point, or ``"highs"``);
+    ``"colgen"`` runs column generation over deterministic policies (``lp.colgen``) and
+    stops at a certified relative gap ``tol`` (``solution.certified_gap``); ``"auto"``
+    picks column generation for large MDPs (``COLGEN_MIN_STATE_ACTIONS``).
     """
+    if choose_method(mdp, method) == "colgen":
+        from lp.colgen import BroilColumnGeneration
+
+        return BroilColumnGeneration(mdp, posterior, alpha, tol=tol).solve(lam)
     return BroilLP(mdp, posterior, alpha, solver).solve(lam, **solver_options)
 
 

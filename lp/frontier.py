@@ -9,7 +9,7 @@ import numpy as np
 from broil import RewardPosterior, TabularMDP
 from broil._validation import as_finite_array, check_lam
 from broil.evaluation import PolicyEvaluation, evaluate_policy
-from lp.broil_lp import BroilLP, BroilSolution, solve_maxmin
+from lp.broil_lp import BroilLP, BroilSolution, choose_method, solve_maxmin
 
 DEFAULT_LAMS = tuple(np.round(np.linspace(0.0, 1.0, 21), 4))
 
@@ -39,8 +39,10 @@ class Frontier:
 
 
 def frontier(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
-             lams=DEFAULT_LAMS, solver: str = "clarabel", progress=None) -> Frontier:
-    """Solve Eq. 7 for every lam; the problem is compiled once and re-solved per lam.
+             lams=DEFAULT_LAMS, solver: str = "clarabel", progress=None,
+             method: str = "auto", tol: float = 1e-6) -> Frontier:
+    """Exact BROIL for every lam. With the LP, Eq. 7 is compiled once and re-solved per
+    lam; with column generation, each lam starts from the columns of the previous ones.
 
     ``progress``, if given, is called as ``progress(i, n, solution)`` after each solve.
     """
@@ -49,7 +51,12 @@ def frontier(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
         raise ValueError("lams must not be empty")
     for lam in lams:
         check_lam(lam)
-    problem = BroilLP(mdp, posterior, alpha, solver)
+    if choose_method(mdp, method) == "colgen":
+        from lp.colgen import BroilColumnGeneration
+
+        problem = BroilColumnGeneration(mdp, posterior, alpha, tol=tol)
+    else:
+        problem = BroilLP(mdp, posterior, alpha, solver)
     solutions = []
     for i, lam in enumerate(lams):
         solutions.append(problem.solve(float(lam)))

@@ -76,7 +76,7 @@ def figure(number: int, tag: str, spec, algo: str, lams, alpha: float = 0.95, se
     ax.set_ylabel("undiscounted return")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.suptitle(f"Figure {number}: BROIL-{algo.upper()} on PointBot ({spec.description}), "
+    fig.suptitle(f"Figure {number}: BROIL-{algo.upper()} on PointBot, posterior {spec.name!r}, "
                  f"alpha = {alpha:g}", fontsize=10)
     fig.tight_layout()
     stem = out / f"fig{number:02d}_pointbot_{tag}_{algo}{'_quick' if quick else ''}"

@@ -1,0 +1,215 @@
+"""Exact BROIL by column generation over deterministic policies.
+
+The BROIL objective depends on a policy only through its feature expectations mu (k,):
+
+    f(mu) = lam * p^T W mu + (1 - lam) * CVaR_alpha(W mu)
+          = min over q in Q of (lam p + (1 - lam) q)^T W mu,
+      Q   = {q : 0 <= q_i <= p_i / (1 - alpha), sum q = 1}        (the CVaR envelope)
+
+is concave and piecewise linear, and mu ranges over a polytope whose vertices are the
+feature expectations mu_j of deterministic policies. So the optimum is a mixture of a few
+of them. The master LP picks the mixture theta over the columns found so far,
+
+    max_{theta in simplex, sigma, z >= 0}  lam p^T R theta + (1 - lam)(sigma - p^T z / (1 - alpha))
+    s.t.                                   z >= sigma - R theta,       R = W [mu_1 ... mu_n]
+
+(m + n + 1 variables: tiny next to the S*A of Eq. 7), and its duals give a direction
+c = lam p + (1 - lam) q with q in Q. Pricing maximises the linear reward phi . W^T c over
+all policies, an ordinary MDP solve (sparse policy iteration). Because f(mu) <= c^T W mu
+for every mu, ``max_pi c^T W mu_pi`` bounds the optimum from above: the loop stops once
+that bound and the exact value of the current mixture differ by at most ``tol``
+(relative), the certified gap reported with the solution. The returned policy is the
+stochastic policy of the mixed occupancy (Eq. 5), evaluated exactly, as for the LP.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import linprog
+
+from broil import RewardPosterior, TabularMDP
+from broil._validation import check_alpha, check_lam
+from broil.evaluation import evaluate_policy
+from broil.mdp import solve_discounted
+from broil.risk import broil_objective, project_to_envelope
+
+
+@dataclass
+class Column:
+    """A deterministic policy: its actions (S,), state occupancy d (S,), and mu (k,)."""
+
+    actions: np.ndarray
+    state_occupancy: np.ndarray
+    mu: np.ndarray
+
+
+@dataclass
+class ColgenStats:
+    iterations: int = 0  # master solves
+    pricing_time: float = 0.0
+    master_time: float = 0.0
+    history: list = field(default_factory=list)  # (lower bound, upper bound) per iteration
+
+
+class BroilColumnGeneration:
+    """Column generation for one (mdp, posterior, alpha); ``solve(lam)`` may be called for
+    many lams and keeps its columns (a frontier sweep warm-starts from the previous lam's).
+    """
+
+    SWEEPS = 20  # evaluation sweeps between greedy steps of the pricing
+    def __init__(self, mdp: TabularMDP, posterior: RewardPosterior, alpha: float,
+                 tol: float = 1e-6, max_iterations: int = 500):
+        from lp.broil_lp import _check_pair
+
+        _check_pair(mdp, posterior)
+        if not 0 < tol < 1:
+            raise ValueError(f"tol must be in (0, 1), got {tol}")
+        if int(max_iterations) < 1:
+            raise ValueError(f"max_iterations must be at least 1, got {max_iterations}")
+        self.mdp, self.posterior = mdp, posterior
+        self.alpha = check_alpha(alpha)
+        self.tol, self.max_iterations = float(tol), int(max_iterations)
+        self.columns: list[Column] = []
+        self._values = None  # the last pricing's value function (a warm start)
+
+    # ------------------------------------------------------------- pricing: one MDP solve
+    def _column(self, actions: np.ndarray) -> Column:
+        mdp = self.mdp
+        rows = np.arange(mdp.n_states)
+        P_pi = mdp.transition_matrix[rows * mdp.n_actions + actions]
+        system = (sp.identity(mdp.n_states, format="csc") - mdp.gamma * P_pi).T.tocsc()
+        d = solve_discounted(system, mdp.initial)
+        if mdp.state_features is not None:
+            mu = d @ mdp.state_features
+        else:
+            mu = d @ mdp.features[rows, actions]
+        return Column(actions.astype(np.min_scalar_type(mdp.n_actions)), d, mu)
+
+    def _price(self, direction: np.ndarray, accuracy: float):
+        """Best policy for the reward ``phi . W^T c``: (its column, an upper bound on its
+        value ``p0 . V*``).
+
+        Modified policy iteration, warm-started from the previous pricing's values and
+        actions: greedy steps, each followed by ``SWEEPS`` evaluation sweeps. For any V,
+        with ``e_hi = max_s (TV - V)(s)`` and ``e_lo = min_s (TV - V)(s)``,
+        ``V + e_lo / (1 - gamma) <= V* <= V + e_hi / (1 - gamma)`` (T is a monotone
+        gamma-contraction), so it stops once that bracket on ``p0 . V*`` is narrower than
+        ``accuracy``; the upper end is the certified bound.
+        """
+        mdp = self.mdp
+        S, A, gamma = mdp.n_states, mdp.n_actions, mdp.gamma
+        T, rows, p0 = mdp.transition_matrix, np.arange(S), mdp.initial
+        r = mdp.reward(self.posterior.weights.T @ direction)
+        V = self._values if self._values is not None else r.max(axis=1)
+        for _ in range(100_000):
+            Q = r + gamma * (T @ V).reshape(S, A)
+            actions = np.argmax(Q, axis=1)
+            residual = Q[rows, actions] - V  # (TV - V)(s)
+            e_hi, e_lo = float(residual.max()), float(residual.min())
+            if (e_hi - e_lo) / (1.0 - gamma) <= accuracy:
+                break
+            P_pi, r_pi = T[rows * A + actions], r[rows, actions]
+            V = Q[rows, actions]
+            for _ in range(self.SWEEPS):
+                V = r_pi + gamma * (P_pi @ V)
+        self._values = V
+        upper = float(p0 @ V) + e_hi / (1.0 - gamma)
+        return self._column(actions), upper
+
+    # ------------------------------------------------------------- the master LP
+    def _master(self, lam: float):
+        """theta (n,) and the direction c = lam p + (1 - lam) q (m,) from the duals."""
+        p, alpha = self.posterior.probs, self.alpha
+        R = self.posterior.weights @ np.column_stack([c.mu for c in self.columns])  # (m, n)
+        m, n = R.shape
+        # variables [theta (n), sigma, z (m)]; linprog minimises, so negate
+        cost = np.concatenate([-lam * (p @ R), [-(1.0 - lam)], (1.0 - lam) / (1.0 - alpha) * p])
+        # hinge rows: sigma - R theta - z <= 0
+        A_ub = sp.hstack([sp.csr_matrix(-R), sp.csr_matrix(np.ones((m, 1))),
+                          -sp.identity(m, format="csr")]).tocsr()
+        A_eq = sp.csr_matrix(np.concatenate([np.ones(n), np.zeros(m + 1)])[None, :])
+        bounds = [(0, None)] * n + [(None, None)] + [(0, None)] * m
+        res = linprog(cost, A_ub=A_ub, b_ub=np.zeros(m), A_eq=A_eq, b_eq=[1.0],
+                      bounds=bounds, method="highs")
+        if res.status != 0:
+            from lp.broil_lp import SolverError
+
+            raise SolverError(f"HiGHS failed on the column-generation master LP: "
+                              f"{res.message}")
+        theta = np.clip(res.x[:n], 0.0, None)
+        theta /= theta.sum()
+        if lam >= 1.0:
+            return theta, p.copy()
+        # y_i = -d(min)/d(b_i) >= 0 are the hinge duals; q = y / (1 - lam) lies in Q (up to
+        # the solver's accuracy; the projection makes the bound below valid regardless)
+        q = project_to_envelope(np.abs(res.ineqlin.marginals) / (1.0 - lam), p, alpha)
+        return theta, lam * p + (1.0 - lam) * q
+
+    # ------------------------------------------------------------- the loop
+    def solve(self, lam: float):
+        from lp.broil_lp import BroilSolution, SolverError
+
+        lam = check_lam(lam)
+        start = time.perf_counter()
+        stats = ColgenStats()
+        p, W = self.posterior.probs, self.posterior.weights
+        scale = None
+        if not self.columns:  # start from the risk-neutral optimum (loosely)
+            t0 = time.perf_counter()
+            column, upper = self._price(p, np.inf)
+            self.columns.append(column)
+            stats.pricing_time += time.perf_counter() - t0
+        gap_abs = np.inf
+        for _ in range(self.max_iterations):
+            t0 = time.perf_counter()
+            theta, direction = self._master(lam)
+            stats.master_time += time.perf_counter() - t0
+            stats.iterations += 1
+            mu = sum(t * c.mu for t, c in zip(theta, self.columns, strict=True))
+            lower = broil_objective(W @ mu, p, self.alpha, lam)  # exact value of the mixture
+            scale = max(abs(lower), 1e-8)
+            # price just accurately enough: a tenth of the tolerance, or of the last gap
+            accuracy = max(0.1 * self.tol * scale, 0.01 * gap_abs)
+            t0 = time.perf_counter()
+            column, upper = self._price(direction, accuracy)
+            stats.pricing_time += time.perf_counter() - t0
+            # f(mu) <= c^T W mu <= upper for every policy: a certified bound on the optimum
+            upper = max(upper, lower)
+            gap_abs = upper - lower
+            stats.history.append((lower, upper))
+            gap = gap_abs / scale
+            if gap <= self.tol:
+                break
+            if any(np.array_equal(column.actions, c.actions) for c in self.columns):
+                if accuracy <= 0.1 * self.tol * scale:
+                    break  # no new vertex even from an exact pricing: round-off
+                gap_abs = 0.0  # price exactly next time
+                continue
+            self.columns.append(column)
+        else:
+            raise SolverError(f"column generation did not reach tol={self.tol:g} in "
+                              f"{self.max_iterations} iterations (gap {gap:.2e})")
+        policy = self._mixed_policy(theta)
+        exact = evaluate_policy(self.mdp, self.posterior, policy, self.alpha, lam)
+        return BroilSolution(
+            **exact.__dict__, lp_objective=lower, status="optimal", solver="colgen",
+            build_time=0.0, solve_time=time.perf_counter() - start,
+            certified_gap=max(gap, 0.0), upper_bound=upper, iterations=stats.iterations,
+            columns=int(np.count_nonzero(theta > 0)),
+        )
+
+    def _mixed_policy(self, theta: np.ndarray) -> np.ndarray:
+        """pi(a|s) = u(s, a) / sum_a u(s, a) for the mixed occupancy sum_j theta_j u_j."""
+        S, A = self.mdp.n_states, self.mdp.n_actions
+        u = np.zeros((S, A))
+        rows = np.arange(S)
+        for t, c in zip(theta, self.columns, strict=True):
+            if t > 0:
+                u[rows, c.actions] += t * c.state_occupancy
+        total = u.sum(axis=1, keepdims=True)
+        uniform = np.full((S, A), 1.0 / A)
+        return np.where(total > 0, u / np.where(total > 0, total, 1.0), uniform)
