@@ -8,6 +8,12 @@ posterior-mean reward (what lam = 1 costs without the LP).
 
     python benchmarks/lp_scaling.py                  # the README table (several minutes)
     python benchmarks/lp_scaling.py --sizes 10,60 --ms 200 --slips 0.1
+    python benchmarks/lp_scaling.py --method colgen  # column generation, up to 1000 x 1000
+
+With ``--method colgen`` each row is one column-generation solve at lam = 0.5 (with its
+certified gap), a 21-point lam frontier on one solver (columns reused), one policy
+iteration, and the LP on the same instance where the LP is within reach
+(``--lp-max-n``), for the ratios.
 
 Prints a markdown table; ``--out`` also saves it with the raw numbers as JSON.
 """
@@ -21,7 +27,7 @@ import time
 from pathlib import Path
 
 from broil.envs import random_gridworld
-from lp import BroilLP
+from lp import BroilColumnGeneration, BroilLP
 
 
 def run_one(n: int, m: int, slip: float, solver: str, seed: int = 0) -> dict:
@@ -46,6 +52,53 @@ def run_one(n: int, m: int, slip: float, solver: str, seed: int = 0) -> dict:
     }
 
 
+def run_colgen(n: int, m: int, slip: float, lp_max_n: int, seed: int = 0) -> dict:
+    import numpy as np
+
+    env = random_gridworld(n, n_features=8, m=m, slip=slip, seed=seed)
+    mdp, post = env.mdp, env.posterior
+    t0 = time.perf_counter()
+    sol = BroilColumnGeneration(mdp, post, alpha=0.95).solve(0.5)
+    cg_s = time.perf_counter() - t0
+    solver = BroilColumnGeneration(mdp, post, alpha=0.95)
+    t0 = time.perf_counter()
+    front = [solver.solve(lam) for lam in np.linspace(0, 1, 21)]
+    frontier_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    mdp.policy_iteration(mdp.reward(post.mean_weights))
+    pi_s = time.perf_counter() - t0
+    lp_s = lp_objective = float("nan")
+    if n <= lp_max_n:
+        t0 = time.perf_counter()
+        problem = BroilLP(mdp, post, alpha=0.95)
+        lp_objective = problem.solve(0.5).objective
+        lp_s = time.perf_counter() - t0
+    return {
+        "n": n, "states": mdp.n_states, "m": m, "slip": slip, "colgen_s": cg_s,
+        "iterations": sol.iterations, "columns": sol.columns, "gap": sol.certified_gap,
+        "objective": sol.objective, "frontier_s": frontier_s,
+        "frontier_ratio": frontier_s / cg_s,
+        "frontier_max_gap": max(f.certified_gap for f in front), "pi_s": pi_s,
+        "ratio_to_pi": cg_s / pi_s, "lp_s": lp_s, "ratio_to_lp": cg_s / lp_s,
+        "lp_minus_colgen": (lp_objective - sol.objective) / abs(sol.objective),
+    }
+
+
+COLGEN_COLUMNS = [
+    ("grid", lambda r: f"{r['n']}x{r['n']}"), ("m", lambda r: str(r["m"])),
+    ("slip", lambda r: f"{r['slip']:g}"), ("colgen s", lambda r: f"{r['colgen_s']:.2f}"),
+    ("iters", lambda r: str(r["iterations"])), ("mixed", lambda r: str(r["columns"])),
+    ("certified gap", lambda r: f"{r['gap']:.0e}"),
+    ("21-lam frontier s", lambda r: f"{r['frontier_s']:.1f}"),
+    ("frontier / solve", lambda r: f"{r['frontier_ratio']:.1f}"),
+    ("PI s", lambda r: f"{r['pi_s']:.3f}"), ("colgen / PI", lambda r: f"{r['ratio_to_pi']:.0f}"),
+    ("LP s", lambda r: "-" if r["lp_s"] != r["lp_s"] else f"{r['lp_s']:.2f}"),
+    ("colgen / LP", lambda r: "-" if r["lp_s"] != r["lp_s"] else f"{r['ratio_to_lp']:.2f}"),
+    ("(LP - colgen) / |f|", lambda r: "-" if r["lp_s"] != r["lp_s"]
+     else f"{r['lp_minus_colgen']:.0e}"),
+]
+
+
 COLUMNS = [
     ("grid", lambda r: f"{r['n']}x{r['n']}"), ("m", lambda r: str(r["m"])),
     ("slip", lambda r: f"{r['slip']:g}"),
@@ -57,10 +110,11 @@ COLUMNS = [
 ]
 
 
-def markdown(rows) -> str:
-    head = "| " + " | ".join(name for name, _ in COLUMNS) + " |"
-    sep = "|" + "|".join("---:" for _ in COLUMNS) + "|"
-    body = ["| " + " | ".join(f(r) for _, f in COLUMNS) + " |" for r in rows]
+def markdown(rows, columns=None) -> str:
+    columns = columns or COLUMNS
+    head = "| " + " | ".join(name for name, _ in columns) + " |"
+    sep = "|" + "|".join("---:" for _ in columns) + "|"
+    body = ["| " + " | ".join(f(r) for _, f in columns) + " |" for r in rows]
     return "\n".join([head, sep, *body])
 
 
@@ -80,7 +134,12 @@ def main(argv=None):
     parser.add_argument("--max-seconds", type=float, default=60.0,
                         help="skip larger m for a size once a solve took longer (default 60)")
     parser.add_argument("--out", type=Path, default=None, help="save table and JSON here")
+    parser.add_argument("--method", default="lp", choices=["lp", "colgen"])
+    parser.add_argument("--lp-max-n", type=int, default=100,
+                        help="colgen: also time the LP up to this grid size (default 100)")
     args = parser.parse_args(argv)
+    if args.method == "colgen":
+        return main_colgen(args)
 
     rows = []
     for slip in (float(s) for s in args.slips.split(",")):
@@ -100,6 +159,29 @@ def main(argv=None):
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "lp_scaling.md").write_text(table + "\n")
         (args.out / "lp_scaling.json").write_text(json.dumps(rows, indent=2))
+
+
+def main_colgen(args):
+    sizes = args.sizes if args.sizes != [10, 20, 40, 60, 80, 100, 150] else [
+        20, 100, 300, 1000]
+    ms = args.ms if args.ms != [100, 200, 1000, 10000] else [1000, 10000]
+    rows = []
+    for slip in (float(s) for s in args.slips.split(",")):
+        for n in sizes:
+            for m in ms:
+                row = run_colgen(n, m, slip, args.lp_max_n)
+                rows.append(row)
+                print(f"  {n}x{n} m={m} slip={slip}: colgen {row['colgen_s']:.2f} s "
+                      f"({row['iterations']} iterations, gap {row['gap']:.1e}), frontier "
+                      f"{row['frontier_s']:.1f} s, PI {row['pi_s']:.2f} s, LP "
+                      f"{row['lp_s']:.2f} s", flush=True)
+    table = markdown(rows, COLGEN_COLUMNS)
+    print(f"\n{platform.processor() or platform.machine()}, {solver_versions()}\n")
+    print(table)
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "colgen_scaling.md").write_text(table + "\n")
+        (args.out / "colgen_scaling.json").write_text(json.dumps(rows, indent=2))
 
 
 def solver_versions() -> str:

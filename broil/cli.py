@@ -428,7 +428,7 @@ def cmd_pipeline(args) -> int:
     pg = summary["pg"]
     print(f"PPO policy: true return {pg['true_return']:.1f}, posterior E "
           f"{pg['expected_return']:.1f}, CVaR {pg['cvar']:.1f}, "
-          f"{pg['through']:.0%} of episodes enter the obstacle")
+          f"{pg['through']:.0%} of episodes go through the obstacle")
     return 0
 
 

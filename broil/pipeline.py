@@ -35,6 +35,9 @@ from broil.posterior import RewardPosterior
 from broil.risk import cvar, var
 
 STAGES = ("demos", "brex", "lp", "pg", "report")
+#: an episode "goes through" the obstacle when it spends at least this many steps inside
+#: (crossing the 30-unit square at top speed 5 takes 6; grazing a corner takes 1 or 2)
+THROUGH_STEPS = 3
 
 
 # ----------------------------------------------------------------- shared helpers
@@ -72,8 +75,8 @@ def rollouts(run_dir, spec, episodes: int = 5, seed: int = 12345, env_id: str | 
 def summarize_rollouts(episodes: list[dict], posterior: RewardPosterior, alpha: float,
                        lam: float) -> dict:
     """True return, and the posterior's expected return / CVaR / VaR / BROIL objective of
-    the mean undiscounted feature sums; ``through`` = fraction of episodes that enter an
-    obstacle."""
+    the mean undiscounted feature sums; ``through`` = fraction of episodes that spend at
+    least ``THROUGH_STEPS`` steps inside an obstacle."""
     psi = posterior.returns(np.mean([e["features"] for e in episodes], axis=0))
     p = posterior.probs
     expected, tail = float(psi @ p), cvar(psi, p, alpha)
@@ -81,15 +84,19 @@ def summarize_rollouts(episodes: list[dict], posterior: RewardPosterior, alpha: 
             "true_return": float(np.mean([e["true_return"] for e in episodes])),
             "expected_return": expected, "cvar": tail, "var": var(psi, p, alpha),
             "objective": lam * expected + (1 - lam) * tail,
-            "through": float(np.mean([e["inside"] > 0 for e in episodes])),
+            "through": float(np.mean([e["inside"] >= THROUGH_STEPS for e in episodes])),
             "steps_inside": float(np.mean([e["inside"] for e in episodes]))}
 
 
 def lp_switch_lam(posterior: RewardPosterior | None = None, alpha: float = 0.95,
-                  lams=None, obstacles=(geo.OBSTACLE,), threshold: float = 1e-3):
-    """Exact BROIL on the discretised PointBot over ``lams``: (the smallest lam whose
-    optimal policy spends more than ``threshold`` discounted steps in an obstacle, or None;
-    the frontier's rows, each with ``time_in_obstacle``)."""
+                  lams=None, obstacles=(geo.OBSTACLE,)):
+    """Exact BROIL on the discretised PointBot over ``lams`` (default 0, 0.01, ..., 1).
+
+    Returns ({"enters": the smallest lam whose optimal policy spends any time (> 1e-3
+    discounted steps) in an obstacle, "through": the smallest lam whose policy spends at
+    least ``THROUGH_STEPS`` discounted steps there; None where no lam does}, the
+    frontier's rows with ``time_in_obstacle``, the ``lp.Frontier``).
+    """
     from broil.envs import pointbot_grid
     from lp import frontier
 
@@ -98,8 +105,11 @@ def lp_switch_lam(posterior: RewardPosterior | None = None, alpha: float = 0.95,
     front = frontier(env.mdp, env.posterior, alpha, lams)
     rows = [s.summary() | {"time_in_obstacle": float(s.feature_expectations[1])}
             for s in front.solutions]
-    switch = next((r["lam"] for r in rows if r["time_in_obstacle"] > threshold), None)
-    return switch, rows, front
+
+    def first(threshold):
+        return next((r["lam"] for r in rows if r["time_in_obstacle"] > threshold), None)
+
+    return {"enters": first(1e-3), "through": first(THROUGH_STEPS - 1e-9)}, rows, front
 
 
 def plot_trajectories(ax, episodes: list[dict], obstacles=(geo.OBSTACLE,), title=None):
@@ -369,7 +379,8 @@ def _report(s: dict) -> str:
         f"| posterior E[return] | {pg['expected_return']:.1f} | "
         f"{lp_at['expected_return']:.1f} |",
         f"| CVaR_{c['alpha']} | {pg['cvar']:.1f} | {lp_at['cvar']:.1f} |",
-        f"| episodes entering the obstacle | {pg['through']:.0%} | "
+        f"| episodes through the obstacle (>= {THROUGH_STEPS} steps inside) | "
+        f"{pg['through']:.0%} | "
         f"{'yes' if lp_at['time_in_obstacle'] > 1e-3 else 'no'} |",
         "", "![PPO trajectories](pg_trajectories.png)", "",
         "The continuous and discretised numbers differ in kind (undiscounted episode sums "

@@ -36,7 +36,8 @@ def main(argv=None):
     print(f"B-REX posterior: {spec.posterior.m} boxes, mean (inside, outside) weights "
           f"{res.mean_weights.round(3)}")
     lp, _, _ = lp_switch_lam(spec.posterior, 0.95, lams=(0, 0.25, 0.5, 0.75, 1))
-    print(f"exact (LP, discretised arena): enters the obstacle from lam = {lp}")
+    print(f"exact (LP, discretised arena): enters the obstacle from lam = {lp['enters']}, "
+          f"goes through from {lp['through']}")
     lams = QUICK_LAMS if args.quick else LAMS
     common = dict(lams=lams, seed=args.seed, quick=args.quick, out=args.out)
     summary = {"lp_switch_lam": lp,

@@ -38,8 +38,9 @@ def main(argv=None):
 
     lp_one, lp_rows, _ = lp_switch_lam(POINTBOT.posterior, 0.95)
     lp_two, _, _ = lp_switch_lam(POINTBOT.posterior, 0.95, obstacles=TWO)
-    print(f"exact (LP, discretised arena, alpha 0.95): enters the obstacle from lam = "
-          f"{lp_one} (one obstacle), {lp_two} (two obstacles)")
+    print(f"exact (LP, discretised arena, alpha 0.95): one obstacle: enters it from lam = "
+          f"{lp_one['enters']}, goes through from {lp_one['through']}; two obstacles: "
+          f"{lp_two['enters']}, {lp_two['through']}")
     summary = {"lp_switch_lam": lp_one, "lp_switch_lam_two_obstacles": lp_two,
                "lam_grid": list(lams)}
     if 9 in which:

@@ -59,7 +59,8 @@ def figure(number: int, tag: str, spec, algo: str, lams, alpha: float = 0.95, se
         r = rows[-1]
         print(f"Figure {number} {algo} lam={lam:g}: true return {r['true_return']:.0f}, "
               f"E {r['expected_return']:.0f}, CVaR {r['cvar']:.0f}, "
-              f"{r['through']:.0%} of episodes enter the obstacle", flush=True)
+              f"{r['through']:.0%} of episodes through the obstacle, "
+              f"{r['steps_inside']:.1f} steps inside", flush=True)
     n = len(lams)
     cols = min(n, 4)
     n_rows = int(np.ceil(n / cols)) + 1
@@ -67,9 +68,11 @@ def figure(number: int, tag: str, spec, algo: str, lams, alpha: float = 0.95, se
     for i, (lam, eps) in enumerate(zip(lams, trajectories, strict=True)):
         ax = fig.add_subplot(n_rows, cols, i + 1)
         plot_trajectories(ax, eps, obstacles,
-                          title=f"lam = {lam:g} ({rows[i]['through']:.0%} enter)")
+                          title=f"lam = {lam:g}: {rows[i]['through']:.0%} through, "
+                                f"{rows[i]['steps_inside']:.1f} steps inside")
     ax = fig.add_subplot(n_rows, 1, n_rows)
-    ax.plot(lams, [r["true_return"] for r in rows], "o-", label="true return (cost -100)")
+    ax.plot(lams, [r["true_return"] for r in rows], "o-", lw=4, alpha=0.4,
+            label="true return (collision cost -100)")
     ax.plot(lams, [r["expected_return"] for r in rows], "^--", label="posterior E[return]")
     ax.plot(lams, [r["cvar"] for r in rows], "s-", label=f"CVaR_{alpha:g}")
     ax.set_xlabel("lam (1 = risk-neutral)")
@@ -87,5 +90,6 @@ def figure(number: int, tag: str, spec, algo: str, lams, alpha: float = 0.95, se
 
 
 def switch_lam(rows, threshold: float = 0.5):
-    """The smallest lam whose policy enters the obstacle in more than half its episodes."""
+    """The smallest lam whose policy goes through the obstacle in more than half its
+    episodes."""
     return next((r["lam"] for r in rows if r["through"] > threshold), None)
