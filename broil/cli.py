@@ -153,6 +153,33 @@ def _parser() -> argparse.ArgumentParser:
                       help="output folder (default results/validate-ENV-METHOD)")
     p_va.set_defaults(func=cmd_validate)
 
+    p_sw = sub.add_parser(
+        "sweep", help="alpha x lam x seed grid of policy-gradient BROIL runs (local or Ray)",
+        description="Train one BROIL run per (alpha, lam, seed), each in OUT/a-l-s, and "
+                    "collect their evaluations in OUT/results.json. Resumable: restarted, it "
+                    "skips finished runs and resumes unfinished ones from their checkpoints.")
+    p_sw.add_argument("--env", default="HalfCheetah-v5", help="gymnasium id (HalfCheetah-v5)")
+    p_sw.add_argument("--posterior", default="cheetah",
+                      help="reward posterior: cheetah, ant, cartpole, pointbot, env")
+    p_sw.add_argument("--algo", default="ppo", choices=["rtg", "vpg", "ppo"])
+    p_sw.add_argument("--alphas", default="0,0.3,0.5,0.8,0.9,0.95,0.99", help=ALPHA_HELP)
+    p_sw.add_argument("--lams", default="0,0.12,0.2", help=LAM_HELP)
+    p_sw.add_argument("--seeds", type=int, default=3, help="seeds 0 .. N-1 (3)")
+    p_sw.add_argument("--epochs", type=int, default=200)
+    p_sw.add_argument("--steps-per-epoch", type=int, default=4000)
+    p_sw.add_argument("--eval-episodes", type=int, default=10)
+    p_sw.add_argument("--no-normalize-obs", action="store_true",
+                      help="feed raw observations (default: running mean / std)")
+    p_sw.add_argument("--backend", default="local", choices=["local", "ray"],
+                      help="local: a process pool; ray: one Ray task per run")
+    p_sw.add_argument("--workers", type=int, default=None,
+                      help="local processes (default: the machine's cores)")
+    p_sw.add_argument("--address", default=None,
+                      help="Ray cluster address (default: start a local Ray)")
+    p_sw.add_argument("--out", type=Path, default=None,
+                      help="sweep folder (default results/sweeps/ENV-POSTERIOR-ALGO)")
+    p_sw.set_defaults(func=cmd_sweep)
+
     p_pi = sub.add_parser(
         "pipeline", help="PointBot end to end: demonstrations -> B-REX -> exact BROIL -> PPO",
         description="The main job on PointBot: make and rank demonstrations, sample the B-REX "
@@ -401,6 +428,23 @@ def cmd_validate(args) -> int:
     plot_gap_history(rows, out / "gap_history.png",
                      title=f"{args.env}: {args.method}, gap to the LP over training")
     print(f"wrote {out}/agreement.json, frontier.png, gap_history.png")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from pg.sweep import SweepSpec, aggregate, sweep
+
+    config = {"epochs": args.epochs, "steps_per_epoch": args.steps_per_epoch,
+              "normalize_obs": not args.no_normalize_obs}
+    spec = SweepSpec(env=args.env, posterior=args.posterior, algo=args.algo,
+                     alphas=tuple(_parse_floats(args.alphas, "--alphas")),
+                     lams=tuple(_parse_floats(args.lams, "--lams")), seeds=args.seeds,
+                     config=config, eval_episodes=args.eval_episodes)
+    out = args.out or Path("results/sweeps") / f"{args.env}-{args.posterior}-{args.algo}"
+    rows = sweep(spec, out, backend=args.backend, workers=args.workers, address=args.address)
+    print_table(aggregate(rows), ["alpha", "lam", "seeds", "true_return", "true_return_std",
+                                  "expected_return", "cvar", "cvar_std"])
+    print(f"wrote {out}/results.json")
     return 0
 
 

@@ -142,7 +142,48 @@ def pointbot_brex_spec(brex_posterior: RewardPosterior, cost_scale: float = BREX
 
 POINTBOT = pointbot_collision_spec()
 
-POSTERIORS = {spec.name: spec for spec in (CARTPOLE, ENV_REWARD, POINTBOT)}
+
+# ----------------------------------------------------------------- MuJoCo (sections 6.4-6.5)
+def locomotion_features(obs, action, next_obs, reward, info) -> np.ndarray:
+    """``[max(v, 0), min(v, 0), costs]`` from the step's ``info``: v = ``x_velocity``,
+    costs = ``reward_ctrl`` (+ ``reward_contact`` + ``reward_survive`` for Ant).
+
+    With weights ``[forward_weight, backward_weight, 1]`` the reward is
+    ``forward_weight * v + costs`` when v > 0 and ``backward_weight * v + costs`` otherwise;
+    weights ``[1, 1, 1]`` give back the environment's own reward.
+    """
+    v = float(info["x_velocity"])
+    costs = float(info["reward_ctrl"]) + float(info.get("reward_contact", 0.0)) + float(
+        info.get("reward_survive", 0.0))
+    return np.array([max(v, 0.0), min(v, 0.0), costs])
+
+
+#: The posterior over (forward_weight, backward_weight) for HalfCheetah and Ant (the
+#: paper's tables are lost). Demonstrations ran forward, so every hypothesis rewards
+#: forward speed with weight 1; what running backwards is worth was never shown:
+#: probably even better (weights -3, -2: backward speed s earns 3s or 2s), or, with
+#: probability 0.1, heavily penalised (weight +5: -5s). Running forward at speed s:
+#: E = s, CVaR_alpha = s for every alpha. Running backward at speed s: E = 1.9 s, but
+#: CVaR_0.9 = -5 s (CVaR_0.5 = 0.8 s, CVaR_0.3 = 1.43 s). So the mean prefers backwards,
+#: CVaR at alpha >= 0.5 prefers forwards (README.md, "HalfCheetah and Ant").
+LOCOMOTION_WEIGHTS = ((1.0, -3.0), (1.0, -2.0), (1.0, 5.0))
+LOCOMOTION_PROBS = (0.6, 0.3, 0.1)
+
+
+def locomotion_spec(name: str, env_label: str) -> PosteriorSpec:
+    weights = [[fw, bw, 1.0] for fw, bw in LOCOMOTION_WEIGHTS]
+    return PosteriorSpec(
+        name=name, feature_fn=locomotion_features,
+        posterior=RewardPosterior(weights, LOCOMOTION_PROBS),
+        feature_names=("forward_speed", "backward_speed", "costs"),
+        description=f"{env_label}: forward weight 1; backward weight -3 / -2 / +5 with "
+                    "probabilities 0.6 / 0.3 / 0.1 (mean prefers backwards, CVaR forwards)")
+
+
+CHEETAH = locomotion_spec("cheetah", "HalfCheetah")
+ANT = locomotion_spec("ant", "Ant")
+
+POSTERIORS = {spec.name: spec for spec in (CARTPOLE, ENV_REWARD, POINTBOT, CHEETAH, ANT)}
 
 
 def get_posterior(name: str) -> PosteriorSpec:

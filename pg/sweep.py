@@ -1,0 +1,218 @@
+"""alpha x lam x seed sweeps of policy-gradient BROIL, locally or on a Ray cluster.
+
+    sweep(SweepSpec(env="HalfCheetah-v5", posterior="cheetah", alphas=..., lams=...,
+                    seeds=3), root="results/sweeps/cheetah")
+
+Each run has its own run directory ``ROOT/a{alpha}-l{lam}-s{seed}`` (``pg.runs``); when it
+finishes, its evaluation is written atomically to ``result.json`` there. Restarting a
+killed sweep skips every run with a ``result.json``, resumes the others from their
+checkpoints, and starts the rest; so no finished run is repeated and none is
+half-written. ``sweep.json`` in ROOT holds the sweep's settings (a restart with other
+settings is refused) and ``results.json`` the collected rows.
+
+Backends: ``"local"`` runs a process pool sized to the machine (one torch thread per
+process); ``"ray"`` submits one Ray task per run (``ray.init(address=...)``, or a local
+Ray when no address is given; the optional extra ``broil[ray]``). On a cluster, ROOT must
+be on storage every node sees for checkpoints to be resumable on another node; results
+come back to the driver either way.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from broil._validation import check_alpha, check_lam
+from broil.io import write_json
+
+BACKENDS = ("local", "ray")
+
+
+@dataclass
+class SweepSpec:
+    """The grid and the training settings shared by every run (see ``pg.Config``)."""
+
+    env: str = "HalfCheetah-v5"
+    posterior: str = "cheetah"
+    algo: str = "ppo"
+    alphas: tuple = (0.0, 0.3, 0.5, 0.8, 0.9, 0.95, 0.99)
+    lams: tuple = (0.0, 0.12, 0.2)
+    seeds: int = 3
+    config: dict = field(default_factory=dict)  # further pg.Config fields (epochs, ...)
+    eval_episodes: int = 10
+
+    def __post_init__(self):
+        self.alphas = tuple(check_alpha(a) for a in self.alphas)
+        self.lams = tuple(check_lam(x) for x in self.lams)
+        if not self.alphas or not self.lams:
+            raise ValueError("alphas and lams must not be empty")
+        if int(self.seeds) < 1:
+            raise ValueError(f"seeds must be at least 1, got {self.seeds}")
+        if int(self.eval_episodes) < 1:
+            raise ValueError(f"eval_episodes must be at least 1, got {self.eval_episodes}")
+        from pg.policy_gradient import Config
+
+        known = {f.name for f in dataclasses.fields(Config)}
+        unknown = set(self.config) - known
+        if unknown:
+            raise ValueError(f"config has unknown fields {sorted(unknown)}")
+        fixed = {"env", "posterior", "algo", "alpha", "lam", "seed"} & set(self.config)
+        if fixed:
+            raise ValueError(f"config must not set {sorted(fixed)}: the sweep does")
+        self.config_for(self.alphas[0], self.lams[0], 0)  # fail now, not in a worker
+
+    def runs(self) -> list[tuple[float, float, int]]:
+        return [(a, lam, s) for a in self.alphas for lam in self.lams for s in range(self.seeds)]
+
+    def config_for(self, alpha: float, lam: float, seed: int):
+        from pg.policy_gradient import Config
+
+        return Config(env=self.env, posterior=self.posterior, algo=self.algo, alpha=alpha,
+                      lam=lam, seed=seed, **self.config)
+
+
+def run_name(alpha: float, lam: float, seed: int) -> str:
+    return f"a{alpha:g}-l{lam:g}-s{seed}"
+
+
+def run_one(spec: SweepSpec, root: str, alpha: float, lam: float, seed: int) -> dict:
+    """Train (or resume) one run and evaluate it; returns the result row."""
+    import torch
+
+    from pg.policy_gradient import evaluate, train
+
+    torch.set_num_threads(1)  # one run per core
+    run_dir = Path(root) / run_name(alpha, lam, seed)
+    config = spec.config_for(alpha, lam, seed)
+    start = time.perf_counter()
+    if not (run_dir / "policy.pt").exists():
+        train(config, run_dir=run_dir, progress=False,
+              resume=(run_dir / "checkpoint.pt").exists())
+    ev = evaluate(run_dir, episodes=spec.eval_episodes)
+    return {"alpha": alpha, "lam": lam, "seed": seed, "run_dir": str(run_dir),
+            "true_return": ev["true_return"], "true_return_std": ev["true_return_std"],
+            "expected_return": ev["expected_return"], "cvar": ev["cvar"], "var": ev["var"],
+            "seconds": time.perf_counter() - start}
+
+
+def _run_task(args) -> dict:
+    return run_one(*args)
+
+
+def sweep(spec: SweepSpec, root, backend: str = "local", workers: int | None = None,
+          address: str | None = None, log=print) -> list[dict]:
+    """Run every (alpha, lam, seed) not finished yet; returns all result rows."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    root = Path(root)
+    settings = dataclasses.asdict(spec)
+    marker = root / "sweep.json"
+    if marker.exists():
+        saved = json.loads(marker.read_text())
+        if saved != json.loads(json.dumps(settings)):
+            raise ValueError(f"{root} holds a sweep with other settings; use another root")
+    else:
+        write_json(marker, settings)
+
+    results = {}
+    todo = []
+    for alpha, lam, seed in spec.runs():
+        path = root / run_name(alpha, lam, seed) / "result.json"
+        if path.exists():
+            results[(alpha, lam, seed)] = json.loads(path.read_text())
+        else:
+            todo.append((alpha, lam, seed))
+    total = len(spec.runs())
+    log(f"sweep {root}: {total} runs, {total - len(todo)} done, {len(todo)} to run "
+        f"({backend})")
+
+    def finished(row):
+        key = (row["alpha"], row["lam"], row["seed"])
+        write_json(root / run_name(*key) / "result.json", row)
+        results[key] = row
+
+    if backend == "local":
+        _run_local(spec, root, todo, workers, finished, log, total)
+    else:
+        _run_ray(spec, root, todo, address, finished, log, total)
+    rows = [results[key] for key in spec.runs()]
+    write_json(root / "results.json", rows)
+    return rows
+
+
+def _progress(log, results_done, running, left, row):
+    log(f"  done {results_done} / running {running} / left {left}: "
+        f"{run_name(row['alpha'], row['lam'], row['seed'])} true return "
+        f"{row['true_return']:.1f}, E {row['expected_return']:.1f}, CVaR {row['cvar']:.1f} "
+        f"({row['seconds']:.0f} s)")
+
+
+def _run_local(spec, root, todo, workers, finished, log, total):
+    if not todo:
+        return
+    workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
+    done = total - len(todo)
+    pending = list(todo)
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        running = {}
+        while pending or running:
+            while pending and len(running) < workers:
+                key = pending.pop(0)
+                running[pool.submit(_run_task, (spec, str(root), *key))] = key
+            complete, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in complete:
+                running.pop(future)
+                row = future.result()
+                finished(row)
+                done += 1
+                _progress(log, done, len(running), len(pending), row)
+
+
+def _run_ray(spec, root, todo, address, finished, log, total):
+    try:
+        import ray
+    except ImportError as exc:
+        raise ValueError("backend='ray' needs Ray: pip install 'broil[ray]'") from exc
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                 ignore_reinit_error=True)
+    try:
+        task = ray.remote(num_cpus=1)(run_one)
+        refs = {task.remote(spec, str(Path(root).resolve()), *key): key for key in todo}
+        done = total - len(todo)
+        while refs:
+            ready, _ = ray.wait(list(refs), num_returns=1)
+            for ref in ready:
+                refs.pop(ref)
+                row = ray.get(ref)
+                finished(row)
+                done += 1
+                _progress(log, done, min(len(refs), int(ray.cluster_resources().get(
+                    "CPU", 1))), max(0, len(refs) - int(ray.cluster_resources().get(
+                        "CPU", 1))), row)
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def aggregate(rows: list[dict]) -> list[dict]:
+    """Mean and standard deviation over seeds for every (alpha, lam)."""
+    import numpy as np
+
+    groups: dict = {}
+    for r in rows:
+        groups.setdefault((r["alpha"], r["lam"]), []).append(r)
+    out = []
+    for (alpha, lam), group in sorted(groups.items()):
+        row = {"alpha": alpha, "lam": lam, "seeds": len(group)}
+        for key in ("true_return", "expected_return", "cvar"):
+            values = np.array([g[key] for g in group])
+            row[key], row[key + "_std"] = float(values.mean()), float(values.std())
+        out.append(row)
+    return out

@@ -1,0 +1,123 @@
+"""MuJoCo reward posteriors, and resumable alpha x lam sweeps (local and Ray)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from broil.envs.wrappers import ANT, CHEETAH, FeatureReward, locomotion_features
+from broil.risk import cvar
+from pg.sweep import SweepSpec, aggregate, sweep
+
+TINY = {"epochs": 2, "steps_per_epoch": 200, "n_envs": 2, "train_pi_iters": 2,
+        "train_v_iters": 2, "checkpoint_every": 1}
+
+
+@pytest.mark.parametrize("env_id", ["HalfCheetah-v5", "Ant-v5"])
+def test_unit_weights_give_back_the_environment_reward(env_id):
+    env = FeatureReward(gym.make(env_id), locomotion_features)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        _, _, terminated, truncated, info = env.step(rng.uniform(-1, 1, env.action_space.shape))
+        phi = info["features"]
+        assert phi @ [1.0, 1.0, 1.0] == pytest.approx(info["true_reward"], rel=1e-6, abs=1e-6)
+        v = info["x_velocity"]
+        assert phi[0] == max(v, 0) and phi[1] == min(v, 0)
+        if terminated or truncated:
+            env.reset()
+
+
+def test_features_times_weights_is_the_piecewise_reward():
+    info = {"x_velocity": -2.0, "reward_ctrl": -0.3}
+    phi = locomotion_features(None, None, None, 0.0, info)
+    for fw, bw in [(1.0, -3.0), (1.0, 5.0), (0.5, 2.0)]:
+        assert phi @ [fw, bw, 1.0] == pytest.approx(bw * -2.0 - 0.3)
+    info = {"x_velocity": 1.5, "reward_ctrl": -0.1, "reward_contact": -0.2,
+            "reward_survive": 1.0}
+    phi = locomotion_features(None, None, None, 0.0, info)
+    assert phi @ [2.0, -7.0, 1.0] == pytest.approx(2.0 * 1.5 - 0.1 - 0.2 + 1.0)
+
+
+def test_posterior_mean_prefers_backwards_and_cvar_forwards():
+    for spec in (CHEETAH, ANT):
+        W, p = spec.posterior.weights, spec.posterior.probs
+        forward, backward = W @ [1.0, 0, 0], W @ [0, -1.0, 0]  # speed 1 either way
+        assert backward @ p > forward @ p  # the mean prefers running backwards
+        assert cvar(forward, p, 0.9) > cvar(backward, p, 0.9)  # CVaR prefers forwards
+
+
+def spec(**kw):
+    return SweepSpec(**{"env": "CartPole-v1", "posterior": "cartpole", "alphas": (0.5, 0.95),
+                        "lams": (0.0, 1.0), "seeds": 1, "config": TINY, "eval_episodes": 2}
+                     | kw)
+
+
+def test_local_sweep_runs_the_grid_and_skips_finished_runs(tmp_path):
+    logs = []
+    rows = sweep(spec(), tmp_path, workers=2, log=logs.append)
+    assert len(rows) == 4 and {(r["alpha"], r["lam"]) for r in rows} == {
+        (0.5, 0.0), (0.5, 1.0), (0.95, 0.0), (0.95, 1.0)}
+    assert all((Path(r["run_dir"]) / "result.json").exists() for r in rows)
+    assert any("done 4 / running 0 / left 0" in line for line in logs)
+    assert json.loads((tmp_path / "results.json").read_text()) == rows
+    agg = aggregate(rows)
+    assert len(agg) == 4 and all(r["cvar"] <= r["expected_return"] + 1e-9 for r in agg)
+    logs.clear()
+    again = sweep(spec(), tmp_path, log=logs.append)
+    assert again == rows and "4 done, 0 to run" in logs[0]
+    with pytest.raises(ValueError, match="other settings"):
+        sweep(spec(eval_episodes=3), tmp_path)
+
+
+def test_ray_backend_on_a_local_ray(tmp_path):
+    pytest.importorskip("ray")
+    rows = sweep(spec(), tmp_path, backend="ray")
+    assert len(rows) == 4 and all(np.isfinite(r["cvar"]) for r in rows)
+
+
+def test_killed_sweep_restarts_without_losing_or_repeating_runs(tmp_path):
+    slow = dict(TINY, epochs=6)
+    script = (
+        "import sys; from pg.sweep import SweepSpec, sweep\n"
+        f"s = SweepSpec(env='CartPole-v1', posterior='cartpole', alphas=(0.5, 0.9, 0.95),"
+        f" lams=(0.0, 1.0), seeds=1, config={slow!r}, eval_episodes=2)\n"
+        f"sweep(s, {str(tmp_path)!r}, workers=1)\n")
+    proc = subprocess.Popen([sys.executable, "-c", script], start_new_session=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and len(list(tmp_path.glob("*/result.json"))) < 2:
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)  # mid-sweep, probably mid-run
+    proc.wait()
+    finished = {p.parent.name: p.stat().st_mtime_ns for p in tmp_path.glob("*/result.json")}
+    assert 2 <= len(finished) < 6
+    metrics = {name: (tmp_path / name / "metrics.csv").read_bytes() for name in finished}
+    s = SweepSpec(env="CartPole-v1", posterior="cartpole", alphas=(0.5, 0.9, 0.95),
+                  lams=(0.0, 1.0), seeds=1, config=slow, eval_episodes=2)
+    logs = []
+    rows = sweep(s, tmp_path, workers=1, log=logs.append)
+    assert len(rows) == 6 and f"{len(finished)} done" in logs[0]
+    for name, mtime in finished.items():  # finished runs were neither rerun nor rewritten
+        assert (tmp_path / name / "result.json").stat().st_mtime_ns == mtime
+        assert (tmp_path / name / "metrics.csv").read_bytes() == metrics[name]
+    for r in rows:
+        history = (Path(r["run_dir"]) / "metrics.csv").read_text().strip().splitlines()
+        assert len(history) == 1 + 6  # header + every epoch exactly once
+
+
+def test_bad_sweep_specs():
+    with pytest.raises(ValueError, match="alpha"):
+        SweepSpec(alphas=(1.0,))
+    with pytest.raises(ValueError, match="unknown"):
+        SweepSpec(config={"epoch": 3})
+    with pytest.raises(ValueError, match="must not set"):
+        SweepSpec(config={"lam": 0.3})
+    with pytest.raises(ValueError, match="backend"):
+        sweep(spec(), "/tmp/nowhere", backend="slurm")
