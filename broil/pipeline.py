@@ -134,8 +134,13 @@ def plot_trajectories(ax, episodes: list[dict], obstacles=(geo.OBSTACLE,), title
 
 def train_pointbot(spec, run_dir, algo: str = "ppo", alpha: float = 0.95, lam: float = 0.5,
                    seed: int = 0, epochs: int = 60, steps_per_epoch: int = 4000,
-                   env_id: str = "PointBot-v0", progress: bool = False, threads: int = 1):
-    """Train (or finish, or reuse) one BROIL policy on the continuous PointBot."""
+                   env_id: str = "PointBot-v0", progress: bool = False, threads: int = 1,
+                   pi_lr: float | None = None):
+    """Train (or finish, or reuse) one BROIL policy on the continuous PointBot.
+
+    ``pi_lr`` defaults to 3e-4 for PPO and 3e-3 for VPG / RTG, which take one policy step
+    per epoch (lam = 1, 40 epochs: true return -2,200 at 3e-3, -3,750 at 1e-2; at 3e-4
+    VPG was still near -4,000 after 60 epochs)."""
     import torch
 
     from pg import Config, train
@@ -144,9 +149,11 @@ def train_pointbot(spec, run_dir, algo: str = "ppo", alpha: float = 0.95, lam: f
     run_dir = Path(run_dir)
     if (run_dir / "policy.pt").exists():
         return run_dir
+    if pi_lr is None:
+        pi_lr = 3e-4 if algo == "ppo" else 3e-3
     config = Config(env=env_id, posterior=spec.name, algo=algo, alpha=alpha, lam=lam,
                     epochs=epochs, steps_per_epoch=steps_per_epoch, seed=seed,
-                    normalize_obs=True)
+                    normalize_obs=True, pi_lr=pi_lr)
     train(config, run_dir=run_dir, spec=spec, progress=progress,
           resume=(run_dir / "checkpoint.pt").exists())
     return run_dir
