@@ -83,13 +83,36 @@ def exact_natural_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: f
     return best_policy
 
 
+#: (policy step, adversary step) pairs tried in turn by ``method="exact"``: the small pair
+#: is safe on random MDPs (the large one stalled at gaps of 7e-2 to 9e-2 there), the large
+#: one converges 10-100x further on gridworlds and the lava corridor (3e-3 -> 3e-4)
+EXACT_STEPS = ((3.0, 0.1), (30.0, 0.3))
+
+
+def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
+    """Run ``exact_natural_gradient`` with each of ``EXACT_STEPS``; keep the best policy
+    by its exact objective (``history`` holds both runs' iterations, one after another)."""
+    best, best_value = None, -np.inf
+    for step_size, adversary_step in EXACT_STEPS:
+        policy = exact_natural_gradient(mdp, posterior, alpha, lam, step_size=step_size,
+                                        adversary_step=adversary_step, history=history,
+                                        **options)
+        value = evaluate_policy(mdp, posterior, policy, alpha, lam).objective
+        if value > best_value:
+            best, best_value = policy, value
+    if history is not None:  # report the best so far across both runs
+        history[:] = np.maximum.accumulate(history).tolist()
+    return best
+
+
 def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
           lam: float = 0.5, method: str = "exact", seed: int = 0, epochs: int = 50,
           steps_per_epoch: int = 4000, horizon: int | None = None, history=None,
           **options) -> np.ndarray:
     """A BROIL policy (S, A) for a tabular MDP; see the module docstring for the methods.
 
-    ``options`` go to ``exact_natural_gradient`` (iterations, step_size) or to
+    ``options`` go to ``exact_natural_gradient`` (iterations; step_size and
+    adversary_step, else each pair of ``EXACT_STEPS`` is run and the best kept) or to
     ``pg.policy_gradient.Config`` (pi_lr, n_envs, ...). ``history``, a list, receives the
     exact objective after every iteration (exact) or epoch (sampled methods).
     """
@@ -99,7 +122,10 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
     if posterior.k != mdp.k:
         raise ValueError(f"posterior has k={posterior.k} features, the MDP has k={mdp.k}")
     if method == "exact":
-        return exact_natural_gradient(mdp, posterior, alpha, lam, history=history, **options)
+        if "step_size" in options or "adversary_step" in options:
+            return exact_natural_gradient(mdp, posterior, alpha, lam, history=history,
+                                          **options)
+        return _best_of_step_sizes(mdp, posterior, alpha, lam, history, options)
 
     from pg.policy_gradient import Config
     from pg.policy_gradient import train as pg_train
