@@ -79,8 +79,8 @@ def figure(number: int, tag: str, spec, algo: str, lams, alpha: float = 0.95, se
     ax.set_ylabel("undiscounted return")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.suptitle(f"Figure {number}: BROIL-{algo.upper()} on PointBot, posterior {spec.name!r}, "
-                 f"alpha = {alpha:g}", fontsize=10)
+    fig.suptitle(f"Figure {number}: BROIL-{algo.upper()} on {env_id}, posterior "
+                 f"{spec.name!r}, alpha = {alpha:g}", fontsize=10)
     fig.tight_layout()
     stem = out / f"fig{number:02d}_pointbot_{tag}_{algo}{'_quick' if quick else ''}"
     save_figure(fig, stem.with_suffix(".png"))
@@ -90,6 +90,11 @@ def figure(number: int, tag: str, spec, algo: str, lams, alpha: float = 0.95, se
 
 
 def switch_lam(rows, threshold: float = 0.5):
-    """The smallest lam whose policy goes through the obstacle in more than half its
-    episodes."""
-    return next((r["lam"] for r in rows if r["through"] > threshold), None)
+    """The smallest lam of the grid from which on every policy goes through an obstacle
+    in more than half its episodes (None if the largest lam's policy does not)."""
+    switch = None
+    for r in sorted(rows, key=lambda r: r["lam"], reverse=True):
+        if r["through"] <= threshold:
+            break
+        switch = r["lam"]
+    return switch
