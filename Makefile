@@ -7,7 +7,7 @@ PYTHON ?= python3
 # whatever pip picks for this platform. Override with `make TORCH=... test`.
 TORCH  ?= $(if $(wildcard /opt/wheels/torch-2.13.0+cpu-*.whl),torch==2.13.0,torch)
 
-.PHONY: demo test lint bench figures clean
+.PHONY: demo test lint bench figures gallery clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -31,8 +31,11 @@ bench: $(STAMP)  ## benchmarks (tens of minutes; pg_speed needs the [bench] extr
 	$(PY) -m pip install --quiet -e ".[bench]"
 	$(PY) benchmarks/pg_speed.py
 
-figures: $(STAMP)  ## regenerate every figure (quick versions)
-	for f in paper_figures/fig_*.py; do $(PY) $$f --quick || exit 1; done
+figures: $(STAMP)  ## regenerate every figure, quick versions, into results/figures-quick
+	for f in paper_figures/fig_*.py; do $(PY) $$f --quick --out results/figures-quick || exit 1; done
+
+gallery: figures  ## copy the quick figures into docs/gallery for README.md
+	$(PY) paper_figures/gallery.py
 
 clean:
 	rm -rf $(VENV) results .pytest_cache .ruff_cache

@@ -13,9 +13,10 @@ of them. The master LP picks the mixture theta over the columns found so far,
     max_{theta in simplex, sigma, z >= 0}  lam p^T R theta + (1 - lam)(sigma - p^T z / (1 - alpha))
     s.t.                                   z >= sigma - R theta,       R = W [mu_1 ... mu_n]
 
-(m + n + 1 variables: tiny next to the S*A of Eq. 7), and its duals give a direction
-c = lam p + (1 - lam) q with q in Q. Pricing maximises the linear reward phi . W^T c over
-all policies, an ordinary MDP solve (sparse policy iteration). Because f(mu) <= c^T W mu
+(m + n + 1 variables: tiny next to the S*A of Eq. 7; solved in its dual form, which has
+only n + 1 rows), and its duals give a direction c = lam p + (1 - lam) q with q in Q.
+Pricing maximises the linear reward phi . W^T c over all policies, an ordinary MDP solve
+(modified policy iteration, warm-started). Because f(mu) <= c^T W mu
 for every mu, ``max_pi c^T W mu_pi`` bounds the optimum from above: the loop stops once
 that bound and the exact value of the current mixture differ by at most ``tol``
 (relative), the certified gap reported with the solution. The returned policy is the
@@ -29,7 +30,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.optimize import linprog
 
 from broil import RewardPosterior, TabularMDP
 from broil._validation import check_alpha, check_lam
@@ -75,6 +75,7 @@ class BroilColumnGeneration:
         self.tol, self.max_iterations = float(tol), int(max_iterations)
         self.columns: list[Column] = []
         self._values = None  # the last pricing's value function (a warm start)
+        self._highs, self._rows, self._lam = None, 0, None  # the master LP, kept warm
 
     # ------------------------------------------------------------- pricing: one MDP solve
     def _column(self, actions: np.ndarray) -> Column:
@@ -122,31 +123,57 @@ class BroilColumnGeneration:
 
     # ------------------------------------------------------------- the master LP
     def _master(self, lam: float):
-        """theta (n,) and the direction c = lam p + (1 - lam) q (m,) from the duals."""
+        """theta (n,) and the direction c = lam p + (1 - lam) q (m,), from the master's dual.
+
+        The master's dual is the small LP (n + 1 rows for m + 1 variables)
+
+            min_{pi0, y}  pi0   s.t.  (lam p + y)^T R_j <= pi0  for every column j,
+                                      sum y = 1 - lam,  0 <= y <= (1 - lam) p / (1 - alpha)
+
+        so y / (1 - lam) is a point of the CVaR envelope Q by construction, and the mixture
+        theta is read off the column constraints' duals. It lives in one HiGHS model: a new
+        column adds a row, a new lam changes bounds, and the dual simplex restarts from the
+        last basis.
+        """
+        import highspy
+
         p, alpha = self.posterior.probs, self.alpha
-        R = self.posterior.weights @ np.column_stack([c.mu for c in self.columns])  # (m, n)
-        m, n = R.shape
-        # variables [theta (n), sigma, z (m)]; linprog minimises, so negate
-        cost = np.concatenate([-lam * (p @ R), [-(1.0 - lam)], (1.0 - lam) / (1.0 - alpha) * p])
-        # hinge rows: sigma - R theta - z <= 0
-        A_ub = sp.hstack([sp.csr_matrix(-R), sp.csr_matrix(np.ones((m, 1))),
-                          -sp.identity(m, format="csr")]).tocsr()
-        A_eq = sp.csr_matrix(np.concatenate([np.ones(n), np.zeros(m + 1)])[None, :])
-        bounds = [(0, None)] * n + [(None, None)] + [(0, None)] * m
-        res = linprog(cost, A_ub=A_ub, b_ub=np.zeros(m), A_eq=A_eq, b_eq=[1.0],
-                      bounds=bounds, method="highs")
-        if res.status != 0:
+        m, inf = self.posterior.m, highspy.kHighsInf
+        cap = (1.0 - lam) * p / (1.0 - alpha)
+        h = self._highs
+        if h is None:
+            h = self._highs = highspy.Highs()
+            h.setOptionValue("output_flag", False)
+            h.addVars(m + 1, np.append(np.zeros(m), -inf), np.append(cap, inf))
+            h.changeColCost(m, 1.0)
+            h.addRow(1.0 - lam, 1.0 - lam, m, np.arange(m, dtype=np.int32), np.ones(m))
+            self._rows, self._lam = 0, lam
+        if self._lam != lam:
+            h.changeColsBounds(m, np.arange(m, dtype=np.int32), np.zeros(m), cap)
+            h.changeRowBounds(0, 1.0 - lam, 1.0 - lam)
+            for j, column in enumerate(self.columns[: self._rows]):
+                h.changeRowBounds(j + 1, -inf, -lam * (p @ (self.posterior.weights
+                                                             @ column.mu)))
+            self._lam = lam
+        index = np.arange(m + 1, dtype=np.int32)
+        for column in self.columns[self._rows:]:
+            r = self.posterior.weights @ column.mu  # (m,): this policy's returns
+            h.addRow(-inf, -lam * (p @ r), m + 1, index, np.append(r, -1.0))
+        self._rows = len(self.columns)
+        h.run()
+        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             from lp.broil_lp import SolverError
 
             raise SolverError(f"HiGHS failed on the column-generation master LP: "
-                              f"{res.message}")
-        theta = np.clip(res.x[:n], 0.0, None)
-        theta /= theta.sum()
+                              f"{h.modelStatusToString(h.getModelStatus())}")
+        solution = h.getSolution()
+        theta = np.abs(np.asarray(solution.row_dual[1:]))
+        theta = theta / theta.sum() if theta.sum() > 0 else np.full(len(theta), 1 / len(theta))
+        y = np.clip(np.asarray(solution.col_value[:m]), 0.0, cap)
         if lam >= 1.0:
             return theta, p.copy()
-        # y_i = -d(min)/d(b_i) >= 0 are the hinge duals; q = y / (1 - lam) lies in Q (up to
-        # the solver's accuracy; the projection makes the bound below valid regardless)
-        q = project_to_envelope(np.abs(res.ineqlin.marginals) / (1.0 - lam), p, alpha)
+        # y lies in (1 - lam) Q up to round-off; the projection makes the bound exact
+        q = project_to_envelope(y / (1.0 - lam), p, alpha)
         return theta, lam * p + (1.0 - lam) * q
 
     # ------------------------------------------------------------- the loop
