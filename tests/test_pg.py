@@ -124,8 +124,9 @@ TINY = dict(epochs=4, steps_per_epoch=400, n_envs=2, train_pi_iters=5, train_v_i
             checkpoint_every=2, hidden=(16, 16))
 
 
-def test_resume_after_a_kill_continues_identically(tmp_path, monkeypatch):
-    config = Config(**TINY, seed=3)
+@pytest.mark.parametrize("normalize_obs", [False, True])
+def test_resume_after_a_kill_continues_identically(tmp_path, monkeypatch, normalize_obs):
+    config = Config(**TINY, seed=3, normalize_obs=normalize_obs)
     full = train(config, run_dir=tmp_path / "full", progress=False)
 
     real_update, calls = train_module.update, {"n": 0}
@@ -146,7 +147,8 @@ def test_resume_after_a_kill_continues_identically(tmp_path, monkeypatch):
     clean = [{k: v for k, v in row.items() if k not in drop} for row in full.history]
     again = [{k: v for k, v in row.items() if k not in drop} for row in resumed.history]
     assert again == clean
-    for a, b in zip(full.actor.parameters(), resumed.actor.parameters(), strict=True):
+    for a, b in zip(full.actor.state_dict().values(), resumed.actor.state_dict().values(),
+                    strict=True):  # parameters, and the normaliser's statistics
         torch.testing.assert_close(a, b, rtol=0, atol=0)
     assert len(read_metrics(tmp_path / "killed" / "metrics.csv")) == 4
 
