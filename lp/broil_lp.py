@@ -159,6 +159,8 @@ COLGEN_MIN_STATE_ACTIONS = 10_000
 
 
 def choose_method(mdp: TabularMDP, method: str) -> str:
+    if not isinstance(mdp, TabularMDP):
+        raise ValueError(f"mdp must be a TabularMDP, got {type(mdp).__name__}")
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if method == "auto":

@@ -2,19 +2,12 @@
 
 import numpy as np
 import pytest
+from helpers import random_instance
 
 from broil import RewardPosterior, TabularMDP, evaluate_policy
 from broil.envs import lava_corridor, random_gridworld
 from lp import BroilColumnGeneration, frontier, solve_broil
 from lp.broil_lp import choose_method
-
-
-def random_instance(S, A, k, m, seed, gamma=0.9):
-    rng = np.random.default_rng(seed)
-    P = rng.dirichlet(np.ones(S) * 0.7, size=(S, A))
-    mdp = TabularMDP(P, rng.dirichlet(np.ones(S)), gamma, rng.normal(size=(S, A, k)))
-    post = RewardPosterior(rng.normal(size=(m, k)), rng.dirichlet(np.ones(m)))
-    return mdp, post
 
 
 def check_against_lp(mdp, post, alpha, lam):

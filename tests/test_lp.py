@@ -5,6 +5,7 @@ import itertools
 import cvxpy as cp
 import numpy as np
 import pytest
+from helpers import random_instance
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -22,14 +23,6 @@ def two_state_chain():
     phi[0, 0, 0] = phi[1, 0, 1] = phi[0, 1, 2] = phi[1, 1, 3] = 1.0
     mdp = TabularMDP(P, [0.5, 0.5], 0.5, phi)
     post = RewardPosterior([[0, 1, 0, 0], [0.5, 0, 0.5, 0], [0.5, 0.5, 0, 0]])
-    return mdp, post
-
-
-def random_instance(S, A, k, m, seed, gamma=0.9):
-    rng = np.random.default_rng(seed)
-    P = rng.dirichlet(np.ones(S) * 0.7, size=(S, A))
-    mdp = TabularMDP(P, rng.dirichlet(np.ones(S)), gamma, rng.normal(size=(S, A, k)))
-    post = RewardPosterior(rng.normal(size=(m, k)), rng.dirichlet(np.ones(m)))
     return mdp, post
 
 
