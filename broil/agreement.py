@@ -76,3 +76,31 @@ def measure(env_name: str, method: str, alphas=ALPHAS, lams=LAMS, seed: int = 0,
 
 
 TARGETS = {"exact": 1e-3, "ppo": 0.02, "vpg": 0.02, "rtg": 0.05}
+
+
+def markdown_summary(folders) -> str:
+    """One table row per ``agreement.json`` (as written by ``broil validate``): settings
+    within the target, worst and median gap, seconds per setting, failing settings."""
+    import json
+    from pathlib import Path
+
+    lines = ["| env | method | target | settings within | worst gap | median gap | "
+             "s / setting | failing (alpha, lam) |", "|---|---|---:|---:|---:|---:|---:|---|"]
+    for folder in folders:
+        rows = json.loads((Path(folder) / "agreement.json").read_text())
+        method, target = rows[0]["method"], TARGETS[rows[0]["method"]]
+        gaps = np.array([r["gap"] for r in rows])
+        failing = [f"({r['alpha']:g}, {r['lam']:g})" for r in rows if r["gap"] >= target]
+        lines.append(
+            f"| {rows[0]['env']} | {method} | {target:g} | {int(np.sum(gaps < target))} / "
+            f"{len(rows)} | {gaps.max():.1e} | {np.median(gaps):.1e} | "
+            f"{np.mean([r['seconds'] for r in rows]):.0f} | {', '.join(failing) or '-'} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    import sys
+    from pathlib import Path
+
+    root = Path(sys.argv[1] if len(sys.argv) > 1 else "results/validate")
+    print(markdown_summary(sorted(p.parent for p in root.glob("*/agreement.json"))))
