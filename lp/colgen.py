@@ -236,7 +236,8 @@ class BroilColumnGeneration:
         rows = np.arange(S)
         for t, c in zip(theta, self.columns, strict=True):
             if t > 0:
-                u[rows, c.actions] += t * c.state_occupancy
+                # an iterative solve may leave -1e-17 where the occupancy is 0
+                u[rows, c.actions] += t * np.clip(c.state_occupancy, 0.0, None)
         total = u.sum(axis=1, keepdims=True)
         uniform = np.full((S, A), 1.0 / A)
         return np.where(total > 0, u / np.where(total > 0, total, 1.0), uniform)
