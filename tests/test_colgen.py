@@ -92,3 +92,14 @@ def test_method_choice_and_bad_arguments():
         BroilColumnGeneration(mdp, post, 1.0)
     with pytest.raises(ValueError, match="initial_actions"):
         mdp.policy_iteration(mdp.reward(post.weights[0]), initial_actions=[0, 5, 0])
+
+
+def test_large_slippery_gridworld_uses_iterative_solves_and_stays_exact():
+    env = random_gridworld(72, n_features=8, m=50, slip=0.1, seed=4)  # 5,184 states
+    sol = solve_broil(env.mdp, env.posterior, 0.95, 0.5, method="colgen")
+    assert sol.certified_gap <= 1e-6 and sol.upper_bound >= sol.objective
+    assert np.all(sol.policy >= 0) and np.allclose(sol.policy.sum(axis=1), 1)
+    lp = solve_broil(env.mdp, env.posterior, 0.95, 0.5, method="lp")
+    # the LP's recovered policy is at most what colgen certifies as the optimum
+    assert lp.objective <= sol.upper_bound + 1e-9 * abs(sol.upper_bound)
+    assert sol.objective == pytest.approx(lp.objective, rel=1e-5)
