@@ -145,7 +145,6 @@ def train_pointbot(spec, run_dir, algo: str = "ppo", alpha: float = 0.95, lam: f
 
     from pg import Config, train
 
-    torch.set_num_threads(threads)
     run_dir = Path(run_dir)
     if (run_dir / "policy.pt").exists():
         return run_dir
@@ -154,8 +153,13 @@ def train_pointbot(spec, run_dir, algo: str = "ppo", alpha: float = 0.95, lam: f
     config = Config(env=env_id, posterior=spec.name, algo=algo, alpha=alpha, lam=lam,
                     epochs=epochs, steps_per_epoch=steps_per_epoch, seed=seed,
                     normalize_obs=True, pi_lr=pi_lr)
-    train(config, run_dir=run_dir, spec=spec, progress=progress,
-          resume=(run_dir / "checkpoint.pt").exists())
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:  # leave the caller's thread count as it was (oversubscribed threads crawl)
+        train(config, run_dir=run_dir, spec=spec, progress=progress,
+              resume=(run_dir / "checkpoint.pt").exists())
+    finally:
+        torch.set_num_threads(before)
     return run_dir
 
 
