@@ -1,5 +1,5 @@
 """Copy the quick figures (``make figures``) into docs/gallery/ for README.md's gallery and
-print its markdown. Nested outputs get their folder names as a prefix.
+print the HTML for its grid of thumbnails. Nested outputs get their folder names as a prefix.
 
     python paper_figures/gallery.py [--src results/figures-quick] [--dst docs/gallery]
 """
@@ -26,7 +26,8 @@ def main(argv=None):
     for png in pngs:
         name = "_".join(png.relative_to(args.src).parts)
         shutil.copyfile(png, args.dst / name)
-        lines.append(f"![{png.stem}]({args.dst.as_posix()}/{name})")
+        lines.append(f'<img src="{args.dst.as_posix()}/{name}" width="32%" '
+                     f'alt="{name[:-4]}" title="{name[:-4]}">')
     print("\n".join(lines))
 
 
