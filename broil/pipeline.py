@@ -177,7 +177,7 @@ class PipelineConfig:
     alpha: float = 0.95
     lam: float = 0.5  # of the PPO policy
     lp_lams: int = 21  # frontier points
-    pg_epochs: int = 100
+    pg_epochs: int = 250  # 1M steps: about 3.5 minutes of the 5 on 2 idle cores
     pg_steps_per_epoch: int = 4000
     eval_episodes: int = 20
 
