@@ -218,12 +218,21 @@ class _Stages:
 
     def done(self, stage: str) -> bool:
         path = self.marker(stage)
-        return path.exists() and json.loads(path.read_text()) == self.config.stage_settings(
-            stage)
+        if not path.exists():
+            return False
+        saved = json.loads(path.read_text())
+        return saved.get("settings") == json.loads(json.dumps(
+            self.config.stage_settings(stage)))
 
     def finish(self, stage: str, seconds: float) -> None:
-        write_json(self.marker(stage), self.config.stage_settings(stage))
+        write_json(self.marker(stage), {"settings": self.config.stage_settings(stage),
+                                        "seconds": seconds})
         self.log(f"[{stage}] done in {seconds:.1f} s")
+
+    def seconds(self) -> float:
+        """Compute time of every stage, whenever it ran."""
+        return sum(json.loads(self.marker(s).read_text()).get("seconds", 0.0)
+                   for s in STAGES if self.marker(s).exists())
 
 
 def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
@@ -335,6 +344,7 @@ def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
                  "map_weights": res.map_weights.tolist(),
                  "rhat_max": float(np.max(diag["rhat"]))},
         "lp": lp_rows, "pg": pg, "seconds": time.perf_counter() - t_all,
+        "compute_seconds": stages.seconds(),
     }
     write_json(out / "summary.json", summary)
     (out / "report.md").write_text(_report(summary))
@@ -359,8 +369,8 @@ def _report(s: dict) -> str:
     w_in, w_out = (c["cost_scale"] * w for w in b["mean_weights"])
     lines = [
         "# broil pipeline: PointBot from ranked demonstrations to a robust policy", "",
-        f"Seed {c['seed']}; total {s['seconds']:.0f} s (stages reused from an earlier run "
-        "count as 0).", "",
+        f"Seed {c['seed']}; {s['compute_seconds']:.0f} s of computing in all stages, "
+        f"{s['seconds']:.0f} s in this run (the others reused saved stages).", "",
         "## 1. Demonstrations and B-REX", "",
         f"{s['demos']['n']} scripted demonstrations ({s['demos']['through']} through the "
         f"obstacle), ranked by their true return (collision cost "
