@@ -53,7 +53,9 @@ def rollouts(run_dir, spec, episodes: int = 5, seed: int = 12345, env_id: str | 
     actor, config = load_policy(run_dir)
     env = gym.make(env_id or config.env)
     out = []
-    with torch.no_grad():
+    # sampled actions are reproducible, without touching the caller's random state
+    with torch.no_grad(), torch.random.fork_rng():
+        torch.manual_seed(seed)
         for ep in range(episodes):
             obs, info = env.reset(seed=seed + ep)
             positions, phis, true_return, done = [info["position"]], [], 0.0, False
