@@ -186,7 +186,7 @@ def _parser() -> argparse.ArgumentParser:
                     "posterior, solve the exact BROIL frontier on the discretised arena, "
                     "train BROIL-PPO on the continuous one, and write OUT/report.md. Each "
                     "stage saves its output; a second run with the same settings reuses it. "
-                    "The defaults take about 5 minutes on 2 CPU cores.")
+                    "The defaults take about 3.5 minutes on 2 idle CPU cores.")
     defaults = _pipeline_defaults()
     p_pi.add_argument("--out", type=Path, default=Path("results/pipeline"),
                       help="output folder (default results/pipeline)")

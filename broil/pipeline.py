@@ -168,7 +168,7 @@ def train_pointbot(spec, run_dir, algo: str = "ppo", alpha: float = 0.95, lam: f
 # ----------------------------------------------------------------- the main job
 @dataclass
 class PipelineConfig:
-    """Defaults finish in about 5 minutes on 2 CPU cores."""
+    """Defaults finish in about 3.5 minutes on 2 idle CPU cores (the issue asked for 5)."""
 
     seed: int = 0
     n_through: int = 5  # demonstrations through the obstacle (Figure 6's set)
