@@ -35,6 +35,8 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="tiny runs, one seed")
     parser.add_argument("--figures", default="12,13")
     parser.add_argument("--seeds", type=int, default=None, help="default 3 (1 with --quick)")
+    parser.add_argument("--epochs", type=int, default=None,
+                        help="override the full setting's 200 epochs (a shorter study)")
     parser.add_argument("--backend", default="local", choices=["local", "ray"])
     parser.add_argument("--address", default=None, help="Ray cluster address")
     parser.add_argument("--out", type=Path, default=Path("results/figures"))
@@ -42,15 +44,18 @@ def main(argv=None):
     seeds = args.seeds or (1 if args.quick else 3)
     for number in sorted(int(f) for f in args.figures.split(",")):
         env, posterior, lams = FIGURES[number]
+        config = dict(QUICK if args.quick else FULL)
+        tag = "-quick" if args.quick else ""
+        if args.epochs is not None:
+            config["epochs"], tag = args.epochs, f"{tag}-e{args.epochs}"
         spec = SweepSpec(env=env, posterior=posterior, alphas=ALPHAS, lams=lams, seeds=seeds,
-                         config=QUICK if args.quick else FULL,
-                         eval_episodes=2 if args.quick else 10)
-        root = Path("results/sweeps") / f"fig{number}-{posterior}{'-quick' if args.quick else ''}"
+                         config=config, eval_episodes=2 if args.quick else 10)
+        root = Path("results/sweeps") / f"fig{number}-{posterior}{tag}"
         rows = aggregate(sweep(spec, root, backend=args.backend, address=args.address))
-        plot(number, env, rows, lams, args.out, args.quick, seeds)
+        plot(number, env, rows, lams, args.out, args.quick, seeds, config["epochs"])
 
 
-def plot(number, env, rows, lams, out, quick, seeds):
+def plot(number, env, rows, lams, out, quick, seeds, epochs):
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for i, lam in enumerate(lams):
         sel = [r for r in rows if r["lam"] == lam]
@@ -66,9 +71,10 @@ def plot(number, env, rows, lams, out, quick, seeds):
         ax.set_xlabel("alpha (higher = more risk-averse)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(f"Figure {number}: BROIL-PPO on {env}, mean +- std over {seeds} seed(s)"
-                 + (" (quick)" if quick else ""))
-    stem = out / f"fig{number}_{env.split('-')[0].lower()}{'_quick' if quick else ''}"
+    fig.suptitle(f"Figure {number}: BROIL-PPO on {env}, {epochs} epochs, mean +- std over "
+                 f"{seeds} seed(s)" + (" (quick)" if quick else ""))
+    suffix = ("_quick" if quick else "") + ("" if epochs in (3, 200) else f"_e{epochs}")
+    stem = out / f"fig{number}_{env.split('-')[0].lower()}{suffix}"
     save_figure(fig, stem.with_suffix(".png"))
     write_json(stem.with_suffix(".json"), rows)
     print(f"wrote {stem}.png")
