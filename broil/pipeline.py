@@ -403,8 +403,8 @@ def _report(s: dict) -> str:
         f"{lp_at['expected_return']:.1f} |",
         f"| CVaR_{c['alpha']} | {pg['cvar']:.1f} | {lp_at['cvar']:.1f} |",
         f"| episodes through the obstacle (>= {THROUGH_STEPS} steps inside) | "
-        f"{pg['through']:.0%} | "
-        f"{'yes' if lp_at['time_in_obstacle'] > 1e-3 else 'no'} |",
+        f"{pg['through']:.0%} ({pg['steps_inside']:.1f} steps inside) | "
+        f"{lp_at['time_in_obstacle']:.1f} discounted steps inside |",
         "", "![PPO trajectories](pg_trajectories.png)", "",
         "The continuous and discretised numbers differ in kind (undiscounted episode sums "
         "with velocity dynamics versus discounted returns on a 5-unit grid); compare "
