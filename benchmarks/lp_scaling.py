@@ -152,13 +152,19 @@ def main(argv=None):
                       flush=True)
                 if row["total_s"] > args.max_seconds:
                     break
-    table = markdown(rows)
+    report(rows, COLUMNS, args.out, "lp_scaling")
+
+
+def report(rows, columns, out, stem) -> None:
+    """Print the markdown table (with the machine and solver versions); save it and the
+    raw rows under ``out`` when given."""
+    table = markdown(rows, columns)
     print(f"\n{platform.processor() or platform.machine()}, {solver_versions()}\n")
     print(table)
-    if args.out:
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "lp_scaling.md").write_text(table + "\n")
-        (args.out / "lp_scaling.json").write_text(json.dumps(rows, indent=2))
+    if out:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / f"{stem}.md").write_text(table + "\n")
+        (out / f"{stem}.json").write_text(json.dumps(rows, indent=2))
 
 
 def main_colgen(args):
@@ -175,13 +181,7 @@ def main_colgen(args):
                       f"({row['iterations']} iterations, gap {row['gap']:.1e}), frontier "
                       f"{row['frontier_s']:.1f} s, PI {row['pi_s']:.2f} s, LP "
                       f"{row['lp_s']:.2f} s", flush=True)
-    table = markdown(rows, COLGEN_COLUMNS)
-    print(f"\n{platform.processor() or platform.machine()}, {solver_versions()}\n")
-    print(table)
-    if args.out:
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "colgen_scaling.md").write_text(table + "\n")
-        (args.out / "colgen_scaling.json").write_text(json.dumps(rows, indent=2))
+    report(rows, COLGEN_COLUMNS, args.out, "colgen_scaling")
 
 
 def solver_versions() -> str:
