@@ -192,7 +192,17 @@ def _parser() -> argparse.ArgumentParser:
                       help="output folder (default results/pipeline)")
     for name, value in defaults.items():
         flag = "--" + name.replace("_", "-")
-        help_text = {"alpha": ALPHA_HELP, "lam": LAM_HELP + " (of the PPO policy)"}.get(name)
+        help_text = {
+            "alpha": ALPHA_HELP, "lam": LAM_HELP + " (of the PPO policy)",
+            "seed": "seeds the demonstrations, the chains and PPO",
+            "n_through": "demonstrations through the obstacle",
+            "n_around": "demonstrations around it",
+            "brex_steps": "MCMC steps per chain", "brex_chains": "MCMC chains",
+            "cost_scale": "Eq. 21 costs = this x the unit B-REX weights",
+            "lp_lams": "lam values of the exact frontier",
+            "pg_epochs": "BROIL-PPO epochs", "pg_steps_per_epoch": "environment steps per epoch",
+            "eval_episodes": "episodes to evaluate the PPO policy",
+        }.get(name)
         p_pi.add_argument(flag, type=type(value), default=value,
                           help=(help_text + " " if help_text else "") + f"(default {value:g})")
     p_pi.add_argument("--quick", action="store_true",
