@@ -102,3 +102,28 @@ def test_validate_exact_on_lava(tmp_path, capsys):
     assert "2 of 2 settings within the target" in out
     for name in ("agreement.json", "frontier.png", "gap_history.png"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_pipeline_quick_writes_the_report(tmp_path, capsys):
+    assert main(["pipeline", "--quick", "--no-progress", "--out", str(tmp_path)]) == 0
+    assert "PPO policy: true return" in capsys.readouterr().out
+    assert "## 3. BROIL-PPO" in (tmp_path / "report.md").read_text()
+
+
+def test_lp_colgen_method_reports_the_same_optimum(tmp_path):
+    for method in ("lp", "colgen"):
+        assert main(["lp", "--env", "lava", "--alpha", "0.9", "--lam", "0.5", "--method",
+                     method, "--out", str(tmp_path / method)]) == 0
+    lp, cg = (json.loads((tmp_path / m / "solution.json").read_text()) for m in ("lp", "colgen"))
+    assert cg["objective"] == pytest.approx(lp["objective"], rel=1e-5, abs=1e-6)
+
+
+def test_sweep_command_runs_and_resumes(tmp_path, capsys):
+    args = ["sweep", "--env", "CartPole-v1", "--posterior", "cartpole", "--alphas", "0.5",
+            "--lams", "0,1", "--seeds", "1", "--epochs", "1", "--steps-per-epoch", "200",
+            "--eval-episodes", "1", "--workers", "1", "--no-normalize-obs",
+            "--out", str(tmp_path)]
+    assert main(args) == 0
+    assert len(json.loads((tmp_path / "results.json").read_text())) == 2
+    assert main(args) == 0
+    assert "2 done, 0 to run" in capsys.readouterr().out
