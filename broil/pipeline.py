@@ -23,6 +23,7 @@ called. The helpers (``rollouts``, ``summarize_rollouts``, ``lp_switch_lam``,
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -32,7 +33,7 @@ import numpy as np
 from broil.envs import pointbot_geometry as geo
 from broil.io import save_npz, write_json
 from broil.posterior import RewardPosterior
-from broil.risk import cvar, var
+from broil.risk import broil_objective, cvar, var
 
 STAGES = ("demos", "brex", "lp", "pg", "report")
 #: an episode "goes through" the obstacle when it spends at least this many steps inside
@@ -81,11 +82,10 @@ def summarize_rollouts(episodes: list[dict], posterior: RewardPosterior, alpha: 
     least ``THROUGH_STEPS`` steps inside an obstacle."""
     psi = posterior.returns(np.mean([e["features"] for e in episodes], axis=0))
     p = posterior.probs
-    expected, tail = float(psi @ p), cvar(psi, p, alpha)
     return {"alpha": alpha, "lam": lam, "episodes": len(episodes),
             "true_return": float(np.mean([e["true_return"] for e in episodes])),
-            "expected_return": expected, "cvar": tail, "var": var(psi, p, alpha),
-            "objective": lam * expected + (1 - lam) * tail,
+            "expected_return": float(psi @ p), "cvar": cvar(psi, p, alpha),
+            "var": var(psi, p, alpha), "objective": broil_objective(psi, p, alpha, lam),
             "through": float(np.mean([e["inside"] >= THROUGH_STEPS for e in episodes])),
             "steps_inside": float(np.mean([e["inside"] for e in episodes]))}
 
@@ -107,11 +107,15 @@ def lp_switch_lam(posterior: RewardPosterior | None = None, alpha: float = 0.95,
     front = frontier(env.mdp, env.posterior, alpha, lams)
     rows = [s.summary() | {"time_in_obstacle": float(s.feature_expectations[1])}
             for s in front.solutions]
+    return switch_lams(rows), rows, front
 
+
+def switch_lams(rows: list[dict]) -> dict:
+    """{"enters", "through"} of ``lp_switch_lam`` from its frontier rows."""
     def first(threshold):
         return next((r["lam"] for r in rows if r["time_in_obstacle"] > threshold), None)
 
-    return {"enters": first(1e-3), "through": first(THROUGH_STEPS - 1e-9)}, rows, front
+    return {"enters": first(1e-3), "through": first(THROUGH_STEPS - 1e-9)}
 
 
 def plot_trajectories(ax, episodes: list[dict], obstacles=(geo.OBSTACLE,), title=None):
@@ -241,7 +245,6 @@ def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
                  log=print, progress: bool = True) -> dict:
     """Run (or finish) the five stages; returns the summary written into the report."""
     from broil.brex import BrexResult, sample_posterior
-    from broil.envs import pointbot_grid
     from broil.envs.pointbot_demos import demo_set, rank_by_return
     from broil.envs.wrappers import pointbot_brex_spec
     from broil.plots import plot_brex, plot_frontier, plt, save_figure
@@ -295,14 +298,9 @@ def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
     # 3. exact BROIL on the discretised arena
     t0 = time.perf_counter()
     if not stages.done("lp"):
-        from lp import frontier
-
         lams = np.linspace(0, 1, config.lp_lams)
         log(f"[lp] exact BROIL frontier, {len(lams)} lams, alpha = {config.alpha}")
-        env = pointbot_grid(posterior=spec.posterior)
-        front = frontier(env.mdp, env.posterior, config.alpha, lams)
-        rows = [s.summary() | {"time_in_obstacle": float(s.feature_expectations[1])}
-                for s in front.solutions]
+        _, rows, front = lp_switch_lam(spec.posterior, config.alpha, lams)
         write_json(out / "lp_frontier.json", rows)
         plot_frontier(front, out / "lp_frontier.png",
                       title=f"exact BROIL, discretised PointBot, alpha = {config.alpha}")
@@ -317,13 +315,19 @@ def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
         log(f"[pg] BROIL-PPO on PointBot-v0: {config.pg_epochs} epochs x "
             f"{config.pg_steps_per_epoch} steps, alpha = {config.alpha}, lam = {config.lam}")
         run_dir = out / "ppo"
-        if (run_dir / "policy.pt").exists() and not _same_run(run_dir, config):
+        # the run directory may hold a finished or killed run; keep it (reuse or resume)
+        # only if it was made with this stage's settings, which include the posterior's
+        made_with = run_dir / "pipeline_settings.json"
+        settings = json.loads(json.dumps(config.stage_settings("pg")))
+        if run_dir.exists() and (not made_with.exists()
+                                 or json.loads(made_with.read_text()) != settings):
             import shutil
 
-            shutil.rmtree(run_dir)  # settings changed: train again
+            shutil.rmtree(run_dir)
+        write_json(made_with, settings)
         train_pointbot(spec, run_dir, "ppo", config.alpha, config.lam, config.seed,
                        config.pg_epochs, config.pg_steps_per_epoch, progress=progress,
-                       threads=2)
+                       threads=os.cpu_count() or 1)
         episodes = rollouts(run_dir, spec, config.eval_episodes)
         summary = summarize_rollouts(episodes, spec.posterior, config.alpha, config.lam)
         write_json(out / "pg_summary.json", summary)
@@ -355,19 +359,10 @@ def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
     return summary
 
 
-def _same_run(run_dir: Path, config: PipelineConfig) -> bool:
-    from pg.runs import read_config
-
-    saved = read_config(run_dir)
-    return (saved.get("epochs"), saved.get("steps_per_epoch"), saved.get("lam"),
-            saved.get("seed")) == (config.pg_epochs, config.pg_steps_per_epoch, config.lam,
-                                   config.seed)
-
-
 def _report(s: dict) -> str:
     c, b, pg = s["config"], s["brex"], s["pg"]
     lp_at = min(s["lp"], key=lambda r: abs(r["lam"] - c["lam"]))
-    switch = next((r["lam"] for r in s["lp"] if r["time_in_obstacle"] > 1e-3), None)
+    switch = switch_lams(s["lp"])["enters"]
     w_in, w_out = (c["cost_scale"] * w for w in b["mean_weights"])
     lines = [
         "# broil pipeline: PointBot from ranked demonstrations to a robust policy", "",

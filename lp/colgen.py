@@ -26,10 +26,9 @@ stochastic policy of the mixed occupancy (Eq. 5), evaluated exactly, as for the 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 
 from broil import RewardPosterior, TabularMDP
 from broil._validation import check_alpha, check_lam
@@ -40,19 +39,13 @@ from broil.risk import broil_objective, project_to_envelope
 
 @dataclass
 class Column:
-    """A deterministic policy: its actions (S,), state occupancy d (S,), and mu (k,)."""
+    """A deterministic policy: its actions (S,), state occupancy d (S,), feature
+    expectations mu (k,) and returns psi = W mu (m,) under the posterior."""
 
     actions: np.ndarray
     state_occupancy: np.ndarray
     mu: np.ndarray
-
-
-@dataclass
-class ColgenStats:
-    iterations: int = 0  # master solves
-    pricing_time: float = 0.0
-    master_time: float = 0.0
-    history: list = field(default_factory=list)  # (lower bound, upper bound) per iteration
+    psi: np.ndarray
 
 
 class BroilColumnGeneration:
@@ -61,6 +54,7 @@ class BroilColumnGeneration:
     """
 
     SWEEPS = 20  # evaluation sweeps between greedy steps of the pricing
+
     def __init__(self, mdp: TabularMDP, posterior: RewardPosterior, alpha: float,
                  tol: float = 1e-6, max_iterations: int = 500):
         from lp.broil_lp import _check_pair
@@ -82,13 +76,13 @@ class BroilColumnGeneration:
         mdp = self.mdp
         rows = np.arange(mdp.n_states)
         P_pi = mdp.transition_matrix[rows * mdp.n_actions + actions]
-        system = (sp.identity(mdp.n_states, format="csc") - mdp.gamma * P_pi).T.tocsc()
-        d = solve_discounted(system, mdp.initial)
+        d = solve_discounted(mdp._system(P_pi).T.tocsc(), mdp.initial)
         if mdp.state_features is not None:
             mu = d @ mdp.state_features
         else:
             mu = d @ mdp.features[rows, actions]
-        return Column(actions.astype(np.min_scalar_type(mdp.n_actions)), d, mu)
+        return Column(actions.astype(np.min_scalar_type(mdp.n_actions)), d, mu,
+                      self.posterior.weights @ mu)
 
     def _price(self, direction: np.ndarray, accuracy: float):
         """Best policy for the reward ``phi . W^T c``: (its column, an upper bound on its
@@ -152,13 +146,11 @@ class BroilColumnGeneration:
             h.changeColsBounds(m, np.arange(m, dtype=np.int32), np.zeros(m), cap)
             h.changeRowBounds(0, 1.0 - lam, 1.0 - lam)
             for j, column in enumerate(self.columns[: self._rows]):
-                h.changeRowBounds(j + 1, -inf, -lam * (p @ (self.posterior.weights
-                                                             @ column.mu)))
+                h.changeRowBounds(j + 1, -inf, -lam * (p @ column.psi))
             self._lam = lam
         index = np.arange(m + 1, dtype=np.int32)
         for column in self.columns[self._rows:]:
-            r = self.posterior.weights @ column.mu  # (m,): this policy's returns
-            h.addRow(-inf, -lam * (p @ r), m + 1, index, np.append(r, -1.0))
+            h.addRow(-inf, -lam * (p @ column.psi), m + 1, index, np.append(column.psi, -1.0))
         self._rows = len(self.columns)
         h.run()
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
@@ -182,32 +174,21 @@ class BroilColumnGeneration:
 
         lam = check_lam(lam)
         start = time.perf_counter()
-        stats = ColgenStats()
-        p, W = self.posterior.probs, self.posterior.weights
-        scale = None
+        p = self.posterior.probs
         if not self.columns:  # start from the risk-neutral optimum (loosely)
-            t0 = time.perf_counter()
-            column, upper = self._price(p, np.inf)
-            self.columns.append(column)
-            stats.pricing_time += time.perf_counter() - t0
+            self.columns.append(self._price(p, np.inf)[0])
         gap_abs = np.inf
-        for _ in range(self.max_iterations):
-            t0 = time.perf_counter()
+        for iterations in range(1, self.max_iterations + 1):  # noqa: B007 (reported below)
             theta, direction = self._master(lam)
-            stats.master_time += time.perf_counter() - t0
-            stats.iterations += 1
-            mu = sum(t * c.mu for t, c in zip(theta, self.columns, strict=True))
-            lower = broil_objective(W @ mu, p, self.alpha, lam)  # exact value of the mixture
+            psi = sum(t * c.psi for t, c in zip(theta, self.columns, strict=True))
+            lower = broil_objective(psi, p, self.alpha, lam)  # exact value of the mixture
             scale = max(abs(lower), 1e-8)
             # price just accurately enough: a tenth of the tolerance, or of the last gap
             accuracy = max(0.1 * self.tol * scale, 0.01 * gap_abs)
-            t0 = time.perf_counter()
             column, upper = self._price(direction, accuracy)
-            stats.pricing_time += time.perf_counter() - t0
             # f(mu) <= c^T W mu <= upper for every policy: a certified bound on the optimum
             upper = max(upper, lower)
             gap_abs = upper - lower
-            stats.history.append((lower, upper))
             gap = gap_abs / scale
             if gap <= self.tol:
                 break
@@ -225,19 +206,16 @@ class BroilColumnGeneration:
         return BroilSolution(
             **exact.__dict__, lp_objective=lower, status="optimal", solver="colgen",
             build_time=0.0, solve_time=time.perf_counter() - start,
-            certified_gap=max(gap, 0.0), upper_bound=upper, iterations=stats.iterations,
+            certified_gap=max(gap, 0.0), upper_bound=upper, iterations=iterations,
             columns=int(np.count_nonzero(theta > 0)),
         )
 
     def _mixed_policy(self, theta: np.ndarray) -> np.ndarray:
-        """pi(a|s) = u(s, a) / sum_a u(s, a) for the mixed occupancy sum_j theta_j u_j."""
-        S, A = self.mdp.n_states, self.mdp.n_actions
-        u = np.zeros((S, A))
-        rows = np.arange(S)
+        """The policy (Eq. 5, ``mdp.policy_from_occupancy``) of the mixed occupancy
+        sum_j theta_j u_j, where u_j(s, a) = d_j(s) 1{a = a_j(s)}."""
+        u = np.zeros((self.mdp.n_states, self.mdp.n_actions))
+        rows = np.arange(self.mdp.n_states)
         for t, c in zip(theta, self.columns, strict=True):
             if t > 0:
-                # an iterative solve may leave -1e-17 where the occupancy is 0
-                u[rows, c.actions] += t * np.clip(c.state_occupancy, 0.0, None)
-        total = u.sum(axis=1, keepdims=True)
-        uniform = np.full((S, A), 1.0 / A)
-        return np.where(total > 0, u / np.where(total > 0, total, 1.0), uniform)
+                u[rows, c.actions] += t * c.state_occupancy
+        return self.mdp.policy_from_occupancy(u)

@@ -52,10 +52,11 @@ def main(argv=None):
                          config=config, eval_episodes=2 if args.quick else 10)
         root = Path("results/sweeps") / f"fig{number}-{posterior}{tag}"
         rows = aggregate(sweep(spec, root, backend=args.backend, address=args.address))
-        plot(number, env, rows, lams, args.out, args.quick, seeds, config["epochs"])
+        plot(number, env, rows, lams, args.out, seeds, config["epochs"],
+             tag.replace("-", "_"))
 
 
-def plot(number, env, rows, lams, out, quick, seeds, epochs):
+def plot(number, env, rows, lams, out, seeds, epochs, suffix):
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for i, lam in enumerate(lams):
         sel = [r for r in rows if r["lam"] == lam]
@@ -72,8 +73,7 @@ def plot(number, env, rows, lams, out, quick, seeds, epochs):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(f"Figure {number}: BROIL-PPO on {env}, {epochs} epochs, mean +- std over "
-                 f"{seeds} seed(s)" + (" (quick)" if quick else ""))
-    suffix = ("_quick" if quick else "") + ("" if epochs in (3, 200) else f"_e{epochs}")
+                 f"{seeds} seed(s)" + (" (quick)" if "quick" in suffix else ""))
     stem = out / f"fig{number}_{env.split('-')[0].lower()}{suffix}"
     save_figure(fig, stem.with_suffix(".png"))
     write_json(stem.with_suffix(".json"), rows)

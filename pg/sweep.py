@@ -184,18 +184,15 @@ def _run_ray(spec, root, todo, address, finished, log, total):
                  ignore_reinit_error=True)
     try:
         task = ray.remote(num_cpus=1)(run_one)
-        refs = {task.remote(spec, str(Path(root).resolve()), *key): key for key in todo}
+        refs = [task.remote(spec, str(Path(root).resolve()), *key) for key in todo]
+        cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))  # tasks running at once
         done = total - len(todo)
         while refs:
-            ready, _ = ray.wait(list(refs), num_returns=1)
-            for ref in ready:
-                refs.pop(ref)
-                row = ray.get(ref)
-                finished(row)
-                done += 1
-                _progress(log, done, min(len(refs), int(ray.cluster_resources().get(
-                    "CPU", 1))), max(0, len(refs) - int(ray.cluster_resources().get(
-                        "CPU", 1))), row)
+            [ref], refs = ray.wait(refs, num_returns=1)
+            row = ray.get(ref)
+            finished(row)
+            done += 1
+            _progress(log, done, min(len(refs), cpus), max(0, len(refs) - cpus), row)
     finally:
         if started_here:
             ray.shutdown()

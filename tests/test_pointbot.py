@@ -141,3 +141,9 @@ def test_quick_pipeline_writes_every_artefact_and_reuses_them(tmp_path):
                  progress=False)  # only the PPO stage depends on lam
     assert "[lp] reused" in logs and "[pg] reused" not in logs
     assert json.loads((tmp_path / "pg_summary.json").read_text())["lam"] == 1.0
+    before = (tmp_path / "ppo" / "policy.pt").read_bytes()
+    logs.clear()
+    run_pipeline(tmp_path, PipelineConfig(**settings | {"lam": 1.0, "brex_steps": 1_500}),
+                 log=logs.append, progress=False)  # a new posterior: PPO must not be reused
+    assert "[brex] reused" not in logs and "[pg] reused" not in logs
+    assert (tmp_path / "ppo" / "policy.pt").read_bytes() != before
