@@ -20,10 +20,12 @@ demo: $(STAMP)  ## the main job: PointBot demonstrations -> B-REX -> exact BROIL
 
 test: $(STAMP)  ## the whole test suite
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/lint-imports --no-cache
 	$(PY) -m pytest
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/lint-imports --no-cache
 
 bench: $(STAMP)  ## benchmarks (tens of minutes; pg_speed needs the [bench] extra)
 	$(PY) benchmarks/lp_scaling.py

@@ -42,18 +42,11 @@ class PolicyEvaluation:
 def evaluate_policy(mdp: TabularMDP, posterior: RewardPosterior, policy, alpha, lam):
     """Evaluate ``policy`` exactly (occupancy by a sparse solve, risk by ``broil.risk``)."""
     alpha, lam = check_alpha(alpha), check_lam(lam)
+    mdp.check_posterior(posterior)
     pi = mdp.check_policy(policy)
     u = mdp.occupancy(pi)
     mu = mdp.feature_expectations(occupancy=u)
-    if posterior.k != mdp.k:
-        raise ValueError(f"posterior has k={posterior.k} features, the MDP has k={mdp.k}")
     psi = posterior.returns(mu)
-    p = posterior.probs
-    return PolicyEvaluation(
-        policy=pi, occupancy=u, feature_expectations=mu, returns=psi,
-        expected_return=float(psi @ p),
-        cvar=risk.cvar(psi, p, alpha),
-        var=risk.var(psi, p, alpha),
-        objective=risk.broil_objective(psi, p, alpha, lam),
-        alpha=alpha, lam=lam,
-    )
+    return PolicyEvaluation(policy=pi, occupancy=u, feature_expectations=mu, returns=psi,
+                            **risk.summary(psi, posterior.probs, alpha, lam),
+                            alpha=alpha, lam=lam)

@@ -61,6 +61,21 @@ class PolicyIterationResult:
     iterations: int
 
 
+@dataclass(frozen=True)
+class BellmanBracket:
+    """A near-optimal deterministic policy for one reward, with bounds on the optimum.
+
+    ``lower <= p0 . V* <= upper`` from the Bellman residual of ``values`` (see
+    ``TabularMDP.modified_policy_iteration``).
+    """
+
+    actions: np.ndarray  # (S,) int: greedy with respect to ``values``
+    values: np.ndarray  # (S,) the last value estimate V
+    lower: float  # p0 . V + min_s (TV - V)(s) / (1 - gamma)
+    upper: float  # p0 . V + max_s (TV - V)(s) / (1 - gamma)
+    iterations: int  # greedy steps taken
+
+
 class TabularMDP:
     """A finite discounted MDP whose rewards are linear in features.
 
@@ -238,11 +253,33 @@ class TabularMDP:
             return u.sum(axis=1) @ self.state_features
         return np.einsum("sa,sak->k", u, self.features)
 
+    def check_posterior(self, posterior, name: str = "posterior") -> RewardPosterior:
+        """``ValueError`` unless ``posterior`` is a ``RewardPosterior`` over this MDP's k
+        features; returns it."""
+        if not isinstance(posterior, RewardPosterior):
+            raise ValueError(f"{name} must be a RewardPosterior, got {type(posterior).__name__}")
+        if posterior.k != self.k:
+            raise ValueError(f"{name} has k={posterior.k} features, the MDP has k={self.k}")
+        return posterior
+
     def returns(self, policy, posterior: RewardPosterior) -> np.ndarray:
         """Discounted return of ``policy`` under every hypothesis: psi_i = mu . w_i, (m,)."""
-        if posterior.k != self.k:
-            raise ValueError(f"posterior has k={posterior.k} features, the MDP has k={self.k}")
-        return posterior.returns(self.feature_expectations(policy))
+        return self.check_posterior(posterior).returns(self.feature_expectations(policy))
+
+    def deterministic_state_occupancy(self, actions) -> np.ndarray:
+        """``d(s)`` (S,) of the deterministic policy ``s -> actions[s]``: one sparse solve,
+        without building an (S, A) policy (what column generation needs at 10^6 states)."""
+        actions = self._check_actions(actions, "actions")
+        P_pi = self.transition_matrix[np.arange(self.n_states) * self.n_actions + actions]
+        return solve_discounted(self._system(P_pi).T.tocsc(), self.initial)
+
+    def _check_actions(self, actions, name: str) -> np.ndarray:
+        arr = np.asarray(actions)
+        S, A = self.n_states, self.n_actions
+        if arr.shape != (S,) or not np.issubdtype(arr.dtype, np.integer) or (
+                S and (arr.min() < 0 or arr.max() >= A)):
+            raise ValueError(f"{name} must be {S} integers in [0, {A}), got shape {arr.shape}")
+        return arr.astype(np.int64, copy=False)
 
     def evaluate(self, policy, reward) -> np.ndarray:
         """State values V_pi (S,) for a reward of shape (S, A)."""
@@ -276,9 +313,7 @@ class TabularMDP:
         if initial_actions is None:
             actions = np.argmax(r, axis=1)  # greedy start
         else:
-            actions = np.asarray(initial_actions, dtype=np.int64)
-            if actions.shape != (S,) or actions.min() < 0 or actions.max() >= A:
-                raise ValueError(f"initial_actions must be {S} integers in [0, {A})")
+            actions = self._check_actions(initial_actions, "initial_actions")
         V = None
         for iterations in range(1, max_iter + 1):  # noqa: B007 (reported below)
             P_pi = T[rows * A + actions]
@@ -299,6 +334,46 @@ class TabularMDP:
             actions=actions, policy=policy, values=V, q_values=Q,
             value=float(self.initial @ V), iterations=iterations,
         )
+
+    def modified_policy_iteration(self, reward, accuracy: float, values=None,
+                                  sweeps: int = 20, max_iter: int = 100_000) -> BellmanBracket:
+        """A near-optimal deterministic policy for ``reward`` (S, A) with certified bounds.
+
+        Greedy steps, each followed by ``sweeps`` evaluation sweeps of the greedy policy,
+        starting from ``values`` (S,) when given (a warm start), else ``max_a r(s, a)``. For
+        any V, with ``e_hi = max_s (TV - V)(s)`` and ``e_lo = min_s (TV - V)(s)``,
+        ``V + e_lo / (1 - gamma) <= V* <= V + e_hi / (1 - gamma)`` (T is a monotone
+        gamma-contraction), so it stops once that bracket on ``p0 . V*`` is at most
+        ``accuracy`` wide (``accuracy=inf``: after the first greedy step).
+        """
+        r = self._check_reward(reward)
+        if not accuracy > 0:
+            raise ValueError(f"accuracy must be positive, got {accuracy}")
+        S, A, gamma = self.n_states, self.n_actions, self.gamma
+        T, rows = self.transition_matrix, np.arange(S)
+        if values is None:
+            V = r.max(axis=1)
+        else:
+            V = as_finite_array(values, "values", ndim=1)
+            if V.shape != (S,):
+                raise ValueError(f"values must have shape ({S},), got {V.shape}")
+        for iterations in range(1, max_iter + 1):  # noqa: B007 (reported below)
+            Q = r + gamma * (T @ V).reshape(S, A)
+            actions = np.argmax(Q, axis=1)
+            residual = Q[rows, actions] - V  # (TV - V)(s)
+            e_hi, e_lo = float(residual.max()), float(residual.min())
+            if (e_hi - e_lo) / (1.0 - gamma) <= accuracy:
+                break
+            P_pi, r_pi = T[rows * A + actions], r[rows, actions]
+            V = Q[rows, actions]
+            for _ in range(sweeps):
+                V = r_pi + gamma * (P_pi @ V)
+        else:
+            raise RuntimeError(f"modified policy iteration did not reach accuracy "
+                               f"{accuracy:g} in {max_iter} greedy steps")
+        value = float(self.initial @ V)
+        return BellmanBracket(actions=actions, values=V, lower=value + e_lo / (1.0 - gamma),
+                              upper=value + e_hi / (1.0 - gamma), iterations=iterations)
 
     def __repr__(self) -> str:
         return (f"TabularMDP(S={self.n_states}, A={self.n_actions}, k={self.k}, "

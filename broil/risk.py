@@ -25,8 +25,8 @@ import numpy as np
 
 from broil._validation import as_finite_array, check_alpha, check_lam, check_probabilities
 
-__all__ = ["var", "cvar", "broil_objective", "broil_weights", "tail_weights",
-           "project_to_envelope"]
+__all__ = ["var", "cvar", "broil_objective", "broil_weights", "broil_mixture", "summary",
+           "tail_weights", "project_to_envelope"]
 
 # cumulative sums are compared against the tail mass with this slack, so that a boundary
 # that is exact in decimal (p = 0.05, alpha = 0.95) is not missed by float rounding
@@ -88,6 +88,13 @@ def tail_weights(values, probs=None, alpha=0.95):
     return q
 
 
+def broil_mixture(mean_part, cvar_part, lam):
+    """``lam * mean_part + (1 - lam) * cvar_part``: the one place BROIL's lam mixes the
+    risk-neutral and the CVaR term (numbers, or weight vectors such as p and q).
+    lam = 1 is risk-neutral, lam = 0 pure CVaR; lam is not validated here (callers do)."""
+    return lam * mean_part + (1.0 - lam) * cvar_part
+
+
 def broil_weights(values, probs=None, alpha=0.95, lam=0.5):
     """Weights c with ``broil_objective == sum(c * values)``; a supergradient in values.
 
@@ -99,7 +106,7 @@ def broil_weights(values, probs=None, alpha=0.95, lam=0.5):
     order, _, weights, _ = _sorted_tail(values, probs, alpha)
     q = np.empty_like(weights)
     np.put_along_axis(q, order, weights, axis=-1)
-    return lam * probs + (1.0 - lam) * q
+    return broil_mixture(probs, q, lam)
 
 
 def broil_objective(values, probs=None, alpha=0.95, lam=0.5):
@@ -108,7 +115,21 @@ def broil_objective(values, probs=None, alpha=0.95, lam=0.5):
     values, probs, alpha = _prepare(values, probs, alpha)
     _, sorted_values, weights, _ = _sorted_tail(values, probs, alpha)
     mean = values @ probs
-    return _scalar(lam * mean + (1.0 - lam) * np.sum(weights * sorted_values, axis=-1))
+    return _scalar(broil_mixture(mean, np.sum(weights * sorted_values, axis=-1), lam))
+
+
+def summary(values, probs=None, alpha=0.95, lam=0.5) -> dict:
+    """``{"expected_return", "cvar", "var", "objective"}`` of the returns ``values``
+    (shape ``(m,)``, or ``(..., m)`` for arrays of summaries), from one sort: what every
+    report of a policy's risk (exact, per training batch, per evaluation) shows."""
+    lam = check_lam(lam)
+    values, probs, alpha = _prepare(values, probs, alpha)
+    _, sorted_values, weights, value_at_risk = _sorted_tail(values, probs, alpha)
+    mean = values @ probs
+    tail_mean = np.sum(weights * sorted_values, axis=-1)
+    return {"expected_return": _scalar(mean), "cvar": _scalar(tail_mean),
+            "var": _scalar(value_at_risk), "objective": _scalar(broil_mixture(mean, tail_mean,
+                                                                             lam))}
 
 
 def project_to_envelope(y, probs, alpha):

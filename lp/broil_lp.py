@@ -16,7 +16,6 @@ from the solver's sigma (which is arbitrary at lam = 1).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import cvxpy as cp
 import numpy as np
@@ -24,30 +23,12 @@ import scipy.sparse as sp
 
 from broil import RewardPosterior, TabularMDP
 from broil._validation import check_alpha, check_lam
-from broil.evaluation import PolicyEvaluation, evaluate_policy
+from broil.evaluation import evaluate_policy
+from broil.risk import broil_mixture
+from lp.colgen import BroilColumnGeneration
+from lp.solution import BroilSolution, SolverError, check_mdp, check_problem
 
 SOLVERS = {"clarabel": cp.CLARABEL, "highs": cp.HIGHS}
-
-
-class SolverError(RuntimeError):
-    """The LP solver failed, or reported the problem infeasible or unbounded."""
-
-
-@dataclass(frozen=True)
-class BroilSolution(PolicyEvaluation):
-    """The optimal BROIL policy with its exact evaluation and the solver's report."""
-
-    lp_objective: float = float("nan")  # the solver's optimal value
-    status: str = ""
-    solver: str = ""
-    build_time: float = 0.0  # seconds to build and compile the cvxpy problem
-    solve_time: float = 0.0  # seconds inside problem.solve (canonicalisation + solver)
-    # column generation only: the certified relative optimality gap, the upper bound it
-    # comes from, master iterations, and deterministic policies in the mixture
-    certified_gap: float = float("nan")
-    upper_bound: float = float("nan")
-    iterations: int = 0
-    columns: int = 0
 
 
 def check_status(problem: cp.Problem, solver: str) -> None:
@@ -81,15 +62,6 @@ def _check_solver(solver: str) -> str:
     return key
 
 
-def _check_pair(mdp, posterior):
-    if not isinstance(mdp, TabularMDP):
-        raise ValueError(f"mdp must be a TabularMDP, got {type(mdp).__name__}")
-    if not isinstance(posterior, RewardPosterior):
-        raise ValueError(f"posterior must be a RewardPosterior, got {type(posterior).__name__}")
-    if posterior.k != mdp.k:
-        raise ValueError(f"posterior has k={posterior.k} features, the MDP has k={mdp.k}")
-
-
 def occupancy_polytope(mdp: TabularMDP):
     """Variables u >= 0 (S*A) and mu (k) with the constraints M u = p0 (Bellman flow,
     Eq. 3) and mu = Phi^T u: every achievable feature expectation, as cvxpy objects."""
@@ -108,7 +80,7 @@ class BroilLP:
 
     def __init__(self, mdp: TabularMDP, posterior: RewardPosterior, alpha: float,
                  solver: str = "clarabel"):
-        _check_pair(mdp, posterior)
+        check_problem(mdp, posterior)
         self.mdp, self.posterior = mdp, posterior
         self.alpha = check_alpha(alpha)
         self.solver = _check_solver(solver)
@@ -127,7 +99,7 @@ class BroilLP:
 
         expected_return = p @ psi
         cvar = sigma - (1.0 / (1.0 - alpha)) * (p @ z)
-        objective = cp.Maximize(lam * expected_return + (1 - lam) * cvar)
+        objective = cp.Maximize(broil_mixture(expected_return, cvar, lam))
         constraints = [*polytope, z >= sigma - psi]
         return cp.Problem(objective, constraints), u
 
@@ -159,8 +131,7 @@ COLGEN_MIN_STATE_ACTIONS = 10_000
 
 
 def choose_method(mdp: TabularMDP, method: str) -> str:
-    if not isinstance(mdp, TabularMDP):
-        raise ValueError(f"mdp must be a TabularMDP, got {type(mdp).__name__}")
+    check_mdp(mdp)
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if method == "auto":
@@ -181,8 +152,6 @@ def solve_broil(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95
     picks column generation for large MDPs (``COLGEN_MIN_STATE_ACTIONS``).
     """
     if choose_method(mdp, method) == "colgen":
-        from lp.colgen import BroilColumnGeneration
-
         return BroilColumnGeneration(mdp, posterior, alpha, tol=tol).solve(lam)
     return BroilLP(mdp, posterior, alpha, solver).solve(lam, **solver_options)
 
@@ -193,7 +162,7 @@ def solve_maxmin(mdp: TabularMDP, posterior: RewardPosterior, solver: str = "cla
 
     Returns the (S, A) policy; the probabilities of the posterior play no role.
     """
-    _check_pair(mdp, posterior)
+    check_problem(mdp, posterior)
     solver = _check_solver(solver)
     u, mu, polytope = occupancy_polytope(mdp)
     worst = cp.Variable()

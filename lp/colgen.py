@@ -33,8 +33,8 @@ import numpy as np
 from broil import RewardPosterior, TabularMDP
 from broil._validation import check_alpha, check_lam
 from broil.evaluation import evaluate_policy
-from broil.mdp import solve_discounted
-from broil.risk import broil_objective, project_to_envelope
+from broil.risk import broil_mixture, broil_objective, project_to_envelope
+from lp.solution import BroilSolution, SolverError, check_problem
 
 
 @dataclass
@@ -57,9 +57,7 @@ class BroilColumnGeneration:
 
     def __init__(self, mdp: TabularMDP, posterior: RewardPosterior, alpha: float,
                  tol: float = 1e-6, max_iterations: int = 500):
-        from lp.broil_lp import _check_pair
-
-        _check_pair(mdp, posterior)
+        check_problem(mdp, posterior)
         if not 0 < tol < 1:
             raise ValueError(f"tol must be in (0, 1), got {tol}")
         if int(max_iterations) < 1:
@@ -74,46 +72,24 @@ class BroilColumnGeneration:
     # ------------------------------------------------------------- pricing: one MDP solve
     def _column(self, actions: np.ndarray) -> Column:
         mdp = self.mdp
-        rows = np.arange(mdp.n_states)
-        P_pi = mdp.transition_matrix[rows * mdp.n_actions + actions]
-        d = solve_discounted(mdp._system(P_pi).T.tocsc(), mdp.initial)
+        d = mdp.deterministic_state_occupancy(actions)
         if mdp.state_features is not None:
             mu = d @ mdp.state_features
         else:
-            mu = d @ mdp.features[rows, actions]
+            mu = d @ mdp.features[np.arange(mdp.n_states), actions]
         return Column(actions.astype(np.min_scalar_type(mdp.n_actions)), d, mu,
                       self.posterior.weights @ mu)
 
     def _price(self, direction: np.ndarray, accuracy: float):
         """Best policy for the reward ``phi . W^T c``: (its column, an upper bound on its
-        value ``p0 . V*``).
-
-        Modified policy iteration, warm-started from the previous pricing's values and
-        actions: greedy steps, each followed by ``SWEEPS`` evaluation sweeps. For any V,
-        with ``e_hi = max_s (TV - V)(s)`` and ``e_lo = min_s (TV - V)(s)``,
-        ``V + e_lo / (1 - gamma) <= V* <= V + e_hi / (1 - gamma)`` (T is a monotone
-        gamma-contraction), so it stops once that bracket on ``p0 . V*`` is narrower than
-        ``accuracy``; the upper end is the certified bound.
-        """
-        mdp = self.mdp
-        S, A, gamma = mdp.n_states, mdp.n_actions, mdp.gamma
-        T, rows, p0 = mdp.transition_matrix, np.arange(S), mdp.initial
-        r = mdp.reward(self.posterior.weights.T @ direction)
-        V = self._values if self._values is not None else r.max(axis=1)
-        for _ in range(100_000):
-            Q = r + gamma * (T @ V).reshape(S, A)
-            actions = np.argmax(Q, axis=1)
-            residual = Q[rows, actions] - V  # (TV - V)(s)
-            e_hi, e_lo = float(residual.max()), float(residual.min())
-            if (e_hi - e_lo) / (1.0 - gamma) <= accuracy:
-                break
-            P_pi, r_pi = T[rows * A + actions], r[rows, actions]
-            V = Q[rows, actions]
-            for _ in range(self.SWEEPS):
-                V = r_pi + gamma * (P_pi @ V)
-        self._values = V
-        upper = float(p0 @ V) + e_hi / (1.0 - gamma)
-        return self._column(actions), upper
+        value ``p0 . V*``), by ``TabularMDP.modified_policy_iteration`` warm-started from
+        the previous pricing's values, to within ``accuracy``; the upper end of its
+        Bellman-residual bracket is the certified bound."""
+        reward = self.mdp.reward(self.posterior.weights.T @ direction)
+        bracket = self.mdp.modified_policy_iteration(reward, accuracy, values=self._values,
+                                                     sweeps=self.SWEEPS)
+        self._values = bracket.values
+        return self._column(bracket.actions), bracket.upper
 
     # ------------------------------------------------------------- the master LP
     def _master(self, lam: float):
@@ -154,8 +130,6 @@ class BroilColumnGeneration:
         self._rows = len(self.columns)
         h.run()
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
-            from lp.broil_lp import SolverError
-
             raise SolverError(f"HiGHS failed on the column-generation master LP: "
                               f"{h.modelStatusToString(h.getModelStatus())}")
         solution = h.getSolution()
@@ -166,12 +140,10 @@ class BroilColumnGeneration:
             return theta, p.copy()
         # y lies in (1 - lam) Q up to round-off; the projection makes the bound exact
         q = project_to_envelope(y / (1.0 - lam), p, alpha)
-        return theta, lam * p + (1.0 - lam) * q
+        return theta, broil_mixture(p, q, lam)
 
     # ------------------------------------------------------------- the loop
-    def solve(self, lam: float):
-        from lp.broil_lp import BroilSolution, SolverError
-
+    def solve(self, lam: float) -> BroilSolution:
         lam = check_lam(lam)
         start = time.perf_counter()
         p = self.posterior.probs

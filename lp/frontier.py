@@ -9,7 +9,9 @@ import numpy as np
 from broil import RewardPosterior, TabularMDP
 from broil._validation import as_finite_array, check_lam
 from broil.evaluation import PolicyEvaluation, evaluate_policy
-from lp.broil_lp import BroilLP, BroilSolution, choose_method, solve_maxmin
+from lp.broil_lp import BroilLP, choose_method, solve_maxmin
+from lp.colgen import BroilColumnGeneration
+from lp.solution import BroilSolution
 
 DEFAULT_LAMS = tuple(np.round(np.linspace(0.0, 1.0, 21), 4))
 
@@ -52,8 +54,6 @@ def frontier(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
     for lam in lams:
         check_lam(lam)
     if choose_method(mdp, method) == "colgen":
-        from lp.colgen import BroilColumnGeneration
-
         problem = BroilColumnGeneration(mdp, posterior, alpha, tol=tol)
     else:
         problem = BroilLP(mdp, posterior, alpha, solver)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from broil.cli import main as broil
+from broil.app.cli import main as broil
 
 ENVS = ("lava", "random-mdp", "gridworld", "pointbot-grid")
 

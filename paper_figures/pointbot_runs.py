@@ -13,7 +13,7 @@ import numpy as np
 
 from broil.envs import pointbot_geometry as geo
 from broil.io import write_json
-from broil.pipeline import plot_trajectories, rollouts, summarize_rollouts, train_pointbot
+from broil.app.pipeline import plot_trajectories, rollouts, summarize_rollouts, train_pointbot
 from broil.plots import plt, save_figure
 
 ROOT = Path("results/pointbot")

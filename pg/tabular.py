@@ -23,7 +23,7 @@ from broil import RewardPosterior, TabularMDP
 from broil._validation import check_alpha, check_lam
 from broil.envs.tabular_gym import TabularGymEnv, tabular_posterior_spec
 from broil.evaluation import evaluate_policy
-from broil.risk import project_to_envelope
+from broil.risk import broil_mixture, project_to_envelope
 
 METHODS = ("exact", "ppo", "vpg", "rtg")
 
@@ -67,7 +67,7 @@ def exact_natural_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: f
         optimistic = psi if previous is None else 2.0 * psi - previous
         previous = psi
         q = project_to_envelope(q - adversary_step / scale * optimistic, p, alpha)
-        c = lam * p + (1.0 - lam) * q
+        c = broil_mixture(p, q, lam)
         reward = mdp.reward(posterior.weights.T @ c)  # r = phi . w_bar
         values = mdp.evaluate(policy, reward)
         advantage = reward + mdp.gamma * (mdp.transition_matrix @ values).reshape(S, A) \
@@ -119,8 +119,7 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
     alpha, lam = check_alpha(alpha), check_lam(lam)
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if posterior.k != mdp.k:
-        raise ValueError(f"posterior has k={posterior.k} features, the MDP has k={mdp.k}")
+    mdp.check_posterior(posterior)
     if method == "exact":
         if "step_size" in options or "adversary_step" in options:
             return exact_natural_gradient(mdp, posterior, alpha, lam, history=history,

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from broil.cli import main
+from broil.app.cli import main
 
 
 def test_lp_prints_table_and_writes_files(tmp_path, capsys):
@@ -32,7 +32,7 @@ def test_frontier_writes_plot(tmp_path, capsys):
 
 
 def test_help_explains_alpha_and_lam():
-    out = subprocess.run([sys.executable, "-m", "broil.cli", "lp", "--help"],
+    out = subprocess.run([sys.executable, "-m", "broil.app.cli", "lp", "--help"],
                          capture_output=True, text=True, check=True).stdout
     assert "risk-neutral" in out and "risk-averse" in out and "CVaR" in out
 

@@ -117,7 +117,7 @@ def test_observation_normalizer_matches_numpy_over_batches():
 
 
 def test_quick_pipeline_writes_every_artefact_and_reuses_them(tmp_path):
-    from broil.pipeline import PipelineConfig, run_pipeline
+    from broil.app.pipeline import PipelineConfig, run_pipeline
 
     settings = dict(brex_steps=1_000, brex_chains=2, lp_lams=3, pg_epochs=1,
                     pg_steps_per_epoch=200, eval_episodes=2)

@@ -407,7 +407,7 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    from broil.agreement import TARGETS, make_env, measure
+    from broil.app.agreement import TARGETS, make_env, measure
     from broil.plots import plot_agreement_frontier, plot_gap_history
     from lp import frontier
 
@@ -461,7 +461,7 @@ def cmd_sweep(args) -> int:
 def _pipeline_defaults() -> dict:
     from dataclasses import asdict
 
-    from broil.pipeline import PipelineConfig
+    from broil.app.pipeline import PipelineConfig
 
     return asdict(PipelineConfig())
 
@@ -471,7 +471,7 @@ QUICK_PIPELINE = {"brex_steps": 2_000, "brex_chains": 2, "lp_lams": 3, "pg_epoch
 
 
 def cmd_pipeline(args) -> int:
-    from broil.pipeline import PipelineConfig, run_pipeline
+    from broil.app.pipeline import PipelineConfig, run_pipeline
 
     settings = {name: getattr(args, name) for name in _pipeline_defaults()}
     if args.quick:

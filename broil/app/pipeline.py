@@ -15,7 +15,7 @@ settings changed runs again, and so does every stage after it):
      ``pg_trajectories.png``;
   5. ``report``: ``report.md``, one page with the figures and a table.
 
-Like ``broil.agreement`` this is an integration layer: it imports ``lp`` and ``pg`` when
+Like ``broil.app.agreement`` this is an integration layer: it imports ``lp`` and ``pg`` when
 called. The helpers (``rollouts``, ``summarize_rollouts``, ``lp_switch_lam``,
 ``plot_trajectories``) are shared with ``paper_figures/`` (Figures 7-11).
 """
