@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from broil.io import write_json
-from broil.plots import plt, save_figure
+from broil.plots import save_figure, subplots
 from pg import Config, evaluate, train
 
 
@@ -41,7 +41,7 @@ def main(argv=None):
         "steps": steps, "true_return": returns, "last10": float(last),
         "evaluation": ev["true_return"], "evaluation_std": ev["true_return_std"],
         "seconds": float(sum(h["seconds"] for h in result.history))})
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig, ax = subplots(figsize=(6, 3.5))
     ax.plot(steps, returns, label="ours (training episodes)")
     ax.axhspan(1400, 1700, color="C1", alpha=0.2, label="public PPO at 1M steps")
     ax.set_xlabel("environment steps")

@@ -1,27 +1,39 @@
-"""Figures shared by the command line and paper_figures/ (matplotlib, no display needed)."""
+"""Figures shared by the command line and paper_figures/ (matplotlib, no display needed).
+
+Every figure is a ``matplotlib.figure.Figure`` of its own (``subplots``), not one of pyplot's:
+importing this module or plotting with it never selects or switches a backend, so it leaves
+a notebook's inline backend (or any other) as it was.
+"""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from broil.io import atomic_write
 
-from broil.io import atomic_write  # noqa: E402
+
+def subplots(nrows: int = 1, ncols: int = 1, figsize=None, **subplot_kw):
+    """``(figure, axes)`` like ``pyplot.subplots``, on a Figure outside pyplot's state."""
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(nrows, ncols, **subplot_kw)
 
 
 def save_figure(fig, path) -> Path:
-    """Write ``fig`` atomically and close it."""
+    """Write ``fig`` atomically (format from the suffix) and release it."""
     path = Path(path)
     try:
         return atomic_write(path, lambda fh: fig.savefig(
             fh, format=path.suffix.lstrip(".") or "png", dpi=120, bbox_inches="tight"),
             path.suffix)
     finally:
-        plt.close(fig)
+        pyplot = sys.modules.get("matplotlib.pyplot")
+        if pyplot is not None:  # a figure made with pyplot by the caller: free it
+            pyplot.close(fig)
 
 
 def _draw_obstacles(ax, env):
@@ -37,7 +49,7 @@ def plot_occupancy(env, solution, path, title: str | None = None) -> Path:
     n_rows, n_cols = env.shape
     state_occ = solution.occupancy.sum(axis=1)
     pos = env.positions
-    fig, ax = plt.subplots(figsize=(max(5.0, 1.5 + 0.3 * n_cols), max(3.0, 1.0 + 0.3 * n_rows)))
+    fig, ax = subplots(figsize=(max(5.0, 1.5 + 0.3 * n_cols), max(3.0, 1.0 + 0.3 * n_rows)))
     xs, ys = np.unique(pos[:, 0]), np.unique(pos[:, 1])
     grid = np.full((len(ys), len(xs)), np.nan)
     grid[np.searchsorted(ys, pos[:, 1]), np.searchsorted(xs, pos[:, 0])] = state_occ
@@ -88,7 +100,7 @@ def _group_points(frontier, rel: float = 1e-6) -> dict:
 
 def _frontier_axes(frontier, title: str, **line):
     """A figure with the LP's expected-return-versus-CVaR frontier drawn and labelled."""
-    fig, ax = plt.subplots(figsize=(6, 4.5))
+    fig, ax = subplots(figsize=(6, 4.5))
     ax.plot(frontier.cvars, frontier.expected_returns, **line)
     ax.set_xlabel(f"CVaR (alpha = {frontier.alpha})")
     ax.set_ylabel("expected return")
@@ -135,7 +147,7 @@ def draw_distribution(ax, posterior, feature_names=None) -> None:
     w, p = posterior.weights, posterior.probs
     points = ax.scatter(w[:, 0], w[:, 1], s=10 + 300 * p / p.max(),
                         c=p, cmap="viridis", alpha=0.8)
-    plt.colorbar(points, ax=ax, label="probability")
+    ax.figure.colorbar(points, ax=ax, label="probability")
     ax.set_xlabel(f"{names[0]} weight")
     ax.set_ylabel(f"{names[1]} weight")
     ax.set_title(f"discretised posterior ({posterior.m} boxes)")
@@ -143,20 +155,20 @@ def draw_distribution(ax, posterior, feature_names=None) -> None:
 
 
 def plot_trace(result, path, feature_names=None) -> Path:
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = subplots(figsize=(7, 4))
     draw_trace(ax, result, feature_names)
     return save_figure(fig, path)
 
 
 def plot_distribution(posterior, path, feature_names=None) -> Path:
-    fig, ax = plt.subplots(figsize=(6, 5))
+    fig, ax = subplots(figsize=(6, 5))
     draw_distribution(ax, posterior, feature_names)
     return save_figure(fig, path)
 
 
 def plot_brex(result, posterior, path, title=None, feature_names=None) -> Path:
     """The paper's Figures 3-6 layout: trace on the left, distribution on the right."""
-    fig, (left, right) = plt.subplots(1, 2, figsize=(13, 4.5))
+    fig, (left, right) = subplots(1, 2, figsize=(13, 4.5))
     draw_trace(left, result, feature_names)
     draw_distribution(right, posterior, feature_names)
     if title:
@@ -184,10 +196,11 @@ def plot_agreement_frontier(frontier, rows, path, title=None) -> Path:
 
 def plot_gap_history(rows, path, title=None) -> Path:
     """Relative gap to the LP optimum over training, one line per (alpha, lam)."""
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = subplots(figsize=(7, 4.5))
+    colors = matplotlib.colormaps["viridis"]
     for i, r in enumerate(rows):
         gaps = np.maximum(np.asarray(r["gap_history"]), 1e-9)
-        ax.plot(np.arange(1, len(gaps) + 1), gaps, color=plt.cm.viridis(i / max(1, len(rows))),
+        ax.plot(np.arange(1, len(gaps) + 1), gaps, color=colors(i / max(1, len(rows))),
                 lw=1, label=f"alpha {r['alpha']:g}, lam {r['lam']:g}" if len(rows) <= 10 else None)
     ax.set_yscale("log")
     ax.set_xlabel("iteration" if rows and rows[0]["method"] == "exact" else "epoch")

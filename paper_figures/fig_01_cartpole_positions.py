@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 from cartpole_runs import train_all
 
-from broil.plots import plt, save_figure
+from broil.plots import save_figure, subplots
 from pg import evaluate
 
 LAMS = (0.1, 0.5, 1.0)
@@ -26,17 +26,17 @@ def main(argv=None):
     parser.add_argument("--out", type=Path, default=Path("results/figures"))
     args = parser.parse_args(argv)
     dirs = train_all([(0.95, lam, args.seed, args.quick) for lam in LAMS])
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = subplots(figsize=(7, 4))
     bins = np.linspace(-2.4, 2.4, 49)
     for lam, path in zip(LAMS, dirs, strict=True):
         ev = evaluate(path, episodes=args.episodes, record_obs=True)
         x = ev["observations"][:, 0]
         left = float(np.mean(x < 0))
         ax.hist(x, bins=bins, density=True, histtype="step", lw=2,
-                label=f"lam = {lam:g} ({left:.0%} of steps left; E {ev['expected_return']:.0f}"
-                      f", CVaR {ev['cvar']:.0f})")
+                label=f"lam = {lam:g} ({left:.0%} of steps left; "
+                      f"E {ev['episode_expected_return']:.0f}, CVaR {ev['episode_cvar']:.0f})")
         print(f"lam={lam:g}: {left:.1%} of steps at x < 0, true return {ev['true_return']:.1f}, "
-              f"E {ev['expected_return']:.1f}, CVaR {ev['cvar']:.1f}")
+              f"E {ev['episode_expected_return']:.1f}, CVaR {ev['episode_cvar']:.1f}")
     ax.axvline(0, color="k", lw=0.8)
     ax.set_xlabel("cart position x (reward 1 left; right 2 w.p. 0.95, -2 w.p. 0.05)")
     ax.set_ylabel("density")

@@ -13,7 +13,7 @@ from pathlib import Path
 from cartpole_runs import train_all
 
 from broil.io import write_json
-from broil.plots import plt, save_figure
+from broil.plots import save_figure, subplots
 from pg import evaluate
 
 ALPHAS, LAMS = (0.5, 0.9, 0.95, 0.99), (0.0, 0.5, 0.9, 1.0)
@@ -33,18 +33,18 @@ def main(argv=None):
     rows = []
     for (alpha, lam, *_), path in zip(jobs, dirs, strict=True):
         ev = evaluate(path, episodes=args.episodes)
-        rows.append({"alpha": alpha, "lam": lam, "expected_return": ev["expected_return"],
-                     "cvar": ev["cvar"], "true_return": ev["true_return"]})
-        print(f"alpha={alpha:g} lam={lam:g}: E {ev['expected_return']:.1f}, "
-              f"CVaR {ev['cvar']:.1f}, true return {ev['true_return']:.1f}")
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+        rows.append({"alpha": alpha, "lam": lam, "true_return": ev["true_return"]}
+                    | {key: ev[key] for key in ("episode_expected_return", "episode_cvar")})
+        print(f"alpha={alpha:g} lam={lam:g}: E {ev['episode_expected_return']:.1f}, "
+              f"CVaR {ev['episode_cvar']:.1f}, true return {ev['true_return']:.1f}")
+    fig, axes = subplots(1, 2, figsize=(11, 4), sharey=True)
     for i, alpha in enumerate(alphas):
         sel = [r for r in rows if r["alpha"] == alpha]
         style = dict(color=f"C{i}", ls=("-", "--", ":", "-.")[i % 4], ms=9 - 2 * (i % 4),
                      label=f"alpha = {alpha:g}")  # lines that coincide stay visible
-        axes[0].plot([r["lam"] for r in sel], [r["expected_return"] for r in sel], marker="o",
-                     **style)
-        axes[1].plot([r["lam"] for r in sel], [r["cvar"] for r in sel], marker="s", **style)
+        axes[0].plot([r["lam"] for r in sel], [r["episode_expected_return"] for r in sel],
+                     marker="o", **style)
+        axes[1].plot([r["lam"] for r in sel], [r["episode_cvar"] for r in sel], marker="s", **style)
     axes[0].set_title("posterior expected return")
     axes[1].set_title("CVaR_alpha of the return")
     for ax in axes:

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from broil.io import write_json
-from broil.plots import plt, save_figure
+from broil.plots import save_figure, subplots
 from pg.sweep import SweepSpec, aggregate, sweep
 
 ALPHAS = (0.0, 0.3, 0.5, 0.8, 0.9, 0.95, 0.99)
@@ -57,11 +57,11 @@ def main(argv=None):
 
 
 def plot(number, env, rows, lams, out, seeds, epochs, suffix):
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    fig, axes = subplots(1, 2, figsize=(11, 4))
     for i, lam in enumerate(lams):
         sel = [r for r in rows if r["lam"] == lam]
         alphas = np.array([r["alpha"] for r in sel])
-        for ax, key in zip(axes, ("true_return", "cvar"), strict=True):
+        for ax, key in zip(axes, ("true_return", "episode_cvar"), strict=True):
             mean = np.array([r[key] for r in sel])
             std = np.array([r[key + "_std"] for r in sel])
             ax.plot(alphas, mean, "o-", color=f"C{i}", label=f"lam = {lam:g}")

@@ -10,11 +10,12 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 
+from broil.app.pipeline import plot_trajectories, rollouts, summarize_rollouts, train_pointbot
 from broil.envs import pointbot_geometry as geo
 from broil.io import write_json
-from broil.app.pipeline import plot_trajectories, rollouts, summarize_rollouts, train_pointbot
-from broil.plots import plt, save_figure
+from broil.plots import save_figure
 
 ROOT = Path("results/pointbot")
 
@@ -58,13 +59,13 @@ def figure(number: int, tag: str, spec, algo: str, lams, alpha: float = 0.95, se
         trajectories.append(eps[:5])
         r = rows[-1]
         print(f"Figure {number} {algo} lam={lam:g}: true return {r['true_return']:.0f}, "
-              f"E {r['expected_return']:.0f}, CVaR {r['cvar']:.0f}, "
+              f"E {r['episode_expected_return']:.0f}, CVaR {r['episode_cvar']:.0f}, "
               f"{r['through']:.0%} of episodes through the obstacle, "
               f"{r['steps_inside']:.1f} steps inside", flush=True)
     n = len(lams)
     cols = min(n, 4)
     n_rows = int(np.ceil(n / cols)) + 1
-    fig = plt.figure(figsize=(3.4 * cols, 2.5 * n_rows))
+    fig = Figure(figsize=(3.4 * cols, 2.5 * n_rows))
     for i, (lam, eps) in enumerate(zip(lams, trajectories, strict=True)):
         ax = fig.add_subplot(n_rows, cols, i + 1)
         plot_trajectories(ax, eps, obstacles,
@@ -73,8 +74,8 @@ def figure(number: int, tag: str, spec, algo: str, lams, alpha: float = 0.95, se
     ax = fig.add_subplot(n_rows, 1, n_rows)
     ax.plot(lams, [r["true_return"] for r in rows], "o-", lw=4, alpha=0.4,
             label="true return (collision cost -100)")
-    ax.plot(lams, [r["expected_return"] for r in rows], "^--", label="posterior E[return]")
-    ax.plot(lams, [r["cvar"] for r in rows], "s-", label=f"CVaR_{alpha:g}")
+    ax.plot(lams, [r["episode_expected_return"] for r in rows], "^--", label="posterior E[return]")
+    ax.plot(lams, [r["episode_cvar"] for r in rows], "s-", label=f"CVaR_{alpha:g}")
     ax.set_xlabel("lam (1 = risk-neutral)")
     ax.set_ylabel("undiscounted return")
     ax.grid(alpha=0.3)

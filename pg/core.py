@@ -18,7 +18,7 @@ from torch import nn
 from torch.distributions import Categorical, Normal
 
 from broil.posterior import RewardPosterior
-from broil.risk import broil_weights, cvar, var
+from broil.risk import broil_weights, summary
 
 
 # ----------------------------------------------------------------- networks
@@ -131,13 +131,56 @@ def reward_to_go(features, done, gamma: float):
     return rtg
 
 
-def broil_advantage(feature_advantages, w_bar) -> np.ndarray:
-    """The BROIL advantage: the feature advantage projected on ``w_bar = W^T c``.
+ESTIMATORS = ("gae", "rtg")
 
-    Equal to ``sum_i c_i A_i`` (Eq. 13 with the exact weights of DESIGN.md) because each
-    A_i is the same linear function of its reward ``phi . w_i``.
+
+def broil_advantage(batch: dict, w_bar, gamma: float, gae_lambda: float = 0.97,
+                    estimator: str = "gae", normalize: bool = True):
+    """The BROIL advantage of every step of a batch, and the critic's targets.
+
+    ``batch`` holds ``features`` (T, E, k) and ``done`` (T, E); for ``estimator="gae"``
+    also ``values`` and ``next_values`` (T, E, k) and ``terminated`` (T, E), as
+    ``feature_gae`` takes them. ``w_bar`` (k,) is ``W^T c`` for the BROIL weights c.
+
+    ``"gae"``: the feature GAE(``gae_lambda``) with the successor-feature critic;
+    ``"rtg"``: the discounted feature reward-to-go (no critic). The feature advantage is
+    projected on ``w_bar``, which equals ``sum_i c_i A_i`` (Eq. 13 with the exact weights of
+    DESIGN.md) because each A_i is the same linear function of its reward ``phi . w_i``.
+
+    Returns ``(advantages (T, E), targets)``: advantages standardised over the batch when
+    ``normalize``; targets (T, E, k) are the critic's regression targets (None for rtg).
     """
-    return np.asarray(feature_advantages) @ np.asarray(w_bar)
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"estimator must be one of {ESTIMATORS}, got {estimator!r}")
+    w_bar = np.asarray(w_bar, dtype=float)
+    features = _batch_array(batch, "features", ndim=3)
+    T, E, k = features.shape
+    if w_bar.shape != (k,):
+        raise ValueError(f"w_bar must have shape ({k},) (the k features), got {w_bar.shape}")
+    done = _batch_array(batch, "done", shape=(T, E))
+    if estimator == "rtg":
+        feature_adv, targets = reward_to_go(features, done, gamma), None
+    else:
+        values = _batch_array(batch, "values", shape=(T, E, k))
+        next_values = _batch_array(batch, "next_values", shape=(T, E, k))
+        terminated = _batch_array(batch, "terminated", shape=(T, E))
+        feature_adv, targets = feature_gae(features, values, next_values, terminated, done,
+                                           gamma, gae_lambda)
+    adv = feature_adv @ w_bar
+    if normalize:
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    return adv, targets
+
+
+def _batch_array(batch: dict, key: str, ndim: int | None = None, shape=None) -> np.ndarray:
+    if key not in batch:
+        raise ValueError(f"batch has no {key!r}")
+    arr = np.asarray(batch[key], dtype=float)
+    if ndim is not None and arr.ndim != ndim:
+        raise ValueError(f"batch[{key!r}] must have {ndim} dimensions, got shape {arr.shape}")
+    if shape is not None and arr.shape != shape:
+        raise ValueError(f"batch[{key!r}] must have shape {shape}, got {arr.shape}")
+    return arr
 
 
 def broil_step_weights(episode_features, posterior: RewardPosterior, alpha: float,
@@ -146,17 +189,14 @@ def broil_step_weights(episode_features, posterior: RewardPosterior, alpha: floa
 
     episode_features (n_episodes, k): discounted feature sums of each episode. Returns psi
     (m,) (the estimated return under each hypothesis), the exact BROIL weights c (m,) from
-    ``broil.risk``, ``w_bar = W^T c`` (k,), and the expected return, CVaR and VaR.
+    ``broil.risk``, ``w_bar = W^T c`` (k,), and ``broil.risk.summary`` of psi (expected
+    return, CVaR, VaR, objective; of discounted returns).
     """
     mu = np.mean(np.asarray(episode_features, float), axis=0)
     psi = posterior.returns(mu)
-    p = posterior.probs
-    c = broil_weights(psi, p, alpha, lam)
-    return {
-        "psi": psi, "c": c, "w_bar": posterior.weights.T @ c,
-        "expected_return": float(psi @ p), "cvar": cvar(psi, p, alpha),
-        "var": var(psi, p, alpha), "objective": float(c @ psi),
-    }
+    c = broil_weights(psi, posterior.probs, alpha, lam)
+    return {"psi": psi, "c": c, "w_bar": posterior.weights.T @ c,
+            **summary(psi, posterior.probs, alpha, lam)}
 
 
 def ppo_policy_loss(logp, logp_old, advantages, clip_ratio: float):
@@ -166,8 +206,3 @@ def ppo_policy_loss(logp, logp_old, advantages, clip_ratio: float):
     loss = -torch.min(ratio * advantages, clipped).mean()
     approx_kl = (logp_old - logp).mean()
     return loss, approx_kl
-
-
-def seed_everything(seed: int) -> np.random.Generator:
-    torch.manual_seed(seed)
-    return np.random.default_rng(seed)

@@ -6,14 +6,18 @@ Each epoch:
   2. estimate psi_i, the return of each posterior sample, from the batch's episodes
      (Eq. 8), and the exact BROIL weights c and ``w_bar = W^T c`` (``broil.risk``);
   3. the BROIL advantage is the feature advantage projected on w_bar
-     (``pg.core.broil_advantage``): feature GAE with the successor-feature critic for VPG
-     and PPO, the feature reward-to-go for RTG;
+     (``pg.core.broil_advantage``, which also gives the critic's targets): feature GAE
+     with the successor-feature critic for VPG and PPO, the feature reward-to-go for RTG;
   4. update the policy (one gradient step for RTG and VPG; clipped surrogate with KL
      early stopping for PPO) and fit the critic to the feature returns.
 
 Defaults follow Spinning Up. ``train`` writes a run directory (``pg.runs``) and can resume
 a killed run from its last checkpoint: every epoch starts from freshly reset environments
-seeded by (seed, epoch), so a resumed run continues exactly as the uninterrupted one.
+seeded by (seed, epoch), so a resumed run continues exactly as the uninterrupted one. The
+run directory stores the posterior itself (weights, probabilities, the feature function's
+registered name), so ``pg.evaluate`` can reopen any run. Metrics of the posterior are of
+discounted feature sums (``discounted_expected_return``, ...); ``true_return`` is the
+undiscounted episode sum of the environment's reward.
 """
 
 from __future__ import annotations
@@ -38,10 +42,7 @@ from pg.core import (
     SuccessorCritic,
     broil_advantage,
     broil_step_weights,
-    feature_gae,
     ppo_policy_loss,
-    reward_to_go,
-    seed_everything,
 )
 
 ALGOS = ("rtg", "vpg", "ppo")
@@ -191,15 +192,9 @@ def collect(envs, actor, critic, config: Config, epoch: int, k: int) -> dict:
 
 # ----------------------------------------------------------------- the update
 def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: int) -> dict:
-    if config.algo == "rtg":
-        feature_adv = reward_to_go(batch["features"], batch["done"], config.gamma)
-        targets = None
-    else:
-        feature_adv, targets = feature_gae(
-            batch["features"], batch["values"], batch["next_values"], batch["terminated"],
-            batch["done"], config.gamma, config.gae_lambda)
-    adv = broil_advantage(feature_adv, stats["w_bar"]).reshape(-1)
-    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    adv, targets = broil_advantage(batch, stats["w_bar"], config.gamma, config.gae_lambda,
+                                   estimator="rtg" if config.algo == "rtg" else "gae")
+    adv = adv.reshape(-1)
 
     obs = torch.as_tensor(batch["obs"].reshape(-1, batch["obs"].shape[-1]), dtype=torch.float32)
     act = torch.as_tensor(batch["act"].reshape(-1, *batch["act"].shape[2:]))
@@ -207,7 +202,7 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
     adv_t = torch.as_tensor(adv, dtype=torch.float32)
 
     pi_iters = 1 if config.algo in ("rtg", "vpg") else config.train_pi_iters
-    kl, n_updates = torch.tensor(0.0), 0
+    n_updates = 0
     for _ in range(pi_iters):
         dist = actor.distribution(obs)
         logp = actor.log_prob(dist, act)
@@ -217,7 +212,6 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
                 break  # early stop: the policy moved far enough
         else:
             pi_loss = -(logp * adv_t).mean()
-            kl = (logp_old - logp).mean()
         _check_finite(pi_loss, "policy loss", epoch)
         pi_opt.zero_grad()
         pi_loss.backward()
@@ -278,7 +272,7 @@ def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
     spec = spec or get_posterior(config.posterior)
     posterior, k = spec.posterior, spec.posterior.k
     run_dir = None if run_dir is None else Path(run_dir)
-    rng = seed_everything(config.seed)
+    torch.manual_seed(config.seed)
     envs = make_vector_env(config, spec, env_fn)
     obs_dim = int(np.prod(envs.single_observation_space.shape))
     actor = make_actor(envs.single_action_space, obs_dim, config.hidden, config.normalize_obs)
@@ -302,10 +296,10 @@ def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
             critic.load_state_dict(state["critic"])
             vf_opt.load_state_dict(state["vf_opt"])
         torch.set_rng_state(state["torch_rng"])
-        rng = runs.from_numpy_state(state["numpy_rng"])
         history, start_epoch = state["history"], state["epoch"]
     if run_dir is not None:
-        runs.write_config(run_dir, dataclasses.asdict(config) | {"posterior_spec": spec.name})
+        runs.write_config(run_dir, dataclasses.asdict(config) | {"posterior_spec":
+                                                                 spec.to_record()})
     writer = _tensorboard(run_dir) if config.tensorboard else None
 
     bar = None
@@ -334,8 +328,8 @@ def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
             "episode_length": float(np.mean(eps["length"])) if len(eps["length"])
             else float("nan"),
             "episodes": len(eps["length"]),
-            "expected_return": stats["expected_return"], "cvar": stats["cvar"],
-            "var": stats["var"], "objective": stats["objective"], **losses,
+            **{f"discounted_{key}": stats[key]
+               for key in ("expected_return", "cvar", "var", "objective")}, **losses,
             "steps_per_second": config.steps_per_epoch / seconds, "seconds": seconds,
         }
         history.append(row)
@@ -352,13 +346,12 @@ def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
                     "actor": actor.state_dict(), "pi_opt": pi_opt.state_dict(),
                     "critic": None if critic is None else critic.state_dict(),
                     "vf_opt": None if vf_opt is None else vf_opt.state_dict(),
-                    "torch_rng": torch.get_rng_state(),
-                    "numpy_rng": runs.to_numpy_state(rng), "history": history,
+                    "torch_rng": torch.get_rng_state(), "history": history,
                 })
         if bar is not None:
             bar.update(1)
             bar.set_postfix(true_return=f"{row['true_return']:.1f}",
-                            cvar=f"{row['cvar']:.2f}", kl=f"{row['kl']:.4f}")
+                            cvar=f"{row['discounted_cvar']:.2f}", kl=f"{row['kl']:.4f}")
     if bar is not None:
         bar.close()
     envs.close()
@@ -378,16 +371,21 @@ def _tensorboard(run_dir):
 
 # ----------------------------------------------------------------- saved policies
 def save_policy(path, actor, config: Config, spec: PosteriorSpec, envs) -> Path:
+    """``policy.pt``: the actor, the config (environment id and options included) and the
+    posterior as data (``PosteriorSpec.to_record``), all that evaluation needs."""
     return runs.save_torch(path, {
         "actor": actor.state_dict(), "config": dataclasses.asdict(config),
-        "posterior_spec": spec.name,
+        "posterior": spec.to_record(),
         "action_space": envs.single_action_space, "obs_dim":
         int(np.prod(envs.single_observation_space.shape)),
     })
 
 
-def load_policy(path):
-    """(actor, Config) from a ``policy.pt`` file or a run directory."""
+def load_run(path):
+    """``(actor, Config, PosteriorSpec)`` from a ``policy.pt`` file or a run directory.
+
+    The posterior is the one stored in the run; runs written before it was stored fall
+    back to ``config.posterior``'s registered name."""
     path = Path(path)
     if path.is_dir():
         path = path / "policy.pt"
@@ -399,56 +397,14 @@ def load_policy(path):
                        config.normalize_obs)
     actor.load_state_dict(state["actor"])
     actor.eval()
+    if "posterior" in state:
+        spec = PosteriorSpec.from_record(state["posterior"], where=str(path))
+    else:
+        spec = get_posterior(config.posterior)
+    return actor, config, spec
+
+
+def load_policy(path):
+    """(actor, Config) from a ``policy.pt`` file or a run directory."""
+    actor, config, _ = load_run(path)
     return actor, config
-
-
-def evaluate(path, episodes: int = 20, seed: int = 12345, spec: PosteriorSpec | None = None,
-             env_fn=None, deterministic: bool = False, record_obs: bool = False) -> dict:
-    """Run a saved policy for ``episodes`` episodes.
-
-    Reports the true (environment) return, and the posterior's expected return, CVaR and
-    VaR of the undiscounted feature sums (the same at the policy's alpha and lam).
-    """
-    from broil.risk import cvar, var
-
-    if episodes < 1:
-        raise ValueError(f"episodes must be at least 1, got {episodes}")
-    actor, config = load_policy(path)
-    spec = spec or get_posterior(config.posterior)
-    env = make_env(config, spec, env_fn)
-    feature_sums, true_returns, observations = [], [], []
-    with torch.no_grad():
-        for ep in range(episodes):
-            obs, _ = env.reset(seed=seed + ep)
-            total_phi, total_true, done = 0.0, 0.0, False
-            while not done:
-                dist = actor.distribution(torch.as_tensor(obs, dtype=torch.float32))
-                if deterministic:
-                    act = (dist.probs.argmax() if isinstance(actor, CategoricalActor)
-                           else dist.mean)
-                else:
-                    act = dist.sample()
-                act = act.numpy()
-                if isinstance(env.action_space, gym.spaces.Box):
-                    act = np.clip(act, env.action_space.low, env.action_space.high)
-                obs, _, terminated, truncated, info = env.step(act)
-                if record_obs:
-                    observations.append(obs)
-                total_phi = total_phi + info["features"]
-                total_true += info["true_reward"]
-                done = terminated or truncated
-            feature_sums.append(total_phi)
-            true_returns.append(total_true)
-    psi_per_episode = np.asarray(feature_sums) @ spec.posterior.weights.T  # (N, m)
-    psi = psi_per_episode.mean(axis=0)
-    p = spec.posterior.probs
-    out = {
-        "episodes": episodes, "true_return": float(np.mean(true_returns)),
-        "true_return_std": float(np.std(true_returns)), "expected_return": float(psi @ p),
-        "cvar": cvar(psi, p, config.alpha), "var": var(psi, p, config.alpha),
-        "alpha": config.alpha, "lam": config.lam, "psi": psi,
-    }
-    if record_obs:
-        out["observations"] = np.asarray(observations)
-    env.close()
-    return out

@@ -10,10 +10,8 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from broil.io import atomic_write, write_json
@@ -45,20 +43,3 @@ def read_metrics(path) -> list[dict]:
 
 def write_config(run_dir: Path, config: dict) -> Path:
     return write_json(Path(run_dir) / "config.json", config)
-
-
-def read_config(run_dir) -> dict:
-    path = Path(run_dir) / "config.json"
-    if not path.exists():
-        raise ValueError(f"{run_dir} is not a run directory (no config.json)")
-    return json.loads(path.read_text())
-
-
-def to_numpy_state(rng: np.random.Generator) -> dict:
-    return rng.bit_generator.state
-
-
-def from_numpy_state(state: dict) -> np.random.Generator:
-    rng = np.random.default_rng()
-    rng.bit_generator.state = state
-    return rng

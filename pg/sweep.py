@@ -27,8 +27,13 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+import torch
+
 from broil._validation import check_alpha, check_lam
 from broil.io import write_json
+from pg.evaluation import evaluate
+from pg.policy_gradient import Config, train
 
 BACKENDS = ("local", "ray")
 
@@ -55,8 +60,6 @@ class SweepSpec:
             raise ValueError(f"seeds must be at least 1, got {self.seeds}")
         if int(self.eval_episodes) < 1:
             raise ValueError(f"eval_episodes must be at least 1, got {self.eval_episodes}")
-        from pg.policy_gradient import Config
-
         known = {f.name for f in dataclasses.fields(Config)}
         unknown = set(self.config) - known
         if unknown:
@@ -69,9 +72,7 @@ class SweepSpec:
     def runs(self) -> list[tuple[float, float, int]]:
         return [(a, lam, s) for a in self.alphas for lam in self.lams for s in range(self.seeds)]
 
-    def config_for(self, alpha: float, lam: float, seed: int):
-        from pg.policy_gradient import Config
-
+    def config_for(self, alpha: float, lam: float, seed: int) -> Config:
         return Config(env=self.env, posterior=self.posterior, algo=self.algo, alpha=alpha,
                       lam=lam, seed=seed, **self.config)
 
@@ -82,10 +83,6 @@ def run_name(alpha: float, lam: float, seed: int) -> str:
 
 def run_one(spec: SweepSpec, root: str, alpha: float, lam: float, seed: int) -> dict:
     """Train (or resume) one run and evaluate it; returns the result row."""
-    import torch
-
-    from pg.policy_gradient import evaluate, train
-
     torch.set_num_threads(1)  # one run per core
     run_dir = Path(root) / run_name(alpha, lam, seed)
     config = spec.config_for(alpha, lam, seed)
@@ -94,10 +91,13 @@ def run_one(spec: SweepSpec, root: str, alpha: float, lam: float, seed: int) -> 
         train(config, run_dir=run_dir, progress=False,
               resume=(run_dir / "checkpoint.pt").exists())
     ev = evaluate(run_dir, episodes=spec.eval_episodes)
-    return {"alpha": alpha, "lam": lam, "seed": seed, "run_dir": str(run_dir),
-            "true_return": ev["true_return"], "true_return_std": ev["true_return_std"],
-            "expected_return": ev["expected_return"], "cvar": ev["cvar"], "var": ev["var"],
-            "seconds": time.perf_counter() - start}
+    return {"alpha": alpha, "lam": lam, "seed": seed, "run_dir": str(run_dir)} | {
+        key: ev[key] for key in RESULT_KEYS} | {"seconds": time.perf_counter() - start}
+
+
+#: what a sweep keeps of each run's evaluation (``pg.evaluate``): episode returns
+RESULT_KEYS = ("true_return", "true_return_std", "episode_expected_return", "episode_cvar",
+               "episode_var", "episode_objective")
 
 
 def _run_task(args) -> dict:
@@ -148,7 +148,8 @@ def sweep(spec: SweepSpec, root, backend: str = "local", workers: int | None = N
 def _progress(log, results_done, running, left, row):
     log(f"  done {results_done} / running {running} / left {left}: "
         f"{run_name(row['alpha'], row['lam'], row['seed'])} true return "
-        f"{row['true_return']:.1f}, E {row['expected_return']:.1f}, CVaR {row['cvar']:.1f} "
+        f"{row['true_return']:.1f}, E {row['episode_expected_return']:.1f}, CVaR "
+        f"{row['episode_cvar']:.1f} "
         f"({row['seconds']:.0f} s)")
 
 
@@ -200,15 +201,13 @@ def _run_ray(spec, root, todo, address, finished, log, total):
 
 def aggregate(rows: list[dict]) -> list[dict]:
     """Mean and standard deviation over seeds for every (alpha, lam)."""
-    import numpy as np
-
     groups: dict = {}
     for r in rows:
         groups.setdefault((r["alpha"], r["lam"]), []).append(r)
     out = []
     for (alpha, lam), group in sorted(groups.items()):
         row = {"alpha": alpha, "lam": lam, "seeds": len(group)}
-        for key in ("true_return", "expected_return", "cvar"):
+        for key in ("true_return", "episode_expected_return", "episode_cvar"):
             values = np.array([g[key] for g in group])
             row[key], row[key + "_std"] = float(values.mean()), float(values.std())
         out.append(row)

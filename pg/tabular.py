@@ -18,12 +18,15 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from broil import RewardPosterior, TabularMDP
 from broil._validation import check_alpha, check_lam
 from broil.envs.tabular_gym import TabularGymEnv, tabular_posterior_spec
 from broil.evaluation import evaluate_policy
 from broil.risk import broil_mixture, project_to_envelope
+from pg.policy_gradient import Config
+from pg.policy_gradient import train as pg_train
 
 METHODS = ("exact", "ppo", "vpg", "rtg")
 
@@ -126,9 +129,6 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
                                           **options)
         return _best_of_step_sizes(mdp, posterior, alpha, lam, history, options)
 
-    from pg.policy_gradient import Config
-    from pg.policy_gradient import train as pg_train
-
     if method in ("vpg", "rtg"):
         # one policy step per epoch: Spinning Up's 3e-4 barely moves a one-hot softmax in
         # tens of epochs (lava: gap 0.96 after 20 epochs at 3e-4, below 1e-6 after 40 at 1e-2)
@@ -150,8 +150,6 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
 
 def policy_table(actor, mdp: TabularMDP) -> np.ndarray:
     """The (S, A) action probabilities of a trained actor on one-hot observations."""
-    import torch
-
     with torch.no_grad():
         dist = actor.distribution(torch.eye(mdp.n_states, dtype=torch.float32))
         return dist.probs.double().numpy()

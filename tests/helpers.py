@@ -2,13 +2,15 @@
 
 import numpy as np
 
-from broil import RewardPosterior, TabularMDP
+from broil.envs import random_mdp
 
 
-def random_instance(S, A, k, m, seed, gamma=0.9):
-    """A random MDP with dense transitions and normal features, and a random posterior."""
-    rng = np.random.default_rng(seed)
-    P = rng.dirichlet(np.ones(S) * 0.7, size=(S, A))
-    mdp = TabularMDP(P, rng.dirichlet(np.ones(S)), gamma, rng.normal(size=(S, A, k)))
-    post = RewardPosterior(rng.normal(size=(m, k)), rng.dirichlet(np.ones(m)))
-    return mdp, post
+def random_instance(S, A, k, m, seed, gamma=0.9, concentration=0.7, state_features=False):
+    """A random MDP with dense transitions and normal features, and a random posterior
+    (``broil.envs.random_mdp``; the LP and column-generation tests use concentration 0.7)."""
+    return random_mdp(S, A, k, m, seed, gamma, concentration, state_features)
+
+
+def random_policy(mdp, seed=0):
+    """A random stochastic (S, A) policy."""
+    return np.random.default_rng(seed).dirichlet(np.ones(mdp.n_actions), size=mdp.n_states)

@@ -5,21 +5,15 @@ import itertools
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from helpers import random_instance, random_policy
 
 from broil import RewardPosterior, TabularMDP, evaluate_policy
 from broil.envs import random_gridworld
 
 
 def random_mdp(S=5, A=3, k=4, gamma=0.9, seed=0, state_features=False):
-    rng = np.random.default_rng(seed)
-    P = rng.dirichlet(np.ones(S) * 0.5, size=(S, A))
-    p0 = rng.dirichlet(np.ones(S))
-    phi = rng.normal(size=(S, k) if state_features else (S, A, k))
-    return TabularMDP(P, p0, gamma, phi)
-
-
-def random_policy(mdp, seed=0):
-    return np.random.default_rng(seed).dirichlet(np.ones(mdp.n_actions), size=mdp.n_states)
+    return random_instance(S, A, k, 1, seed, gamma, concentration=0.5,
+                           state_features=state_features)[0]
 
 
 def value_iteration(mdp, reward, n_iter=3000):

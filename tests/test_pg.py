@@ -29,6 +29,11 @@ def test_broil_weights_are_the_finite_difference_gradient(seed, alpha, lam):
     np.testing.assert_allclose(broil_weights(psi, p, alpha, lam), grad, atol=1e-6)
 
 
+def as_batch(features, values, next_values, terminated, done) -> dict:
+    return {"features": features, "values": values, "next_values": next_values,
+            "terminated": terminated, "done": done}
+
+
 def random_batch(rng, T=30, E=3, k=4):
     features = rng.normal(size=(T, E, k))
     values = rng.normal(size=(T, E, k))
@@ -47,9 +52,9 @@ def test_projected_feature_advantage_equals_per_sample_eq13(seed):
     post = RewardPosterior(rng.normal(size=(25, 4)), rng.dirichlet(np.ones(25)))
     psi = rng.normal(size=25)
     alpha, lam, gamma, gae_lam = 0.9, 0.3, 0.99, 0.95
-    feature_adv, _ = feature_gae(*batch, gamma, gae_lam)
     c = broil_weights(psi, post.probs, alpha, lam)
-    fast = broil_advantage(feature_adv, post.weights.T @ c)
+    fast, _ = broil_advantage(as_batch(*batch), post.weights.T @ c, gamma, gae_lam,
+                              normalize=False)
     slow = per_sample_broil_advantage(*batch, post, psi, alpha, lam, gamma, gae_lam)
     np.testing.assert_allclose(fast, slow, atol=1e-10)
 
@@ -94,10 +99,9 @@ def test_lam_one_single_sample_is_the_standard_ppo_loss():
         plain[t] = gae
     stats = broil_step_weights(np.array([[5.0], [7.0]]), ENV_REWARD.posterior, 0.95, 1.0)
     next_values = values[1:].copy()
-    feature_adv, _ = feature_gae(rewards[:, None, None], values[:-1, None, None],
-                                 next_values[:, None, None], dones[:, None], dones[:, None],
-                                 0.99, 0.97)
-    ours = broil_advantage(feature_adv, stats["w_bar"])[:, 0]
+    batch = as_batch(rewards[:, None, None], values[:-1, None, None], next_values[:, None, None],
+                     dones[:, None], dones[:, None])
+    ours = broil_advantage(batch, stats["w_bar"], 0.99, 0.97, normalize=False)[0][:, 0]
     np.testing.assert_allclose(ours, plain, atol=1e-12)
     logp_old, logp = torch.randn(T), torch.randn(T)
     adv = torch.as_tensor(plain, dtype=torch.float32)
@@ -162,8 +166,8 @@ def test_evaluate_reports_true_return_and_posterior_risk(tmp_path):
     train(Config(**TINY, algo="vpg"), run_dir=tmp_path, progress=False)
     out = evaluate(tmp_path, episodes=5)
     assert out["episodes"] == 5 and out["true_return"] > 0
-    assert out["cvar"] <= out["expected_return"] + 1e-9
-    assert out["psi"].shape == (2,)
+    assert out["episode_cvar"] <= out["episode_expected_return"] + 1e-9
+    assert out["episode_psi"].shape == (2,)
 
 
 def test_non_finite_loss_stops_the_run(tmp_path):

@@ -130,8 +130,8 @@ def test_quick_pipeline_writes_every_artefact_and_reuses_them(tmp_path):
         assert (tmp_path / name).exists(), name
     report = (tmp_path / "report.md").read_text()
     assert "brex.png" in report and "| lam |" in report
-    assert len(summary["lp"]) == 3 and np.isfinite(summary["pg"]["cvar"])
-    assert summary["pg"]["cvar"] <= summary["pg"]["expected_return"] + 1e-9
+    assert len(summary["lp"]) == 3 and np.isfinite(summary["pg"]["episode_cvar"])
+    assert summary["pg"]["episode_cvar"] <= summary["pg"]["episode_expected_return"] + 1e-9
 
     logs.clear()
     run_pipeline(tmp_path, PipelineConfig(**settings), log=logs.append, progress=False)

@@ -69,7 +69,8 @@ def test_local_sweep_runs_the_grid_and_skips_finished_runs(tmp_path):
     assert any("done 4 / running 0 / left 0" in line for line in logs)
     assert json.loads((tmp_path / "results.json").read_text()) == rows
     agg = aggregate(rows)
-    assert len(agg) == 4 and all(r["cvar"] <= r["expected_return"] + 1e-9 for r in agg)
+    assert len(agg) == 4 and all(r["episode_cvar"] <= r["episode_expected_return"] + 1e-9
+                                 for r in agg)
     logs.clear()
     again = sweep(spec(), tmp_path, log=logs.append)
     assert again == rows and "4 done, 0 to run" in logs[0]
@@ -80,7 +81,7 @@ def test_local_sweep_runs_the_grid_and_skips_finished_runs(tmp_path):
 def test_ray_backend_on_a_local_ray(tmp_path):
     pytest.importorskip("ray")
     rows = sweep(spec(), tmp_path, backend="ray")
-    assert len(rows) == 4 and all(np.isfinite(r["cvar"]) for r in rows)
+    assert len(rows) == 4 and all(np.isfinite(r["episode_cvar"]) for r in rows)
 
 
 def test_killed_sweep_restarts_without_losing_or_repeating_runs(tmp_path):

@@ -2,23 +2,16 @@
 
 import numpy as np
 import pytest
+from helpers import random_instance
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from broil import RewardPosterior, TabularMDP, evaluate_policy
+from broil import TabularMDP
+from broil.app.agreement import policy_gap as relative_gap
 from broil.envs import lava_corridor
 from broil.envs.tabular_gym import TabularGymEnv
-from lp import solve_broil
-from pg import tabular
-
-
-def relative_gap(mdp, post, policy, alpha, lam):
-    """(LP optimum - objective of policy) / (LP optimum - objective of the uniform policy)."""
-    best = solve_broil(mdp, post, alpha, lam).objective
-    uniform = evaluate_policy(mdp, post, np.full((mdp.n_states, mdp.n_actions),
-                                                 1 / mdp.n_actions), alpha, lam).objective
-    value = evaluate_policy(mdp, post, policy, alpha, lam).objective
-    return (best - value) / max(best - uniform, 1e-12)
+from broil.envs.wrappers import FeatureReward, info_phi_features
+from pg import TabularPolicy, run_episodes, tabular
 
 
 # derandomized: the same handful of examples on every machine, so CI is reproducible
@@ -27,11 +20,7 @@ def relative_gap(mdp, post, policy, alpha, lam):
 @given(st.integers(0, 10_000), st.sampled_from([0.0, 0.5, 0.9, 0.95]),
        st.sampled_from([0.0, 0.25, 0.5, 1.0]))
 def test_exact_method_matches_the_lp_on_random_mdps(seed, alpha, lam):
-    rng = np.random.default_rng(seed)
-    S, A, k, m = 5, 3, 3, 6
-    mdp = TabularMDP(rng.dirichlet(np.ones(S) * 0.5, size=(S, A)), rng.dirichlet(np.ones(S)),
-                     0.9, rng.normal(size=(S, A, k)))
-    post = RewardPosterior(rng.normal(size=(m, k)), rng.dirichlet(np.ones(m)))
+    mdp, post = random_instance(5, 3, 3, 6, seed, concentration=0.5)
     policy = tabular.train(mdp, post, alpha, lam, method="exact")
     assert relative_gap(mdp, post, policy, alpha, lam) < 1e-3
 
@@ -45,7 +34,8 @@ def test_ppo_on_the_lava_corridor(alpha, lam):
 
 
 def test_gym_view_monte_carlo_return_matches_exact_return():
-    """Discounted feature sums of sampled episodes estimate mu of the policy, unbiased."""
+    """Discounted feature sums of sampled episodes estimate mu of the policy, unbiased
+    (episodes played by the shared roll-out loop, ``pg.run_episodes``)."""
     rng = np.random.default_rng(0)
     S, A, k = 4, 2, 2
     P = rng.dirichlet(np.ones(S), size=(S, A))
@@ -55,22 +45,24 @@ def test_gym_view_monte_carlo_return_matches_exact_return():
     phi[3] = 0.0
     mdp = TabularMDP(P, [0.5, 0.5, 0.0, 0.0], 0.8, phi)
     policy = rng.dirichlet(np.ones(A), size=S)
-    env = TabularGymEnv(mdp, horizon=200)
-    sums = []
-    for episode in range(4000):
-        obs, info = env.reset(seed=episode)
-        total, discount, done = np.zeros(k), 1.0, False
-        while not done:
-            action = rng.choice(A, p=policy[info["state"]])
-            obs, _, terminated, truncated, info = env.step(action)
-            total += discount * info["phi"]
-            discount *= mdp.gamma
-            done = terminated or truncated
-        sums.append(total)
-    sums = np.array(sums)
+    env = FeatureReward(TabularGymEnv(mdp, horizon=200), info_phi_features)
+    episodes = run_episodes(TabularPolicy(policy), env, 4000, seed=0, gamma=mdp.gamma)
+    sums = np.array([e["discounted_features"] for e in episodes])
     exact = mdp.feature_expectations(policy)
     stderr = sums.std(axis=0) / np.sqrt(len(sums))
     assert np.all(np.abs(sums.mean(axis=0) - exact) < 4 * stderr)
+
+
+def test_roll_outs_are_reproducible_from_the_seed():
+    env = lava_corridor()
+    gym_env = FeatureReward(TabularGymEnv(env.mdp, horizon=50), info_phi_features)
+    uniform = TabularPolicy(np.full((env.mdp.n_states, env.mdp.n_actions), 0.25))
+    first, again, other = (run_episodes(uniform, gym_env, 5, seed=s) for s in (3, 3, 4))
+    assert [e["length"] for e in first] == [e["length"] for e in again]
+    for a, b in zip(first, again, strict=True):
+        np.testing.assert_array_equal(a["features"], b["features"])
+    assert any(not np.array_equal(a["features"], b["features"])
+               for a, b in zip(first, other, strict=True))
 
 
 def test_bad_method():

@@ -4,19 +4,25 @@ The relative gap of a policy pi is
 
     (LP optimum - objective of pi, evaluated exactly) / (LP optimum - objective of uniform)
 
-so 0 is optimal and 1 is no better than acting at random. This module is an integration
-layer (like the command line): it imports ``lp`` and ``pg`` when called, while the rest of
-``broil`` depends on neither.
+so 0 is optimal and 1 is no better than acting at random. Part of the front end
+(``broil.app``): it composes ``lp`` (the optimum) and ``pg`` (the estimators).
+
+    python -m broil.app.agreement results/validate    # the README's table from saved runs
 """
 
 from __future__ import annotations
 
+import json
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from broil.envs import make_tabular
+from broil.envs import make_tabular, random_mdp
 from broil.evaluation import evaluate_policy
+from lp import solve_broil
+from pg import tabular
 
 ALPHAS = (0.0, 0.5, 0.9, 0.95, 0.99)
 LAMS = (0.0, 0.25, 0.5, 0.75, 1.0)
@@ -24,37 +30,44 @@ ENVS = ("lava", "gridworld", "pointbot-grid", "random-mdp")
 
 
 def make_env(name: str, seed: int = 0):
-    """(mdp, posterior) for the agreement grid; ``random-mdp`` is a small random MDP."""
+    """(mdp, posterior) for the agreement grid; ``random-mdp`` is ``broil.envs.random_mdp``
+    (6 states, 3 actions, 3 features, 10 hypotheses)."""
+    if name not in ENVS:
+        raise ValueError(f"env must be one of {ENVS}, got {name!r}")
     if name == "random-mdp":
-        from broil import RewardPosterior, TabularMDP
-
-        rng = np.random.default_rng(seed)
-        S, A, k, m = 6, 3, 3, 10
-        mdp = TabularMDP(rng.dirichlet(np.ones(S) * 0.5, size=(S, A)),
-                         rng.dirichlet(np.ones(S)), 0.9, rng.normal(size=(S, A, k)))
-        return mdp, RewardPosterior(rng.normal(size=(m, k)), rng.dirichlet(np.ones(m)))
+        return random_mdp(seed=seed)
     env = make_tabular(name)
     return env.mdp, env.posterior
 
 
 def relative_gap(best: float, uniform: float, value: float) -> float:
+    """``(best - value) / (best - uniform)``: 0 at the optimum, 1 at the uniform policy."""
     return (best - value) / max(best - uniform, 1e-12)
+
+
+def uniform_objective(mdp, posterior, alpha: float, lam: float) -> float:
+    """The exact BROIL objective of the uniform policy (the gap's reference point)."""
+    uniform = np.full((mdp.n_states, mdp.n_actions), 1.0 / mdp.n_actions)
+    return evaluate_policy(mdp, posterior, uniform, alpha, lam).objective
+
+
+def policy_gap(mdp, posterior, policy, alpha: float, lam: float) -> float:
+    """The relative gap of ``policy`` (S, A) to the LP optimum (``lp.solve_broil``)."""
+    return relative_gap(solve_broil(mdp, posterior, alpha, lam).objective,
+                        uniform_objective(mdp, posterior, alpha, lam),
+                        evaluate_policy(mdp, posterior, policy, alpha, lam).objective)
 
 
 def measure(env_name: str, method: str, alphas=ALPHAS, lams=LAMS, seed: int = 0,
             epochs: int = 30, progress=None, **options) -> list[dict]:
     """One row per (alpha, lam): LP optimum, uniform policy, the method's policy, the gap,
     and the gap after every iteration / epoch (``gap_history``)."""
-    from lp import solve_broil
-    from pg import tabular
-
     mdp, post = make_env(env_name, seed)
-    uniform = np.full((mdp.n_states, mdp.n_actions), 1.0 / mdp.n_actions)
     rows = []
     for alpha in alphas:
         for lam in lams:
             best = solve_broil(mdp, post, alpha, lam)
-            base = evaluate_policy(mdp, post, uniform, alpha, lam).objective
+            base = uniform_objective(mdp, post, alpha, lam)
             history: list[float] = []
             start = time.perf_counter()
             kwargs = dict(options) if method == "exact" else dict(options, epochs=epochs)
@@ -81,9 +94,6 @@ TARGETS = {"exact": 1e-3, "ppo": 0.02, "vpg": 0.02, "rtg": 0.05}
 def markdown_summary(folders) -> str:
     """One table row per ``agreement.json`` (as written by ``broil validate``): settings
     within the target, worst and median gap, seconds per setting, failing settings."""
-    import json
-    from pathlib import Path
-
     lines = ["| env | method | target | settings within | worst gap | median gap | "
              "s / setting | failing (alpha, lam) |", "|---|---|---:|---:|---:|---:|---:|---|"]
     for folder in folders:
@@ -99,8 +109,5 @@ def markdown_summary(folders) -> str:
 
 
 if __name__ == "__main__":
-    import sys
-    from pathlib import Path
-
     root = Path(sys.argv[1] if len(sys.argv) > 1 else "results/validate")
     print(markdown_summary(sorted(p.parent for p in root.glob("*/agreement.json"))))

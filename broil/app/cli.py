@@ -9,11 +9,32 @@ Each command prints a table and writes its results (JSON and PNG) under ``--out`
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
+
+from broil.app.agreement import ENVS as VALIDATION_ENVS
+from broil.app.agreement import TARGETS, make_env, measure
+from broil.app.pipeline import PipelineConfig, run_pipeline
+from broil.brex import sample_posterior
+from broil.envs import TABULAR_ENVS, make_tabular
+from broil.envs.pointbot_demos import demo_set, rank_by_return
 from broil.io import write_json
+from broil.plots import (
+    plot_agreement_frontier,
+    plot_distribution,
+    plot_frontier,
+    plot_gap_history,
+    plot_occupancy,
+    plot_trace,
+)
+from lp import DEFAULT_LAMS, baselines, frontier, solve_broil
+from pg import Config, evaluate, tabular, train
+from pg.sweep import SweepSpec, aggregate, sweep
 
 ALPHA_HELP = ("CVaR tail level in [0, 1): CVaR averages the worst (1 - alpha) of the posterior; "
               "higher alpha = more risk-averse")
@@ -22,8 +43,6 @@ LAM_HELP = ("weight on the expected return in [0, 1]: lam * E + (1 - lam) * CVaR
 
 
 def _env_names():
-    from broil.envs import TABULAR_ENVS
-
     return sorted(TABULAR_ENVS)
 
 
@@ -139,9 +158,8 @@ def _parser() -> argparse.ArgumentParser:
         description="Train BROIL with a policy-gradient method on a tabular MDP for each "
                     "(alpha, lam), evaluate the policy exactly, and compare with the LP: "
                     "gap = (LP - PG) / (LP - uniform policy).")
-    p_va.add_argument("--env", default="lava",
-                      choices=["lava", "gridworld", "pointbot-grid", "random-mdp"])
-    p_va.add_argument("--method", default="ppo", choices=["exact", "ppo", "vpg", "rtg"])
+    p_va.add_argument("--env", default="lava", choices=VALIDATION_ENVS)
+    p_va.add_argument("--method", default="ppo", choices=tabular.METHODS)
     p_va.add_argument("--alphas", default="0,0.5,0.9,0.95,0.99", help=ALPHA_HELP)
     p_va.add_argument("--lams", default="0,0.25,0.5,0.75,1", help=LAM_HELP)
     p_va.add_argument("--epochs", type=int, default=30, help="epochs per run (sampled methods)")
@@ -240,10 +258,6 @@ def _row(env, sol) -> dict:
 
 
 def cmd_lp(args) -> int:
-    from broil.envs import make_tabular
-    from broil.plots import plot_occupancy
-    from lp import solve_broil
-
     env = make_tabular(args.env)
     out = args.out or Path("results") / f"lp-{args.env}"
     sol = solve_broil(env.mdp, env.posterior, alpha=args.alpha, lam=args.lam,
@@ -259,10 +273,6 @@ def cmd_lp(args) -> int:
 
 
 def cmd_frontier(args) -> int:
-    from broil.envs import make_tabular
-    from broil.plots import plot_frontier
-    from lp import DEFAULT_LAMS, baselines, frontier
-
     env = make_tabular(args.env)
     out = args.out or Path("results") / f"frontier-{args.env}"
     lams = DEFAULT_LAMS if args.lams is None else _parse_floats(args.lams, "--lams")
@@ -295,8 +305,6 @@ def cmd_frontier(args) -> int:
 
 def load_demo_features(path: Path):
     """Trajectory feature counts from .npy, .npz (key 'features') or .csv/.txt."""
-    import numpy as np
-
     if not path.exists():
         raise ValueError(f"--demos file {path} does not exist")
     if path.suffix == ".npy":
@@ -311,9 +319,6 @@ def load_demo_features(path: Path):
 
 def load_preferences(path: Path):
     """Pairs (i, j) from a JSON list or from lines 'i,j'."""
-    import json
-
-    import numpy as np
 
     if not path.exists():
         raise ValueError(f"--prefs file {path} does not exist")
@@ -323,12 +328,7 @@ def load_preferences(path: Path):
 
 
 def cmd_brex(args) -> int:
-    from broil.brex import sample_posterior
-    from broil.plots import plot_distribution, plot_trace
-
     if args.pointbot:
-        from broil.envs.pointbot_demos import demo_set, rank_by_return
-
         demos = demo_set(args.through, args.around, seed=args.seed)
         features = [d.features for d in demos]
         prefs = rank_by_return(demos, args.ranking_cost) if args.prefs is None else \
@@ -369,8 +369,6 @@ def cmd_brex(args) -> int:
 
 
 def cmd_pg(args) -> int:
-    from pg import Config, evaluate, train
-
     config = Config(env=args.env, posterior=args.posterior, algo=args.algo, alpha=args.alpha,
                     lam=args.lam, epochs=args.epochs, steps_per_epoch=args.steps_per_epoch,
                     n_envs=args.n_envs, gamma=args.gamma, pi_lr=args.pi_lr, vf_lr=args.vf_lr,
@@ -381,36 +379,28 @@ def cmd_pg(args) -> int:
     if not args.resume and (out / "checkpoint.pt").exists():
         raise ValueError(f"{out} already holds a run: pass --resume to continue it, or --out")
     result = train(config, run_dir=out, progress=not args.no_progress, resume=args.resume)
-    last = result.history[-1]
-    print_table([{k: last[k] for k in ("epoch", "true_return", "expected_return", "cvar",
-                                       "var", "kl", "entropy", "steps_per_second")}],
-                ["epoch", "true_return", "expected_return", "cvar", "var", "kl", "entropy",
-                 "steps_per_second"])
+    columns = ["epoch", "true_return", "discounted_expected_return", "discounted_cvar",
+               "discounted_var", "kl", "entropy", "steps_per_second"]
+    print_table([result.history[-1]], columns)
     ev = evaluate(out, episodes=10)
     print(f"evaluation over 10 episodes: true return {ev['true_return']:.1f}, posterior "
-          f"E {ev['expected_return']:.1f}, CVaR {ev['cvar']:.1f}")
+          f"E {ev['episode_expected_return']:.1f}, CVaR {ev['episode_cvar']:.1f} "
+          "(undiscounted episode returns)")
     print(f"wrote {out}/ (config.json, metrics.csv, checkpoint.pt, policy.pt)")
     return 0
 
 
 def cmd_evaluate(args) -> int:
-    from pg import evaluate
-
     ev = evaluate(args.run_dir, episodes=args.episodes, seed=args.seed,
                   deterministic=args.deterministic)
-    print_table([{k: ev[k] for k in ("episodes", "alpha", "lam", "true_return",
-                                     "true_return_std", "expected_return", "cvar", "var")}],
-                ["episodes", "alpha", "lam", "true_return", "true_return_std",
-                 "expected_return", "cvar", "var"])
+    print_table([ev], ["episodes", "alpha", "lam", "true_return", "true_return_std",
+                       "episode_expected_return", "episode_cvar", "episode_var",
+                       "discounted_expected_return", "discounted_cvar"])
     write_json(args.run_dir / "evaluation.json", ev)
     return 0
 
 
 def cmd_validate(args) -> int:
-    from broil.app.agreement import TARGETS, make_env, measure
-    from broil.plots import plot_agreement_frontier, plot_gap_history
-    from lp import frontier
-
     alphas, lams = _parse_floats(args.alphas, "--alphas"), _parse_floats(args.lams, "--lams")
     out = args.out or Path("results") / f"validate-{args.env}-{args.method}"
     target = TARGETS[args.method]
@@ -442,8 +432,6 @@ def cmd_validate(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from pg.sweep import SweepSpec, aggregate, sweep
-
     config = {"epochs": args.epochs, "steps_per_epoch": args.steps_per_epoch,
               "normalize_obs": not args.no_normalize_obs}
     spec = SweepSpec(env=args.env, posterior=args.posterior, algo=args.algo,
@@ -453,15 +441,13 @@ def cmd_sweep(args) -> int:
     out = args.out or Path("results/sweeps") / f"{args.env}-{args.posterior}-{args.algo}"
     rows = sweep(spec, out, backend=args.backend, workers=args.workers, address=args.address)
     print_table(aggregate(rows), ["alpha", "lam", "seeds", "true_return", "true_return_std",
-                                  "expected_return", "cvar", "cvar_std"])
+                                  "episode_expected_return", "episode_cvar",
+                                  "episode_cvar_std"])
     print(f"wrote {out}/results.json")
     return 0
 
 
 def _pipeline_defaults() -> dict:
-    from dataclasses import asdict
-
-    from broil.app.pipeline import PipelineConfig
 
     return asdict(PipelineConfig())
 
@@ -471,8 +457,6 @@ QUICK_PIPELINE = {"brex_steps": 2_000, "brex_chains": 2, "lp_lams": 3, "pg_epoch
 
 
 def cmd_pipeline(args) -> int:
-    from broil.app.pipeline import PipelineConfig, run_pipeline
-
     settings = {name: getattr(args, name) for name in _pipeline_defaults()}
     if args.quick:
         settings |= QUICK_PIPELINE
@@ -481,7 +465,7 @@ def cmd_pipeline(args) -> int:
     summary = run_pipeline(args.out, PipelineConfig(**settings), progress=not args.no_progress)
     pg = summary["pg"]
     print(f"PPO policy: true return {pg['true_return']:.1f}, posterior E "
-          f"{pg['expected_return']:.1f}, CVaR {pg['cvar']:.1f}, "
+          f"{pg['episode_expected_return']:.1f}, CVaR {pg['episode_cvar']:.1f}, "
           f"{pg['through']:.0%} of episodes go through the obstacle")
     return 0
 

@@ -15,25 +15,37 @@ settings changed runs again, and so does every stage after it):
      ``pg_trajectories.png``;
   5. ``report``: ``report.md``, one page with the figures and a table.
 
-Like ``broil.app.agreement`` this is an integration layer: it imports ``lp`` and ``pg`` when
-called. The helpers (``rollouts``, ``summarize_rollouts``, ``lp_switch_lam``,
-``plot_trajectories``) are shared with ``paper_figures/`` (Figures 7-11).
+Like ``broil.app.agreement`` it composes ``lp`` and ``pg``. The helpers (``rollouts``,
+``summarize_rollouts``, ``lp_switch_lam``, ``train_pointbot``, ``plot_trajectories``) are
+shared with ``paper_figures/`` (Figures 7-11). Its numbers of the PPO policy are of
+undiscounted episode sums (``episode_*``), the LP's of discounted returns.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
+from matplotlib.patches import Circle, Rectangle
 
+from broil._validation import check_alpha, check_lam
+from broil.brex import BrexResult, sample_posterior
 from broil.envs import pointbot_geometry as geo
+from broil.envs import pointbot_grid
+from broil.envs.pointbot_demos import demo_set, rank_by_return
+from broil.envs.wrappers import pointbot_brex_spec
 from broil.io import save_npz, write_json
+from broil.plots import plot_brex, plot_frontier, save_figure, subplots
 from broil.posterior import RewardPosterior
-from broil.risk import broil_objective, cvar, var
+from lp import frontier
+from pg import Config, run_policy, train
+from pg.evaluation import summarize_episodes
 
 STAGES = ("demos", "brex", "lp", "pg", "report")
 #: an episode "goes through" the obstacle when it spends at least this many steps inside
@@ -42,52 +54,29 @@ THROUGH_STEPS = 3
 
 
 # ----------------------------------------------------------------- shared helpers
-def rollouts(run_dir, spec, episodes: int = 5, seed: int = 12345, env_id: str | None = None,
-             deterministic: bool = False) -> list[dict]:
-    """Run a trained PointBot policy: per episode the positions (T, 2), the steps inside an
-    obstacle, the true (environment) return and the undiscounted feature sums (k,)."""
-    import gymnasium as gym
-    import torch
-
-    from pg import load_policy
-
-    actor, config = load_policy(run_dir)
-    env = gym.make(env_id or config.env)
-    out = []
-    # sampled actions are reproducible, without touching the caller's random state
-    with torch.no_grad(), torch.random.fork_rng():
-        torch.manual_seed(seed)
-        for ep in range(episodes):
-            obs, info = env.reset(seed=seed + ep)
-            positions, phis, true_return, done = [info["position"]], [], 0.0, False
-            while not done:
-                dist = actor.distribution(torch.as_tensor(obs, dtype=torch.float32))
-                act = (dist.mean if deterministic else dist.sample()).numpy()
-                obs, reward, terminated, truncated, info = env.step(np.clip(act, -1, 1))
-                positions.append(info["position"])
-                phis.append(spec.feature_fn(None, act, obs, reward, info))
-                true_return += reward
-                done = terminated or truncated
-            phis = np.asarray(phis)
-            out.append({"positions": np.asarray(positions), "inside": float(phis[:, 1].sum()),
-                        "true_return": float(true_return), "features": phis.sum(axis=0)})
-    env.close()
-    return out
+def rollouts(run_dir, spec=None, episodes: int = 5, seed: int = 12345,
+             env_id: str | None = None, deterministic: bool = False) -> list[dict]:
+    """Run a trained PointBot policy (``pg.run_policy``, seeded): per episode the positions
+    (T + 1, 2), the steps inside an obstacle (``inside``), the true return and the
+    undiscounted and discounted feature sums (k,). ``spec`` defaults to the run's own."""
+    episodes, _, _ = run_policy(run_dir, episodes, seed, spec=spec, env_id=env_id,
+                                deterministic=deterministic, record_info=("position",))
+    inside = geo.FEATURE_NAMES.index("inside_obstacle")
+    for e in episodes:
+        e["positions"] = e.pop("position")
+        e["inside"] = float(e["features"][inside])
+    return episodes
 
 
 def summarize_rollouts(episodes: list[dict], posterior: RewardPosterior, alpha: float,
                        lam: float) -> dict:
-    """True return, and the posterior's expected return / CVaR / VaR / BROIL objective of
-    the mean undiscounted feature sums; ``through`` = fraction of episodes that spend at
-    least ``THROUGH_STEPS`` steps inside an obstacle."""
-    psi = posterior.returns(np.mean([e["features"] for e in episodes], axis=0))
-    p = posterior.probs
-    return {"alpha": alpha, "lam": lam, "episodes": len(episodes),
-            "true_return": float(np.mean([e["true_return"] for e in episodes])),
-            "expected_return": float(psi @ p), "cvar": cvar(psi, p, alpha),
-            "var": var(psi, p, alpha), "objective": broil_objective(psi, p, alpha, lam),
-            "through": float(np.mean([e["inside"] >= THROUGH_STEPS for e in episodes])),
-            "steps_inside": float(np.mean([e["inside"] for e in episodes]))}
+    """``pg.evaluation.summarize_episodes`` (true return; posterior expected return, CVaR,
+    VaR and objective of undiscounted and discounted feature sums), and ``through``: the
+    fraction of episodes that spend at least ``THROUGH_STEPS`` steps inside an obstacle."""
+    out = summarize_episodes(episodes, posterior, alpha, lam)
+    del out["episode_psi"], out["discounted_psi"]  # the report's JSON keeps scalars
+    return out | {"through": float(np.mean([e["inside"] >= THROUGH_STEPS for e in episodes])),
+                  "steps_inside": float(np.mean([e["inside"] for e in episodes]))}
 
 
 def lp_switch_lam(posterior: RewardPosterior | None = None, alpha: float = 0.95,
@@ -99,9 +88,6 @@ def lp_switch_lam(posterior: RewardPosterior | None = None, alpha: float = 0.95,
     least ``THROUGH_STEPS`` discounted steps there; None where no lam does}, the
     frontier's rows with ``time_in_obstacle``, the ``lp.Frontier``).
     """
-    from broil.envs import pointbot_grid
-    from lp import frontier
-
     env = pointbot_grid(obstacles=obstacles, posterior=posterior)
     lams = np.round(np.linspace(0, 1, 101), 2) if lams is None else np.asarray(lams, float)
     front = frontier(env.mdp, env.posterior, alpha, lams)
@@ -120,8 +106,6 @@ def switch_lams(rows: list[dict]) -> dict:
 
 def plot_trajectories(ax, episodes: list[dict], obstacles=(geo.OBSTACLE,), title=None):
     """The arena with its obstacle(s), start, goal and each episode's path."""
-    from matplotlib.patches import Circle, Rectangle
-
     for box in obstacles:
         ax.add_patch(Rectangle((box.x_min, box.y_min), box.x_max - box.x_min,
                                box.y_max - box.y_min, color="red", alpha=0.3, lw=0))
@@ -147,10 +131,6 @@ def train_pointbot(spec, run_dir, algo: str = "ppo", alpha: float = 0.95, lam: f
     ``pi_lr`` defaults to 3e-4 for PPO and 3e-3 for VPG / RTG, which take one policy step
     per epoch (lam = 1, 40 epochs: true return -2,200 at 3e-3, -3,750 at 1e-2; at 3e-4
     VPG was still near -4,000 after 60 epochs)."""
-    import torch
-
-    from pg import Config, train
-
     run_dir = Path(run_dir)
     if (run_dir / "policy.pt").exists():
         return run_dir
@@ -188,8 +168,6 @@ class PipelineConfig:
     eval_episodes: int = 20
 
     def __post_init__(self):
-        from broil._validation import check_alpha, check_lam
-
         self.alpha, self.lam = check_alpha(self.alpha), check_lam(self.lam)
         for name in ("n_through", "n_around", "brex_steps", "brex_chains", "lp_lams",
                      "pg_epochs", "pg_steps_per_epoch", "eval_episodes"):
@@ -244,11 +222,6 @@ class _Stages:
 def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
                  log=print, progress: bool = True) -> dict:
     """Run (or finish) the five stages; returns the summary written into the report."""
-    from broil.brex import BrexResult, sample_posterior
-    from broil.envs.pointbot_demos import demo_set, rank_by_return
-    from broil.envs.wrappers import pointbot_brex_spec
-    from broil.plots import plot_brex, plot_frontier, plt, save_figure
-
     config = config or PipelineConfig()
     out = Path(out)
     stages = _Stages(out, config, log)
@@ -321,8 +294,6 @@ def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
         settings = json.loads(json.dumps(config.stage_settings("pg")))
         if run_dir.exists() and (not made_with.exists()
                                  or json.loads(made_with.read_text()) != settings):
-            import shutil
-
             shutil.rmtree(run_dir)
         write_json(made_with, settings)
         train_pointbot(spec, run_dir, "ppo", config.alpha, config.lam, config.seed,
@@ -331,7 +302,7 @@ def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
         episodes = rollouts(run_dir, spec, config.eval_episodes)
         summary = summarize_rollouts(episodes, spec.posterior, config.alpha, config.lam)
         write_json(out / "pg_summary.json", summary)
-        fig, ax = plt.subplots(figsize=(6, 4))
+        fig, ax = subplots(figsize=(6, 4))
         plot_trajectories(ax, episodes[:5], title=f"BROIL-PPO, alpha = {config.alpha}, "
                                                   f"lam = {config.lam}: 5 episodes")
         save_figure(fig, out / "pg_trajectories.png")
@@ -394,9 +365,9 @@ def _report(s: dict) -> str:
         "|---|---:|---:|",
         f"| true return (collision cost {geo.TRUE_COLLISION_COST:g}) | "
         f"{pg['true_return']:.1f} | - |",
-        f"| posterior E[return] | {pg['expected_return']:.1f} | "
+        f"| posterior E[return] | {pg['episode_expected_return']:.1f} | "
         f"{lp_at['expected_return']:.1f} |",
-        f"| CVaR_{c['alpha']} | {pg['cvar']:.1f} | {lp_at['cvar']:.1f} |",
+        f"| CVaR_{c['alpha']} | {pg['episode_cvar']:.1f} | {lp_at['cvar']:.1f} |",
         f"| episodes through the obstacle (>= {THROUGH_STEPS} steps inside) | "
         f"{pg['through']:.0%} ({pg['steps_inside']:.1f} steps inside) | "
         f"{lp_at['time_in_obstacle']:.1f} discounted steps inside |",

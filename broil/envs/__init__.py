@@ -11,11 +11,12 @@ from broil.envs.tabular import (
     pointbot_grid,
     pointbot_posterior,
     random_gridworld,
+    random_mdp,
 )
 
 __all__ = [
     "TabularEnv", "TABULAR_ENVS", "make_tabular", "grid_transitions", "gridworld",
-    "random_gridworld", "lava_corridor", "pointbot_grid", "pointbot_posterior",
+    "random_gridworld", "random_mdp", "lava_corridor", "pointbot_grid", "pointbot_posterior",
     "pointbot_geometry", "pointbot",
 ]
 

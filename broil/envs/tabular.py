@@ -198,6 +198,30 @@ def pointbot_posterior(costs=geo.COLLISION_COSTS, probs=geo.COLLISION_PROBS) -> 
     return RewardPosterior(np.stack([geo.collision_weights(c) for c in costs]), probs)
 
 
+def random_mdp(n_states: int = 6, n_actions: int = 3, k: int = 3, m: int = 10, seed: int = 0,
+               gamma: float = 0.9, concentration: float = 0.5, state_features: bool = False):
+    """A small dense random MDP and posterior, ``(TabularMDP, RewardPosterior)``.
+
+    From ``numpy.random.default_rng(seed)``, in this order: transitions P[s, a] ~
+    Dirichlet(``concentration``) (smaller: sparser rows), p0 ~ Dirichlet(1), features ~
+    N(0, 1) of shape (S, A, k) (or (S, k) with ``state_features``), m weight vectors ~
+    N(0, 1) and their probabilities ~ Dirichlet(1). The agreement grid's ``random-mdp`` is
+    the default (6 states, 3 actions, 3 features, 10 hypotheses, gamma 0.9).
+    """
+    for name, value in (("n_states", n_states), ("n_actions", n_actions), ("k", k), ("m", m)):
+        if int(value) < 1:
+            raise ValueError(f"{name} must be at least 1, got {value}")
+    if not concentration > 0:
+        raise ValueError(f"concentration must be positive, got {concentration}")
+    rng = np.random.default_rng(seed)
+    S, A = int(n_states), int(n_actions)
+    P = rng.dirichlet(np.ones(S) * concentration, size=(S, A))
+    p0 = rng.dirichlet(np.ones(S))
+    phi = rng.normal(size=(S, k) if state_features else (S, A, k))
+    mdp = TabularMDP(P, p0, gamma, phi)
+    return mdp, RewardPosterior(rng.normal(size=(m, k)), rng.dirichlet(np.ones(m)))
+
+
 def _cell_index(cell, n_rows, n_cols, name):
     try:
         r, c = (int(v) for v in cell)

@@ -1,10 +1,10 @@
 """A gymnasium view of a ``TabularMDP``: one-hot observations, discrete actions.
 
 Each step's features ``phi(s, a)`` are returned in ``info["phi"]`` (the feature function of
-``tabular_posterior_spec`` reads them), so the same ``FeatureReward`` wrapper and the same
-policy-gradient code as on any gymnasium environment apply. Entering an absorbing state
-whose features are all zero terminates the episode (nothing more can be earned); otherwise
-the episode is truncated after ``horizon`` steps.
+``tabular_posterior_spec``, ``info_phi_features``, reads them), so the same ``FeatureReward``
+wrapper and the same policy-gradient code as on any gymnasium environment apply. Entering
+an absorbing state whose features are all zero terminates the episode (nothing more can be
+earned); otherwise the episode is truncated after ``horizon`` steps.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from broil.envs.wrappers import PosteriorSpec
+from broil.envs.wrappers import PosteriorSpec, info_phi_features
 from broil.mdp import TabularMDP
 from broil.posterior import RewardPosterior
 
@@ -68,6 +68,6 @@ class TabularGymEnv(gym.Env):
 
 def tabular_posterior_spec(posterior: RewardPosterior) -> PosteriorSpec:
     """A ``PosteriorSpec`` whose feature function reads ``info["phi"]`` of the tabular env."""
-    return PosteriorSpec(name="tabular", feature_fn=lambda obs, a, nxt, r, info: info["phi"],
+    return PosteriorSpec(name="tabular", feature_fn=info_phi_features,
                          posterior=posterior,
                          feature_names=tuple(f"phi{i}" for i in range(posterior.k)))

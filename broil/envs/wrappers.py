@@ -7,7 +7,10 @@ Every posterior reward is linear in features, ``r_i(s, a) = phi(s, a) . w_i``. T
 mean reward ``phi . w_bar`` (useful for plain RL baselines), never used by BROIL itself.
 
 A ``PosteriorSpec`` bundles a feature function with its ``RewardPosterior``; ``POSTERIORS``
-names the ones the command line knows.
+names the ones the command line knows. Feature functions are registered by name
+(``FEATURES``, ``register_features``) so that a run directory can store its posterior as
+plain data (``PosteriorSpec.to_record``) and be evaluated again without the code that made
+the posterior (``PosteriorSpec.from_record``).
 """
 
 from __future__ import annotations
@@ -24,6 +27,27 @@ from broil.posterior import RewardPosterior
 FeatureFn = Callable[[np.ndarray, np.ndarray, np.ndarray, float, dict], np.ndarray]
 
 
+#: feature functions by registered name (filled below and by ``register_features``)
+FEATURES: dict[str, FeatureFn] = {}
+
+
+def register_features(name: str, feature_fn: FeatureFn) -> FeatureFn:
+    """Register ``feature_fn`` under ``name``, so that runs trained with it can be reopened."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"name must be a non-empty string, got {name!r}")
+    if not callable(feature_fn):
+        raise ValueError(f"feature_fn must be callable, got {type(feature_fn).__name__}")
+    if FEATURES.get(name, feature_fn) is not feature_fn:
+        raise ValueError(f"a different feature function is already registered as {name!r}")
+    FEATURES[name] = feature_fn
+    return feature_fn
+
+
+def feature_function_name(feature_fn: FeatureFn) -> str | None:
+    """The registered name of ``feature_fn``, or None when it is not registered."""
+    return next((name for name, fn in FEATURES.items() if fn is feature_fn), None)
+
+
 @dataclass(frozen=True)
 class PosteriorSpec:
     """A named posterior: the features it needs and the weights over them."""
@@ -33,6 +57,32 @@ class PosteriorSpec:
     posterior: RewardPosterior
     feature_names: tuple[str, ...]
     description: str = ""
+
+    def to_record(self) -> dict:
+        """Plain data (JSON-ready) from which ``from_record`` rebuilds this spec: the
+        weights, probabilities and the feature function's registered name (None when it is
+        not registered; such a record cannot be reopened without the function)."""
+        return {"name": self.name, "features": feature_function_name(self.feature_fn),
+                "weights": self.posterior.weights.tolist(),
+                "probs": self.posterior.probs.tolist(),
+                "feature_names": list(self.feature_names), "description": self.description}
+
+    @classmethod
+    def from_record(cls, record: dict, where: str = "the record") -> PosteriorSpec:
+        """The spec saved by ``to_record``; ``ValueError`` naming ``where`` if it cannot be."""
+        missing = {"name", "features", "weights", "probs"} - set(record)
+        if missing:
+            raise ValueError(f"{where} has no posterior record (missing {sorted(missing)})")
+        features = record["features"]
+        if features not in FEATURES:
+            raise ValueError(
+                f"{where} was trained with a feature function that is not registered "
+                f"({features!r}; registered: {sorted(FEATURES)}): register it with "
+                "broil.envs.wrappers.register_features, or pass the PosteriorSpec")
+        return cls(name=record["name"], feature_fn=FEATURES[features],
+                   posterior=RewardPosterior(record["weights"], record["probs"]),
+                   feature_names=tuple(record.get("feature_names", ())),
+                   description=record.get("description", ""))
 
 
 class FeatureReward(gym.Wrapper):
@@ -72,6 +122,12 @@ def cartpole_features(obs, action, next_obs, reward, info) -> np.ndarray:
     return np.array([left, 1.0 - left])
 
 
+def info_phi_features(obs, action, next_obs, reward, info) -> np.ndarray:
+    """The environment's own features of the step, ``info["phi"]`` (PointBot, the tabular
+    MDPs' gymnasium view)."""
+    return np.asarray(info["phi"], dtype=float)
+
+
 CARTPOLE = PosteriorSpec(
     name="cartpole",
     feature_fn=cartpole_features,
@@ -94,9 +150,8 @@ ENV_REWARD = PosteriorSpec(
 )
 
 # ----------------------------------------------------------------- PointBot (section 6.3)
-def pointbot_features(obs, action, next_obs, reward, info) -> np.ndarray:
-    """[distance_to_goal, inside, outside] at the state the step leads to (``info["phi"]``)."""
-    return np.asarray(info["phi"], dtype=float)
+#: [distance_to_goal, inside, outside] at the state the step leads to (``info["phi"]``)
+pointbot_features = info_phi_features
 
 
 def pointbot_collision_spec(costs=None, probs=None, name: str = "pointbot") -> PosteriorSpec:
@@ -182,6 +237,10 @@ def locomotion_spec(name: str, env_label: str) -> PosteriorSpec:
 
 CHEETAH = locomotion_spec("cheetah", "HalfCheetah")
 ANT = locomotion_spec("ant", "Ant")
+
+for _name, _fn in (("cartpole", cartpole_features), ("env_reward", env_reward_features),
+                   ("info_phi", info_phi_features), ("locomotion", locomotion_features)):
+    register_features(_name, _fn)
 
 POSTERIORS = {spec.name: spec for spec in (CARTPOLE, ENV_REWARD, POINTBOT, CHEETAH, ANT)}
 

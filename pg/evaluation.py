@@ -1,0 +1,146 @@
+"""Running a policy: the one roll-out loop for evaluation, reports and figures.
+
+``run_episodes`` plays any policy with a ``distribution(obs)`` method (the actors of
+``pg.core``, or ``TabularPolicy`` for an (S, A) table on ``TabularGymEnv``) in a
+``FeatureReward`` environment, seeded: the same seed gives the same episodes, action sampling
+included (drawn from a forked torch generator, so the caller's random state is untouched).
+``evaluate`` reopens a run directory (``pg.policy_gradient.load_run``) and summarises its
+episodes: the true return and, under the run's own posterior, the expected return, CVaR,
+VaR and objective of the undiscounted (``episode_*``) and the discounted
+(``discounted_*``, what training optimises) feature sums.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch.distributions import Categorical
+
+from broil.envs.wrappers import PosteriorSpec
+from broil.posterior import RewardPosterior
+from broil.risk import summary
+from pg.core import CategoricalActor
+from pg.policy_gradient import load_run, make_env
+
+
+class TabularPolicy:
+    """An (S, A) table of action probabilities as a policy on one-hot observations."""
+
+    def __init__(self, table):
+        table = np.asarray(table, dtype=float)
+        if table.ndim != 2 or np.any(table < 0) or not np.allclose(table.sum(axis=1), 1.0):
+            raise ValueError(f"table must be (S, A) rows of probabilities, got shape "
+                             f"{table.shape}")
+        self.probs = torch.as_tensor(table, dtype=torch.float64)
+
+    def distribution(self, obs: torch.Tensor) -> Categorical:
+        return Categorical(probs=obs.to(torch.float64) @ self.probs, validate_args=False)
+
+
+def _action(actor, dist, deterministic: bool) -> np.ndarray:
+    if not deterministic:
+        return dist.sample().numpy()
+    if isinstance(actor, CategoricalActor | TabularPolicy):
+        return dist.probs.argmax(-1).numpy()
+    return dist.mean.numpy()
+
+
+def run_episodes(actor, env: gym.Env, episodes: int, seed: int = 12345, gamma: float = 1.0,
+                 deterministic: bool = False, record_obs: bool = False,
+                 record_info: tuple[str, ...] = ()) -> list[dict]:
+    """Play ``episodes`` episodes; episode ``i`` starts from ``env.reset(seed=seed + i)``.
+
+    ``env`` must put the step's features in ``info["features"]`` and the environment's
+    reward in ``info["true_reward"]`` (``broil.envs.wrappers.FeatureReward``). Box actions
+    are clipped to the action space; ``deterministic`` takes the most likely action (the
+    mean of a Gaussian). Per episode: ``true_return`` (undiscounted), ``features`` (k,) the
+    undiscounted and ``discounted_features`` (k,) the ``gamma``-discounted feature sums,
+    ``length``; ``observations`` (T, obs_dim) with ``record_obs``; for each key of
+    ``record_info``, the values of ``info[key]`` at the reset and after every step (T + 1).
+    """
+    if int(episodes) < 1:
+        raise ValueError(f"episodes must be at least 1, got {episodes}")
+    box = isinstance(env.action_space, gym.spaces.Box)
+    out = []
+    with torch.no_grad(), torch.random.fork_rng():
+        torch.manual_seed(seed)
+        for ep in range(int(episodes)):
+            obs, info = env.reset(seed=seed + ep)
+            recorded = {key: [info[key]] for key in record_info}
+            features, discounted, discount = 0.0, 0.0, 1.0
+            true_return, length, observations, done = 0.0, 0, [], False
+            while not done:
+                dist = actor.distribution(torch.as_tensor(obs, dtype=torch.float32))
+                act = _action(actor, dist, deterministic)
+                if box:
+                    act = np.clip(act, env.action_space.low, env.action_space.high)
+                obs, _, terminated, truncated, info = env.step(act)
+                features = features + info["features"]
+                discounted = discounted + discount * info["features"]
+                discount *= gamma
+                true_return += info["true_reward"]
+                length += 1
+                if record_obs:
+                    observations.append(obs)
+                for key in record_info:
+                    recorded[key].append(info[key])
+                done = terminated or truncated
+            episode = {"true_return": float(true_return), "features": np.asarray(features),
+                       "discounted_features": np.asarray(discounted), "length": length}
+            if record_obs:
+                episode["observations"] = np.asarray(observations)
+            out.append(episode | {key: np.asarray(v) for key, v in recorded.items()})
+    return out
+
+
+def summarize_episodes(episodes: list[dict], posterior: RewardPosterior, alpha: float,
+                       lam: float) -> dict:
+    """The report of a policy from its episodes: true return (mean, std) and the
+    ``broil.risk.summary`` of the posterior returns of the mean undiscounted
+    (``episode_*``) and discounted (``discounted_*``) feature sums, with those returns
+    (``episode_psi``, ``discounted_psi``, shape (m,))."""
+    true_returns = np.array([e["true_return"] for e in episodes])
+    out = {"episodes": len(episodes), "alpha": alpha, "lam": lam,
+           "true_return": float(true_returns.mean()),
+           "true_return_std": float(true_returns.std())}
+    for kind, key in (("episode", "features"), ("discounted", "discounted_features")):
+        psi = posterior.returns(np.mean([e[key] for e in episodes], axis=0))
+        out |= {f"{kind}_{name}": value
+                for name, value in summary(psi, posterior.probs, alpha, lam).items()}
+        out[f"{kind}_psi"] = psi
+    return out
+
+
+def run_policy(path, episodes: int = 20, seed: int = 12345, spec: PosteriorSpec | None = None,
+               env_fn=None, env_id: str | None = None, deterministic: bool = False,
+               record_obs: bool = False, record_info: tuple[str, ...] = ()):
+    """``(episodes, config, spec)``: ``run_episodes`` of the policy saved in ``path`` (a run
+    directory or a ``policy.pt``) in its own environment (``env_id`` or ``env_fn``
+    instead, if given) with its own posterior (``spec`` instead, if given)."""
+    actor, config, saved_spec = load_run(path)
+    spec = spec or saved_spec
+    env_config = config if env_id is None else dataclasses.replace(config, env=env_id)
+    env = make_env(env_config, spec, env_fn)
+    try:
+        eps = run_episodes(actor, env, episodes, seed=seed, gamma=config.gamma,
+                           deterministic=deterministic, record_obs=record_obs,
+                           record_info=record_info)
+    finally:
+        env.close()
+    return eps, config, spec
+
+
+def evaluate(path, episodes: int = 20, seed: int = 12345, spec: PosteriorSpec | None = None,
+             env_fn=None, deterministic: bool = False, record_obs: bool = False) -> dict:
+    """Run a saved policy for ``episodes`` seeded episodes and summarise them
+    (``summarize_episodes``) at the run's alpha and lam; with ``record_obs`` also every
+    observation (``observations``, (total steps, obs_dim))."""
+    eps, config, spec = run_policy(path, episodes, seed, spec, env_fn,
+                                   deterministic=deterministic, record_obs=record_obs)
+    out = summarize_episodes(eps, spec.posterior, config.alpha, config.lam)
+    if record_obs:
+        out["observations"] = np.concatenate([e["observations"] for e in eps])
+    return out
