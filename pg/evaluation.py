@@ -120,8 +120,7 @@ def run_policy(path, episodes: int = 20, seed: int = 12345, spec: PosteriorSpec 
     """``(episodes, config, spec)``: ``run_episodes`` of the policy saved in ``path`` (a run
     directory or a ``policy.pt``) in its own environment (``env_id`` or ``env_fn``
     instead, if given) with its own posterior (``spec`` instead, if given)."""
-    actor, config, saved_spec = load_run(path)
-    spec = spec or saved_spec
+    actor, config, spec = load_run(path, spec)
     env_config = config if env_id is None else dataclasses.replace(config, env=env_id)
     env = make_env(env_config, spec, env_fn)
     try:

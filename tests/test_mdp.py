@@ -184,3 +184,46 @@ def test_posterior_summaries():
     np.testing.assert_allclose(post.mean_weights, [0.25, 1.5])
     assert post.map_index == 1
     np.testing.assert_allclose(post.returns([1.0, 1.0]), [1.0, 2.0])
+
+
+def test_check_posterior_names_what_is_wrong():
+    mdp = TabularMDP(**_good())
+    with pytest.raises(ValueError, match="must be a RewardPosterior"):
+        mdp.check_posterior(np.ones((1, 2)))
+    post = RewardPosterior(np.ones((1, mdp.k)))
+    assert mdp.check_posterior(post) is post
+
+
+# ----------------------------------------------------------------- what column generation uses
+@pytest.mark.parametrize("seed", range(3))
+def test_deterministic_state_occupancy_is_the_occupancy_of_the_one_hot_policy(seed):
+    mdp = random_mdp(S=7, A=3, seed=seed)
+    actions = np.random.default_rng(seed).integers(0, 3, size=7)
+    np.testing.assert_allclose(mdp.deterministic_state_occupancy(actions),
+                               mdp.occupancy(actions).sum(axis=1), rtol=1e-12)
+    with pytest.raises(ValueError, match="actions must be 7 integers"):
+        mdp.deterministic_state_occupancy(np.full(7, 3))
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("accuracy", [1.0, 1e-3, 1e-8])
+def test_modified_policy_iteration_brackets_the_optimum(seed, accuracy):
+    mdp = random_mdp(S=8, A=3, seed=seed, gamma=0.95)
+    reward = np.random.default_rng(seed).normal(size=(8, 3))
+    best = mdp.policy_iteration(reward)  # Howard's policy iteration: exact
+    bracket = mdp.modified_policy_iteration(reward, accuracy)
+    assert bracket.lower - 1e-9 <= best.value <= bracket.upper + 1e-9
+    assert bracket.upper - bracket.lower <= accuracy
+    # the greedy policy is within the bracket's width of the optimum
+    value = mdp.initial @ mdp.evaluate(bracket.actions, reward)
+    assert value >= best.value - accuracy - 1e-9
+    warm = mdp.modified_policy_iteration(reward, accuracy, values=bracket.values)
+    assert warm.iterations <= bracket.iterations
+
+
+def test_modified_policy_iteration_bad_input():
+    mdp = random_mdp()
+    with pytest.raises(ValueError, match="accuracy must be positive"):
+        mdp.modified_policy_iteration(np.zeros((5, 3)), 0.0)
+    with pytest.raises(ValueError, match="values must have shape"):
+        mdp.modified_policy_iteration(np.zeros((5, 3)), 1e-3, values=np.zeros(4))

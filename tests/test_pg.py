@@ -219,3 +219,40 @@ def test_gaussian_policy_on_a_continuous_env(tmp_path):
     assert isinstance(res.actor, train_module.GaussianActor)
     out = evaluate(tmp_path, episodes=2)
     assert np.isfinite(out["true_return"]) and out["true_return"] < 0  # Pendulum costs
+
+
+# ----------------------------------------------------------------- the batch advantage
+def test_broil_advantage_normalises_and_returns_the_critic_targets():
+    rng = np.random.default_rng(1)
+    batch = as_batch(*random_batch(rng))
+    w_bar = rng.normal(size=4)
+    adv, targets = broil_advantage(batch, w_bar, 0.99, 0.95)
+    assert adv.shape == (30, 3) and targets.shape == (30, 3, 4)
+    assert abs(adv.mean()) < 1e-12 and adv.std() == pytest.approx(1.0, abs=1e-6)
+    feature_adv, returns = feature_gae(*random_batch(np.random.default_rng(1)), 0.99, 0.95)
+    np.testing.assert_allclose(targets, returns)
+    raw, _ = broil_advantage(batch, w_bar, 0.99, 0.95, normalize=False)
+    np.testing.assert_allclose(raw, feature_adv @ w_bar)
+
+
+def test_broil_advantage_reward_to_go_needs_no_critic():
+    # one env, one feature 1, 1, 1 then done; gamma 0.5: reward-to-go 1.75, 1.5, 1
+    batch = {"features": np.ones((3, 1, 1)), "done": np.array([[0.0], [0.0], [1.0]])}
+    adv, targets = broil_advantage(batch, [2.0], 0.5, estimator="rtg", normalize=False)
+    np.testing.assert_allclose(adv[:, 0], [3.5, 3.0, 2.0])
+    assert targets is None
+
+
+@pytest.mark.parametrize("change, match", [
+    (dict(features=np.zeros((30, 3))), "features.*3 dimensions"),
+    (dict(done=np.zeros((30, 2))), "done.*shape \\(30, 3\\)"),
+    (dict(values=np.zeros((30, 3, 5))), "values.*shape \\(30, 3, 4\\)"),
+    (dict(terminated=None), "terminated"),
+])
+def test_broil_advantage_checks_shapes_on_entry(change, match):
+    batch = as_batch(*random_batch(np.random.default_rng(0))) | change
+    batch = {k: v for k, v in batch.items() if v is not None}
+    with pytest.raises(ValueError, match=match):
+        broil_advantage(batch, np.zeros(4), 0.99, 0.95)
+    with pytest.raises(ValueError, match="w_bar"):
+        broil_advantage(as_batch(*random_batch(np.random.default_rng(0))), np.zeros(3), 0.99)

@@ -6,7 +6,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from broil.risk import broil_objective, broil_weights, cvar, tail_weights, var
+from broil.risk import (
+    broil_mixture,
+    broil_objective,
+    broil_weights,
+    cvar,
+    summary,
+    tail_weights,
+    var,
+)
 
 ALPHAS = st.sampled_from([0.0, 0.1, 0.25, 0.5, 0.8, 0.9, 0.95, 0.99])
 
@@ -94,8 +102,11 @@ def test_alpha_zero_is_the_mean(dist):
 def test_cvar_below_mean_and_var(dist, alpha):
     values, probs = dist
     c = cvar(values, probs, alpha)
+    # VaR's boundary search allows 1e-12 of probability mass (broil.risk._CUM_TOL), which
+    # moves CVaR past VaR by up to that mass times the spread of the values
+    slack = 1e-12 * (1.0 + np.ptp(values) / (1.0 - alpha))
     assert c <= values @ probs + 1e-12
-    assert c <= var(values, probs, alpha) + 1e-12
+    assert c <= var(values, probs, alpha) + slack
     assert c >= values.min() - 1e-12
 
 
@@ -192,3 +203,25 @@ def test_projection_onto_the_risk_envelope(dist, alpha):
     # a far step against the values lands on the minimiser: q . values = CVaR
     far = project_to_envelope(-1e6 * (values - values.mean()), probs, alpha)
     assert far @ values == pytest.approx(cvar(values, probs, alpha), abs=1e-6)
+
+
+def test_broil_mixture_by_hand():
+    assert broil_mixture(4.0, 8.0, 0.25) == 0.25 * 4.0 + 0.75 * 8.0 == 7.0
+    np.testing.assert_allclose(broil_mixture(np.array([0.5, 0.5]), np.array([1.0, 0.0]), 0.5),
+                               [0.75, 0.25])
+
+
+def test_summary_by_hand_and_against_the_single_measures():
+    # atoms -1, 0, 3 with p 0.2, 0.3, 0.5; alpha 0.6: the worst 0.4 = all of -1, half of 0
+    values, probs = np.array([3.0, -1.0, 0.0]), np.array([0.5, 0.2, 0.3])
+    out = summary(values, probs, alpha=0.6, lam=0.5)
+    assert out["expected_return"] == pytest.approx(1.3)
+    assert out["cvar"] == pytest.approx((0.2 * -1.0 + 0.2 * 0.0) / 0.4)
+    assert out["var"] == 0.0
+    assert out["objective"] == pytest.approx(0.5 * 1.3 + 0.5 * -0.5)
+    rng = np.random.default_rng(0)
+    batch, p = rng.normal(size=(4, 9)), rng.dirichlet(np.ones(9))
+    out = summary(batch, p, 0.9, 0.3)
+    np.testing.assert_allclose(out["cvar"], cvar(batch, p, 0.9))
+    np.testing.assert_allclose(out["var"], var(batch, p, 0.9))
+    np.testing.assert_allclose(out["objective"], broil_objective(batch, p, 0.9, 0.3))
