@@ -14,6 +14,7 @@ import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
 
+from broil.envs.tabular import COMPASS_MOVES, GRID_MOVES
 from broil.io import atomic_write
 
 
@@ -80,8 +81,6 @@ def plot_occupancy(env, solution, path, title: str | None = None) -> Path:
 
 def _action_vectors(env) -> np.ndarray:
     """(A, 2) plotting direction (x, y) of each action."""
-    from broil.envs.tabular import COMPASS_MOVES, GRID_MOVES
-
     if env.mdp.n_actions == len(COMPASS_MOVES) and env.info.get("cell_size"):
         return COMPASS_MOVES[:, ::-1].astype(float)  # (d_row = dy, d_col = dx) -> (dx, dy)
     return np.stack([GRID_MOVES[:, 1], -GRID_MOVES[:, 0]], axis=1).astype(float)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from broil._validation import as_finite_array, check_probabilities
+from broil.io import save_npz
 
 
 class RewardPosterior:
@@ -38,8 +39,6 @@ class RewardPosterior:
 
     def save(self, path):
         """Write weights and probabilities to ``.npz`` (atomically)."""
-        from broil.io import save_npz
-
         return save_npz(path, weights=self.weights, probs=self.probs)
 
     @classmethod

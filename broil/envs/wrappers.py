@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
+from broil.envs import pointbot_geometry as geo
 from broil.posterior import RewardPosterior
 
 #: phi(obs, action, next_obs, reward, info) -> (k,) features of one step
@@ -156,8 +157,6 @@ pointbot_features = info_phi_features
 
 def pointbot_collision_spec(costs=None, probs=None, name: str = "pointbot") -> PosteriorSpec:
     """A posterior over the collision cost c: reward ``-distance + c * inside`` (Eq. 20)."""
-    from broil.envs import pointbot_geometry as geo
-
     costs = geo.COLLISION_COSTS if costs is None else costs
     probs = geo.COLLISION_PROBS if probs is None else probs
     weights = np.stack([geo.collision_weights(c) for c in costs])
@@ -179,8 +178,6 @@ def pointbot_brex_spec(brex_posterior: RewardPosterior, cost_scale: float = BREX
                        name: str = "pointbot-brex") -> PosteriorSpec:
     """Eq. 21 from a B-REX posterior over (inside, outside) weights:
     ``-distance + cost_scale * (w_in * inside + w_out * outside)``."""
-    from broil.envs import pointbot_geometry as geo
-
     if brex_posterior.k != 2:
         raise ValueError(f"brex_posterior must be over 2 features (inside, outside), "
                          f"got k={brex_posterior.k}")
