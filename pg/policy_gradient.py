@@ -50,28 +50,58 @@ ALGOS = ("rtg", "vpg", "ppo")
 
 @dataclass
 class Config:
+    """Settings of one policy-gradient BROIL run (``pg.train``); ``broil pg`` has one flag
+    per field."""
+
     env: str = "CartPole-v1"
+    """gymnasium environment id"""
     posterior: str = "cartpole"
-    algo: str = "ppo"  # rtg | vpg | ppo
-    alpha: float = 0.95  # CVaR tail level; higher = more risk-averse
-    lam: float = 0.5  # weight on E[return]; 1 = risk-neutral, 0 = pure CVaR
+    """reward posterior, by registered name: cartpole, pointbot (the hand-crafted collision
+    cost of section 6.3.3, with env PointBot-v0), cheetah, ant, or env (the environment's
+    own reward)"""
+    algo: str = dataclasses.field(default="ppo", metadata={"choices": ALGOS})
+    """policy-gradient method: rtg (reward-to-go, Eq. 9-10), vpg (Eq. 11-13) or ppo"""
+    alpha: float = 0.95
+    """CVaR tail level in [0, 1): CVaR averages the worst (1 - alpha) of the posterior;
+    higher alpha = more risk-averse"""
+    lam: float = 0.5
+    """weight on the expected return in [0, 1]: lam * E + (1 - lam) * CVaR; lam = 1 is
+    risk-neutral, lam = 0 pure CVaR"""
     epochs: int = 50
+    """training epochs"""
     steps_per_epoch: int = 4000
+    """environment steps per epoch, over all the vectorised environments"""
     n_envs: int = 4
+    """vectorised environments"""
     gamma: float = 0.99
+    """discount factor in [0, 1]"""
     gae_lambda: float = 0.97
+    """GAE lambda in [0, 1] of the feature advantages (VPG and PPO)"""
     pi_lr: float = 3e-4
+    """policy learning rate (Adam)"""
     vf_lr: float = 1e-3
+    """critic learning rate (Adam)"""
     train_pi_iters: int = 80
+    """PPO: most policy gradient steps per epoch (RTG and VPG take one)"""
     train_v_iters: int = 80
+    """critic gradient steps per epoch"""
     clip_ratio: float = 0.2
+    """PPO: clip range of the probability ratio"""
     target_kl: float = 0.01
+    """PPO: an epoch's policy updates stop once the KL to the old policy exceeds 1.5 x this"""
     hidden: tuple = (64, 64)
+    """hidden layer sizes of the policy and the critic networks"""
     seed: int = 0
+    """seeds torch (networks, action sampling) and the environments"""
     checkpoint_every: int = 10
+    """epochs between checkpoints"""
     max_episode_steps: int | None = None
-    normalize_obs: bool = False  # running mean / std of observations (PointBot, MuJoCo)
+    """cut episodes after this many steps (None: the environment's own limit)"""
+    normalize_obs: bool = False
+    """standardise observations by running mean and standard deviation (use it for
+    PointBot and MuJoCo, whose raw states are large)"""
     tensorboard: bool = False
+    """also log the metrics to TensorBoard"""
 
     def __post_init__(self):
         self.alpha, self.lam = check_alpha(self.alpha), check_lam(self.lam)
@@ -381,11 +411,11 @@ def save_policy(path, actor, config: Config, spec: PosteriorSpec, envs) -> Path:
     })
 
 
-def load_run(path):
+def load_run(path, spec: PosteriorSpec | None = None):
     """``(actor, Config, PosteriorSpec)`` from a ``policy.pt`` file or a run directory.
 
-    The posterior is the one stored in the run; runs written before it was stored fall
-    back to ``config.posterior``'s registered name."""
+    The posterior is ``spec`` when given, else the one stored in the run (runs written
+    before it was stored fall back to ``config.posterior``'s registered name)."""
     path = Path(path)
     if path.is_dir():
         path = path / "policy.pt"
@@ -397,11 +427,9 @@ def load_run(path):
                        config.normalize_obs)
     actor.load_state_dict(state["actor"])
     actor.eval()
-    if "posterior" in state:
+    if spec is None and "posterior" in state:
         spec = PosteriorSpec.from_record(state["posterior"], where=str(path))
-    else:
-        spec = get_posterior(config.posterior)
-    return actor, config, spec
+    return actor, config, spec or get_posterior(config.posterior)
 
 
 def load_policy(path):

@@ -26,6 +26,7 @@ import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -33,23 +34,42 @@ import torch
 from broil._validation import check_alpha, check_lam
 from broil.io import write_json
 from pg.evaluation import evaluate
-from pg.policy_gradient import Config, train
+from pg.policy_gradient import ALGOS, Config, train
 
 BACKENDS = ("local", "ray")
 
 
 @dataclass
 class SweepSpec:
-    """The grid and the training settings shared by every run (see ``pg.Config``)."""
+    """The grid and the training settings shared by every run (see ``pg.Config``).
+
+    ``config`` holds the ``pg.Config`` fields of every run except the ones the sweep sets
+    itself (``SET_BY_SWEEP``); the fields it leaves out take ``pg.Config``'s defaults. A
+    ``config`` given replaces the default one (the paper's MuJoCo settings), it is not
+    merged into it."""
+
+    SET_BY_SWEEP: ClassVar[tuple[str, ...]] = ("env", "posterior", "algo", "alpha", "lam",
+                                               "seed")
+    """the ``pg.Config`` fields the sweep sets for each run, so not ``config``'s"""
 
     env: str = "HalfCheetah-v5"
+    """gymnasium environment id"""
     posterior: str = "cheetah"
-    algo: str = "ppo"
+    """reward posterior, by registered name (cheetah, ant, cartpole, pointbot, env)"""
+    algo: str = field(default="ppo", metadata={"choices": ALGOS})
+    """policy-gradient method: rtg, vpg or ppo"""
     alphas: tuple = (0.0, 0.3, 0.5, 0.8, 0.9, 0.95, 0.99)
+    """CVaR tail levels in [0, 1) of the grid; higher alpha = more risk-averse"""
     lams: tuple = (0.0, 0.12, 0.2)
+    """weights on the expected return in [0, 1] of the grid: lam * E + (1 - lam) * CVaR;
+    lam = 1 is risk-neutral"""
     seeds: int = 3
-    config: dict = field(default_factory=dict)  # further pg.Config fields (epochs, ...)
+    """runs per (alpha, lam), with seeds 0 .. seeds - 1"""
+    config: dict = field(default_factory=lambda: {"epochs": 200, "normalize_obs": True})
+    """further ``pg.Config`` fields of every run; by default the paper's MuJoCo settings
+    (200 epochs of 4,000 steps, normalised observations)"""
     eval_episodes: int = 10
+    """episodes to evaluate each trained policy"""
 
     def __post_init__(self):
         self.alphas = tuple(check_alpha(a) for a in self.alphas)
@@ -64,10 +84,17 @@ class SweepSpec:
         unknown = set(self.config) - known
         if unknown:
             raise ValueError(f"config has unknown fields {sorted(unknown)}")
-        fixed = {"env", "posterior", "algo", "alpha", "lam", "seed"} & set(self.config)
+        fixed = set(self.SET_BY_SWEEP) & set(self.config)
         if fixed:
             raise ValueError(f"config must not set {sorted(fixed)}: the sweep does")
         self.config_for(self.alphas[0], self.lams[0], 0)  # fail now, not in a worker
+
+    def resolved(self) -> dict:
+        """The settings as JSON data, ``config`` with every training field filled in: two
+        specs whose runs would be the same resolve to the same dict."""
+        run = dataclasses.asdict(self.config_for(self.alphas[0], self.lams[0], 0))
+        training = {k: v for k, v in run.items() if k not in self.SET_BY_SWEEP}
+        return json.loads(json.dumps(dataclasses.asdict(self) | {"config": training}))
 
     def runs(self) -> list[tuple[float, float, int]]:
         return [(a, lam, s) for a in self.alphas for lam in self.lams for s in range(self.seeds)]
@@ -110,11 +137,14 @@ def sweep(spec: SweepSpec, root, backend: str = "local", workers: int | None = N
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     root = Path(root)
-    settings = dataclasses.asdict(spec)
+    settings = spec.resolved()
     marker = root / "sweep.json"
     if marker.exists():
-        saved = json.loads(marker.read_text())
-        if saved != json.loads(json.dumps(settings)):
+        try:
+            saved = SweepSpec(**json.loads(marker.read_text())).resolved()
+        except (TypeError, ValueError):
+            saved = None
+        if saved != settings:
             raise ValueError(f"{root} holds a sweep with other settings; use another root")
     else:
         write_json(marker, settings)

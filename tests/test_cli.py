@@ -1,12 +1,18 @@
 """The command line: tables printed, files written, help and errors a user can read."""
 
+import ast
+import dataclasses
+import inspect
 import json
+import re
 import subprocess
 import sys
 
 import pytest
 
-from broil.app.cli import main
+from broil.app.cli import _parser, main, sweep_spec
+from pg import Config
+from pg.sweep import SweepSpec
 
 
 def test_lp_prints_table_and_writes_files(tmp_path, capsys):
@@ -41,6 +47,13 @@ def test_help_explains_alpha_and_lam():
     (["lp", "--env", "lava", "--alpha", "1.5"], "alpha"),
     (["lp", "--env", "lava", "--lam", "2"], "lam"),
     (["frontier", "--env", "lava", "--lams", "0,x"], "--lams"),
+    (["pg", "--hidden", "6,x"], "--hidden"),
+    (["pg", "--algo", "sac"], "--algo"),
+    (["pg", "--max-episode-steps", "x"], "--max-episode-steps"),
+    (["pg", "--alpha", "1.5"], "alpha"),
+    (["sweep", "--alphas", "0,x"], "--alphas"),
+    (["sweep", "--hidden", "6,x"], "--hidden"),
+    (["sweep", "--algo", "sac"], "--algo"),
 ])
 def test_bad_input_exits_with_message(argv, match, capsys, tmp_path):
     with pytest.raises(SystemExit) as info:
@@ -127,3 +140,112 @@ def test_sweep_command_runs_and_resumes(tmp_path, capsys):
     assert len(json.loads((tmp_path / "results.json").read_text())) == 2
     assert main(args) == 0
     assert "2 done, 0 to run" in capsys.readouterr().out
+
+
+# ------------------------------------------------ pg and sweep flags: the dataclass fields
+SET_BY_THE_SWEEP = {"env", "posterior", "algo", "alpha", "lam", "seed"}
+
+
+def _written(value) -> str:
+    """A default as the command line writes it, without spaces."""
+    text = ",".join(str(v) for v in value) if isinstance(value, tuple) else str(value)
+    return "".join(text.split())
+
+
+def _help_entries(command, capsys) -> dict[str, str]:
+    """``--flag`` -> its help entry with all whitespace removed (immune to line wrapping)."""
+    with pytest.raises(SystemExit) as info:
+        main([command, "--help"])
+    assert info.value.code == 0
+    entries, current = {}, None
+    for line in capsys.readouterr().out.splitlines():
+        match = re.match(r"^  (-[-\w]+)", line)
+        if match:
+            current = match.group(1)
+            entries[current] = line
+        elif current and line.startswith("   "):
+            entries[current] += line
+        else:
+            current = None
+    return {flag: "".join(text.split()) for flag, text in entries.items()}
+
+
+def _expected_defaults(command) -> dict[str, object]:
+    config = Config()
+    defaults = {f.name: getattr(config, f.name) for f in dataclasses.fields(Config)}
+    if command == "pg":
+        return defaults
+    spec = SweepSpec()
+    training = {k: v for k, v in defaults.items() if k not in SET_BY_THE_SWEEP} | spec.config
+    grid = {f.name: getattr(spec, f.name) for f in dataclasses.fields(SweepSpec)
+            if f.name != "config"}
+    return training | grid
+
+
+@pytest.mark.parametrize("command", ["pg", "sweep"])
+def test_help_lists_every_config_field_with_its_default(command, capsys):
+    entries = _help_entries(command, capsys)
+    expected = _expected_defaults(command)
+    assert {f.name for f in dataclasses.fields(Config)} - SET_BY_THE_SWEEP <= set(expected)
+    for name, default in expected.items():
+        flag = "--" + name.replace("_", "-")
+        assert flag in entries, f"{command} --help lacks {flag}"
+        entry = entries[flag]
+        assert f"(default:{_written(default)})" in entry, (flag, entry)
+        text = entry.split(f"(default:{_written(default)})")[0]
+        assert len(text) > len(flag) + len(name) + 5, f"{flag} has no help text: {entry}"
+        if isinstance(default, bool):
+            assert entry.startswith(f"{flag},--no-{flag[2:]}"), entry
+    old_flags = {
+        "pg": "--env --posterior --algo --alpha --lam --epochs --steps-per-epoch --n-envs "
+              "--gamma --pi-lr --vf-lr --seed --checkpoint-every --resume --normalize-obs "
+              "--tensorboard --no-progress --out",
+        "sweep": "--env --posterior --algo --alphas --lams --seeds --epochs "
+                 "--steps-per-epoch --eval-episodes --backend --workers --address --out"}
+    assert set(old_flags[command].split()) <= set(entries)
+    if command == "sweep":  # --no-normalize-obs is the negative of --normalize-obs
+        assert entries["--normalize-obs"].startswith("--normalize-obs,--no-normalize-obs")
+
+
+def _attribute_docstrings(cls) -> set[str]:
+    body = ast.parse(inspect.getsource(cls)).body[0].body
+    return {a.target.id for a, b in zip(body, body[1:], strict=False)
+            if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr)
+            and isinstance(b.value, ast.Constant) and isinstance(b.value.value, str)}
+
+
+def test_every_config_and_sweep_field_has_a_docstring():
+    for cls in (Config, SweepSpec):
+        missing = {f.name for f in dataclasses.fields(cls)} - _attribute_docstrings(cls)
+        assert not missing, f"{cls.__name__} fields without a docstring: {sorted(missing)}"
+
+
+def test_pg_flags_reach_the_config(tmp_path, capsys):
+    assert main(["pg", "--epochs", "1", "--steps-per-epoch", "200", "--hidden", "16,16",
+                 "--gae-lambda", "0.9", "--max-episode-steps", "50", "--no-progress",
+                 "--out", str(tmp_path)]) == 0
+    saved = json.loads((tmp_path / "config.json").read_text())
+    assert saved["hidden"] == [16, 16] and saved["gae_lambda"] == 0.9
+    assert saved["epochs"] == 1 and saved["steps_per_epoch"] == 200
+    assert saved["max_episode_steps"] == 50
+    defaults = dataclasses.asdict(Config())
+    untouched = set(defaults) - {"epochs", "steps_per_epoch", "hidden", "gae_lambda",
+                                 "max_episode_steps"}
+    assert {k: saved[k] for k in untouched} == {k: defaults[k] for k in untouched}
+
+
+def test_sweep_defaults_are_the_sweep_specs():
+    spec, default = sweep_spec(_parser().parse_args(["sweep"])), SweepSpec()
+    for f in dataclasses.fields(SweepSpec):
+        if f.name != "config":
+            assert getattr(spec, f.name) == getattr(default, f.name), f.name
+    assert spec.config_for(0.9, 0.2, 1) == default.config_for(0.9, 0.2, 1)
+    # the paper's MuJoCo settings
+    assert spec.config["epochs"] == 200 and spec.config["steps_per_epoch"] == 4000
+    assert spec.config["normalize_obs"] is True
+    changed = sweep_spec(_parser().parse_args(
+        ["sweep", "--no-normalize-obs", "--hidden", "8", "--train-v-iters", "5",
+         "--alphas", "0,0.5", "--seeds", "2"]))
+    assert changed.config["normalize_obs"] is False and changed.config["hidden"] == (8,)
+    assert changed.config["train_v_iters"] == 5 and changed.config["epochs"] == 200
+    assert changed.alphas == (0.0, 0.5) and changed.seeds == 2

@@ -122,3 +122,14 @@ def test_bad_sweep_specs():
         SweepSpec(config={"lam": 0.3})
     with pytest.raises(ValueError, match="backend"):
         sweep(spec(), "/tmp/nowhere", backend="slurm")
+
+
+def test_a_sweep_resumes_under_an_equivalent_spec(tmp_path):
+    """A spec that leaves a training field at its default and one that states it are the
+    same sweep (the command line states every field)."""
+    sweep(spec(), tmp_path, workers=1, log=lambda *a: None)
+    stated = spec(config=dict(TINY, gamma=0.99, hidden=(64, 64)))
+    logs = []
+    assert len(sweep(stated, tmp_path, log=logs.append)) == 4 and "4 done" in logs[0]
+    with pytest.raises(ValueError, match="other settings"):
+        sweep(spec(config=dict(TINY, gamma=0.9)), tmp_path)

@@ -12,13 +12,13 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
 from broil.app.agreement import ENVS as VALIDATION_ENVS
 from broil.app.agreement import TARGETS, make_env, measure
+from broil.app.flags import add_dataclass_flags, field_names, values
 from broil.app.pipeline import PipelineConfig, run_pipeline
 from broil.brex import sample_posterior
 from broil.envs import TABULAR_ENVS, make_tabular
@@ -40,6 +40,36 @@ ALPHA_HELP = ("CVaR tail level in [0, 1): CVaR averages the worst (1 - alpha) of
               "higher alpha = more risk-averse")
 LAM_HELP = ("weight on the expected return in [0, 1]: lam * E + (1 - lam) * CVaR; "
             "lam = 1 is risk-neutral, lower lam = more risk-averse")
+
+
+# The flags of ``broil pg``, ``sweep`` and ``pipeline`` are the fields of their dataclasses
+# (``broil.app.flags``): defaults and help texts live there.
+#: ``broil pg``: every ``pg.Config`` field
+PG_FIELDS = field_names(Config)
+#: ``broil sweep``: the grid (``SweepSpec``) ...
+SWEEP_FIELDS = field_names(SweepSpec, exclude=("config",))
+#: ... and the training settings of every run (the ``pg.Config`` fields the sweep leaves)
+SWEEP_TRAINING_FIELDS = field_names(Config, exclude=SweepSpec.SET_BY_SWEEP)
+#: ``broil pipeline``: every ``PipelineConfig`` field
+PIPELINE_FIELDS = field_names(PipelineConfig)
+PIPELINE_HELP = {
+    "alpha": ALPHA_HELP, "lam": LAM_HELP + " (of the PPO policy)",
+    "seed": "seeds the demonstrations, the chains and PPO",
+    "n_through": "demonstrations through the obstacle",
+    "n_around": "demonstrations around it",
+    "brex_steps": "MCMC steps per chain", "brex_chains": "MCMC chains",
+    "cost_scale": "Eq. 21 costs = this x the unit B-REX weights",
+    "lp_lams": "lam values of the exact frontier",
+    "pg_epochs": "BROIL-PPO epochs", "pg_steps_per_epoch": "environment steps per epoch",
+    "eval_episodes": "episodes to evaluate the PPO policy",
+}
+
+
+def sweep_training_defaults() -> dict:
+    """The sweep's training settings by default: ``pg.Config``'s defaults overridden by
+    ``SweepSpec().config`` (the paper's MuJoCo settings)."""
+    config = Config()
+    return {name: getattr(config, name) for name in SWEEP_TRAINING_FIELDS} | SweepSpec().config
 
 
 def _env_names():
@@ -117,28 +147,10 @@ def _parser() -> argparse.ArgumentParser:
         "pg", help="policy-gradient BROIL (RTG / VPG / PPO) on a gymnasium environment",
         description="Train a BROIL policy with policy gradients. Writes RUN_DIR with "
                     "config.json, metrics.csv (per epoch), checkpoint.pt and policy.pt.")
-    p_pg.add_argument("--env", default="CartPole-v1", help="gymnasium id (CartPole-v1)")
-    p_pg.add_argument("--posterior", default="cartpole",
-                      help="reward posterior: cartpole, pointbot (the hand-crafted collision "
-                           "cost of section 6.3.3, with --env PointBot-v0), or env (the "
-                           "environment reward)")
-    p_pg.add_argument("--algo", default="ppo", choices=["rtg", "vpg", "ppo"])
-    p_pg.add_argument("--alpha", type=float, default=0.95, help=ALPHA_HELP + " (0.95)")
-    p_pg.add_argument("--lam", type=float, default=0.5, help=LAM_HELP + " (0.5)")
-    p_pg.add_argument("--epochs", type=int, default=50)
-    p_pg.add_argument("--steps-per-epoch", type=int, default=4000)
-    p_pg.add_argument("--n-envs", type=int, default=4, help="vectorised environments (4)")
-    p_pg.add_argument("--gamma", type=float, default=0.99)
-    p_pg.add_argument("--pi-lr", type=float, default=3e-4)
-    p_pg.add_argument("--vf-lr", type=float, default=1e-3)
-    p_pg.add_argument("--seed", type=int, default=0, help="seeds torch, numpy and the envs")
-    p_pg.add_argument("--checkpoint-every", type=int, default=10, help="epochs (10)")
+    add_dataclass_flags(p_pg.add_argument_group("training settings (pg.Config)"), Config,
+                        PG_FIELDS)
     p_pg.add_argument("--resume", action="store_true",
                       help="continue the run in --out from its last checkpoint")
-    p_pg.add_argument("--normalize-obs", action="store_true",
-                      help="standardise observations by running statistics (use it for "
-                           "PointBot and MuJoCo, whose raw states are large)")
-    p_pg.add_argument("--tensorboard", action="store_true", help="also log to TensorBoard")
     p_pg.add_argument("--no-progress", action="store_true", help="no progress bar")
     p_pg.add_argument("--out", type=Path, default=None,
                       help="run directory (default results/pg/ENV-POSTERIOR-ALGO-a-l-s)")
@@ -176,18 +188,13 @@ def _parser() -> argparse.ArgumentParser:
         description="Train one BROIL run per (alpha, lam, seed), each in OUT/a-l-s, and "
                     "collect their evaluations in OUT/results.json. Resumable: restarted, it "
                     "skips finished runs and resumes unfinished ones from their checkpoints.")
-    p_sw.add_argument("--env", default="HalfCheetah-v5", help="gymnasium id (HalfCheetah-v5)")
-    p_sw.add_argument("--posterior", default="cheetah",
-                      help="reward posterior: cheetah, ant, cartpole, pointbot, env")
-    p_sw.add_argument("--algo", default="ppo", choices=["rtg", "vpg", "ppo"])
-    p_sw.add_argument("--alphas", default="0,0.3,0.5,0.8,0.9,0.95,0.99", help=ALPHA_HELP)
-    p_sw.add_argument("--lams", default="0,0.12,0.2", help=LAM_HELP)
-    p_sw.add_argument("--seeds", type=int, default=3, help="seeds 0 .. N-1 (3)")
-    p_sw.add_argument("--epochs", type=int, default=200)
-    p_sw.add_argument("--steps-per-epoch", type=int, default=4000)
-    p_sw.add_argument("--eval-episodes", type=int, default=10)
-    p_sw.add_argument("--no-normalize-obs", action="store_true",
-                      help="feed raw observations (default: running mean / std)")
+    add_dataclass_flags(p_sw.add_argument_group("the grid (pg.sweep.SweepSpec)"), SweepSpec,
+                        SWEEP_FIELDS)
+    add_dataclass_flags(
+        p_sw.add_argument_group(
+            "training settings of every run (pg.Config, defaults overridden by "
+            "SweepSpec().config)"),
+        Config, SWEEP_TRAINING_FIELDS, defaults=sweep_training_defaults())
     p_sw.add_argument("--backend", default="local", choices=["local", "ray"],
                       help="local: a process pool; ray: one Ray task per run")
     p_sw.add_argument("--workers", type=int, default=None,
@@ -205,24 +212,9 @@ def _parser() -> argparse.ArgumentParser:
                     "train BROIL-PPO on the continuous one, and write OUT/report.md. Each "
                     "stage saves its output; a second run with the same settings reuses it. "
                     "The defaults take about 3.5 minutes on 2 idle CPU cores.")
-    defaults = _pipeline_defaults()
     p_pi.add_argument("--out", type=Path, default=Path("results/pipeline"),
                       help="output folder (default results/pipeline)")
-    for name, value in defaults.items():
-        flag = "--" + name.replace("_", "-")
-        help_text = {
-            "alpha": ALPHA_HELP, "lam": LAM_HELP + " (of the PPO policy)",
-            "seed": "seeds the demonstrations, the chains and PPO",
-            "n_through": "demonstrations through the obstacle",
-            "n_around": "demonstrations around it",
-            "brex_steps": "MCMC steps per chain", "brex_chains": "MCMC chains",
-            "cost_scale": "Eq. 21 costs = this x the unit B-REX weights",
-            "lp_lams": "lam values of the exact frontier",
-            "pg_epochs": "BROIL-PPO epochs", "pg_steps_per_epoch": "environment steps per epoch",
-            "eval_episodes": "episodes to evaluate the PPO policy",
-        }.get(name)
-        p_pi.add_argument(flag, type=type(value), default=value,
-                          help=(help_text + " " if help_text else "") + f"(default {value:g})")
+    add_dataclass_flags(p_pi, PipelineConfig, PIPELINE_FIELDS, helps=PIPELINE_HELP)
     p_pi.add_argument("--quick", action="store_true",
                       help="tiny budgets (seconds): checks that every stage runs")
     p_pi.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -369,11 +361,7 @@ def cmd_brex(args) -> int:
 
 
 def cmd_pg(args) -> int:
-    config = Config(env=args.env, posterior=args.posterior, algo=args.algo, alpha=args.alpha,
-                    lam=args.lam, epochs=args.epochs, steps_per_epoch=args.steps_per_epoch,
-                    n_envs=args.n_envs, gamma=args.gamma, pi_lr=args.pi_lr, vf_lr=args.vf_lr,
-                    seed=args.seed, checkpoint_every=args.checkpoint_every,
-                    normalize_obs=args.normalize_obs, tensorboard=args.tensorboard)
+    config = Config(**values(args, PG_FIELDS))
     out = args.out or Path("results/pg") / (
         f"{args.env}-{args.posterior}-{args.algo}-a{args.alpha:g}-l{args.lam:g}-s{args.seed}")
     if not args.resume and (out / "checkpoint.pt").exists():
@@ -431,13 +419,14 @@ def cmd_validate(args) -> int:
     return 0
 
 
+def sweep_spec(args) -> SweepSpec:
+    """The ``SweepSpec`` of parsed ``broil sweep`` arguments: every training flag goes
+    into its ``config``."""
+    return SweepSpec(**values(args, SWEEP_FIELDS), config=values(args, SWEEP_TRAINING_FIELDS))
+
+
 def cmd_sweep(args) -> int:
-    config = {"epochs": args.epochs, "steps_per_epoch": args.steps_per_epoch,
-              "normalize_obs": not args.no_normalize_obs}
-    spec = SweepSpec(env=args.env, posterior=args.posterior, algo=args.algo,
-                     alphas=tuple(_parse_floats(args.alphas, "--alphas")),
-                     lams=tuple(_parse_floats(args.lams, "--lams")), seeds=args.seeds,
-                     config=config, eval_episodes=args.eval_episodes)
+    spec = sweep_spec(args)
     out = args.out or Path("results/sweeps") / f"{args.env}-{args.posterior}-{args.algo}"
     rows = sweep(spec, out, backend=args.backend, workers=args.workers, address=args.address)
     print_table(aggregate(rows), ["alpha", "lam", "seeds", "true_return", "true_return_std",
@@ -447,17 +436,12 @@ def cmd_sweep(args) -> int:
     return 0
 
 
-def _pipeline_defaults() -> dict:
-
-    return asdict(PipelineConfig())
-
-
 QUICK_PIPELINE = {"brex_steps": 2_000, "brex_chains": 2, "lp_lams": 3, "pg_epochs": 2,
                   "pg_steps_per_epoch": 400, "eval_episodes": 3}
 
 
 def cmd_pipeline(args) -> int:
-    settings = {name: getattr(args, name) for name in _pipeline_defaults()}
+    settings = values(args, PIPELINE_FIELDS)
     if args.quick:
         settings |= QUICK_PIPELINE
         if args.out == Path("results/pipeline"):
