@@ -134,38 +134,46 @@ def reward_to_go(features, done, gamma: float):
 ESTIMATORS = ("gae", "rtg")
 
 
+def feature_advantages(batch: dict, gamma: float, gae_lambda: float = 0.97,
+                       estimator: str = "gae"):
+    """The advantage of every feature channel at every step, and the critic's targets.
+
+    ``batch`` holds ``features`` (T, E, k) and ``done`` (T, E); for ``estimator="gae"``
+    also ``values`` and ``next_values`` (T, E, k) and ``terminated`` (T, E), as
+    ``feature_gae`` takes them. ``"gae"``: the feature GAE(``gae_lambda``) with the
+    successor-feature critic; ``"rtg"``: the discounted feature reward-to-go (no critic).
+    Returns ``(feature advantages (T, E, k), targets (T, E, k) or None for rtg)``.
+    """
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"estimator must be one of {ESTIMATORS}, got {estimator!r}")
+    features = _batch_array(batch, "features", ndim=3)
+    T, E, k = features.shape
+    done = _batch_array(batch, "done", shape=(T, E))
+    if estimator == "rtg":
+        return reward_to_go(features, done, gamma), None
+    values = _batch_array(batch, "values", shape=(T, E, k))
+    next_values = _batch_array(batch, "next_values", shape=(T, E, k))
+    terminated = _batch_array(batch, "terminated", shape=(T, E))
+    return feature_gae(features, values, next_values, terminated, done, gamma, gae_lambda)
+
+
 def broil_advantage(batch: dict, w_bar, gamma: float, gae_lambda: float = 0.97,
                     estimator: str = "gae", normalize: bool = True):
     """The BROIL advantage of every step of a batch, and the critic's targets.
 
-    ``batch`` holds ``features`` (T, E, k) and ``done`` (T, E); for ``estimator="gae"``
-    also ``values`` and ``next_values`` (T, E, k) and ``terminated`` (T, E), as
-    ``feature_gae`` takes them. ``w_bar`` (k,) is ``W^T c`` for the BROIL weights c.
-
-    ``"gae"``: the feature GAE(``gae_lambda``) with the successor-feature critic;
-    ``"rtg"``: the discounted feature reward-to-go (no critic). The feature advantage is
-    projected on ``w_bar``, which equals ``sum_i c_i A_i`` (Eq. 13 with the exact weights of
-    DESIGN.md) because each A_i is the same linear function of its reward ``phi . w_i``.
+    ``batch`` and ``estimator`` as for ``feature_advantages``; ``w_bar`` (k,) is ``W^T c``
+    for the BROIL weights c. The feature advantage is projected on ``w_bar``, which equals
+    ``sum_i c_i A_i`` (Eq. 13 with the exact weights of DESIGN.md) because each A_i is the
+    same linear function of its reward ``phi . w_i``.
 
     Returns ``(advantages (T, E), targets)``: advantages standardised over the batch when
     ``normalize``; targets (T, E, k) are the critic's regression targets (None for rtg).
     """
-    if estimator not in ESTIMATORS:
-        raise ValueError(f"estimator must be one of {ESTIMATORS}, got {estimator!r}")
     w_bar = np.asarray(w_bar, dtype=float)
-    features = _batch_array(batch, "features", ndim=3)
-    T, E, k = features.shape
+    k = _batch_array(batch, "features", ndim=3).shape[-1]
     if w_bar.shape != (k,):
         raise ValueError(f"w_bar must have shape ({k},) (the k features), got {w_bar.shape}")
-    done = _batch_array(batch, "done", shape=(T, E))
-    if estimator == "rtg":
-        feature_adv, targets = reward_to_go(features, done, gamma), None
-    else:
-        values = _batch_array(batch, "values", shape=(T, E, k))
-        next_values = _batch_array(batch, "next_values", shape=(T, E, k))
-        terminated = _batch_array(batch, "terminated", shape=(T, E))
-        feature_adv, targets = feature_gae(features, values, next_values, terminated, done,
-                                           gamma, gae_lambda)
+    feature_adv, targets = feature_advantages(batch, gamma, gae_lambda, estimator)
     adv = feature_adv @ w_bar
     if normalize:
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)

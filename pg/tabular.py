@@ -13,6 +13,11 @@
   the discounted feature sums of sampled episodes estimate the LP's discounted return
   without bias (episodes end in absorbing zero-feature states, or are truncated after
   ``horizon`` steps, where gamma^horizon is negligible, and bootstrapped by the critic).
+
+The gradient check: ``exact_gradient(mdp, posterior, alpha, lam, logits)`` is the exact
+(super)gradient of the discounted BROIL objective with respect to the logits of a softmax
+policy; ``estimate_gradient(..., estimator=...)`` is what the project's estimator code
+(``pg.core.feature_advantages``) makes of sampled episodes of the same policy.
 """
 
 from __future__ import annotations
@@ -21,20 +26,172 @@ import numpy as np
 import torch
 
 from broil import RewardPosterior, TabularMDP
-from broil._validation import check_alpha, check_lam
-from broil.envs.tabular_gym import TabularGymEnv, tabular_posterior_spec
+from broil._validation import as_finite_array, check_alpha, check_lam
+from broil.envs.tabular_gym import (
+    TabularGymEnv,
+    TransitionSampler,
+    tabular_posterior_spec,
+    terminal_states,
+)
 from broil.evaluation import evaluate_policy
-from broil.risk import broil_mixture, project_to_envelope
+from broil.risk import broil_mixture, broil_weights, project_to_envelope
+from pg.core import feature_advantages
 from pg.policy_gradient import Config
 from pg.policy_gradient import train as pg_train
+from pg.reference import paper_weights
 
 METHODS = ("exact", "ppo", "vpg", "rtg")
 
 
 def softmax(logits: np.ndarray) -> np.ndarray:
+    """Row-wise softmax: the tabular policy ``pi(a|s) = softmax(logits[s])[a]``, (S, A)."""
     z = logits - logits.max(axis=1, keepdims=True)
     e = np.exp(z)
     return e / e.sum(axis=1, keepdims=True)
+
+
+def default_horizon(gamma: float, tail: float = 1e-4) -> int:
+    """Steps after which ``gamma^t < tail``: where sampled episodes are truncated."""
+    return int(np.ceil(np.log(tail) / np.log(max(gamma, 1e-12))))
+
+
+# ----------------------------------------------------------------- the gradient check
+def _check_logits(mdp: TabularMDP, logits) -> np.ndarray:
+    logits = as_finite_array(logits, "logits", ndim=2)
+    if logits.shape != (mdp.n_states, mdp.n_actions):
+        raise ValueError(f"logits must have shape (S, A) = ({mdp.n_states}, "
+                         f"{mdp.n_actions}), got {logits.shape}")
+    return logits
+
+
+def successor_features(mdp: TabularMDP, policy) -> np.ndarray:
+    """``psi_pi(s) = E[sum_t gamma^t phi(s_t, a_t) | s_0 = s]``, (S, k): the exact critic of
+    ``pg.core.SuccessorCritic``, one sparse solve per feature."""
+    pi = mdp.check_policy(policy)
+    phi_pi = np.einsum("sa,sak->sk", pi, mdp.features)
+    return np.column_stack([mdp.evaluate(pi, np.repeat(phi_pi[:, j:j + 1], mdp.n_actions,
+                                                       axis=1))
+                            for j in range(mdp.k)])
+
+
+def exact_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: float, lam: float,
+                   logits) -> np.ndarray:
+    """The (super)gradient (S, A) of ``lam E[psi] + (1 - lam) CVaR_alpha[psi]`` with respect
+    to ``logits``, for the discounted returns ``psi`` from ``mdp.initial``.
+
+    ``sum_i c_i d psi_i / d logits`` with ``c`` the exact BROIL weights
+    (``broil.risk.broil_weights``); by the policy gradient theorem for a softmax policy,
+    ``d psi / d logits[s, a] = d(s) pi(a|s) A(s, a)`` with d the discounted state occupancy
+    and A the advantage of the reward ``phi . W^T c``.
+    """
+    alpha, lam = check_alpha(alpha), check_lam(lam)
+    mdp.check_posterior(posterior)
+    policy = softmax(_check_logits(mdp, logits))
+    psi = mdp.returns(policy, posterior)
+    c = broil_weights(psi, posterior.probs, alpha, lam)
+    reward = mdp.reward(posterior.weights.T @ c)
+    values = mdp.evaluate(policy, reward)
+    advantage = reward + mdp.gamma * (mdp.transition_matrix @ values).reshape(
+        mdp.n_states, mdp.n_actions) - values[:, None]
+    return mdp.state_occupancy(policy)[:, None] * policy * advantage
+
+
+GRADIENT_ESTIMATORS = ("rtg", "gae", "paper")
+
+
+def sample_episodes(mdp: TabularMDP, policy, episodes: int, rng: np.random.Generator,
+                    horizon: int | None = None) -> dict:
+    """``episodes`` episodes of ``policy`` (S, A) from ``mdp.initial``, all advancing
+    together as numpy arrays (``TransitionSampler``). An episode ends on entering a
+    terminal state (``terminal_states``) or after ``horizon`` steps (default
+    ``default_horizon(gamma)``); the arrays are (T, N) with T the longest episode, and
+    ``alive`` (T, N) marks the steps that belong to an episode."""
+    policy = mdp.check_policy(policy)
+    horizon = default_horizon(mdp.gamma) if horizon is None else int(horizon)
+    sampler, terminal = TransitionSampler(mdp), terminal_states(mdp)
+    cum = np.cumsum(policy, axis=1)
+    s = sampler.initial(episodes, rng)
+    alive = ~terminal[s]
+    out = {key: [] for key in ("states", "actions", "next_states", "alive", "terminated")}
+    for _ in range(horizon):
+        if not alive.any():
+            break
+        a = np.minimum((rng.random(episodes)[:, None] > cum[s]).sum(axis=1),
+                       mdp.n_actions - 1)
+        s_next = sampler.step(s, a, rng)
+        ends = alive & terminal[s_next]
+        for key, value in (("states", s), ("actions", a), ("next_states", s_next),
+                           ("alive", alive), ("terminated", ends)):
+            out[key].append(value)
+        s, alive = s_next, alive & ~ends
+    return {key: np.asarray(v) for key, v in out.items()}
+
+
+def estimate_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: float, lam: float,
+                      logits, estimator: str = "gae", episodes: int = 5000, seed: int = 0,
+                      discount_states: bool = True, gae_lambda: float = 0.97,
+                      horizon: int | None = None, chunk_steps: int = 2_000_000) -> np.ndarray:
+    """The policy-gradient estimate (S, A) of ``exact_gradient`` from ``episodes`` sampled
+    episodes of the softmax policy of ``logits``, as the project's estimator code makes it.
+
+    The BROIL weights c come from the same episodes (psi_i = W mu-hat, mu-hat the mean of
+    the episodes' discounted feature sums), as in training. The advantage of every step is
+    ``pg.core.feature_advantages`` projected on ``w_bar = W^T c``: ``"rtg"`` the discounted
+    feature reward-to-go (no baseline); ``"gae"`` the feature GAE(``gae_lambda``) with the
+    exact successor features of the policy as critic (only sampling noise remains);
+    ``"paper"`` the same advantage with the paper's Eq. 9 weights
+    (``pg.reference.paper_weights``), which over-weight the boundary atom. The estimate is
+    ``mean over episodes of sum_t gamma^t A_t grad log pi(a_t|s_t)``: the gradient of the
+    discounted objective; ``discount_states=False`` drops gamma^t (common practice, a bias).
+    Advantages are not standardised (training standardises them; that rescales the step).
+    Episodes are sampled in chunks of about ``chunk_steps`` steps, so memory stays bounded.
+    """
+    alpha, lam = check_alpha(alpha), check_lam(lam)
+    mdp.check_posterior(posterior)
+    if estimator not in GRADIENT_ESTIMATORS:
+        raise ValueError(f"estimator must be one of {GRADIENT_ESTIMATORS}, got {estimator!r}")
+    if int(episodes) < 1:
+        raise ValueError(f"episodes must be at least 1, got {episodes}")
+    policy = softmax(_check_logits(mdp, logits))
+    S, A, k, gamma = mdp.n_states, mdp.n_actions, mdp.k, mdp.gamma
+    horizon = default_horizon(gamma) if horizon is None else int(horizon)
+    critic = successor_features(mdp, policy) if estimator != "rtg" else None
+    rng = np.random.default_rng(seed)
+    # the estimate is linear in w_bar, which needs every episode first: accumulate the
+    # gradient of each feature channel, (S*A, k), and project once c is known
+    by_action, by_state = np.zeros((S * A, k)), np.zeros((S, k))
+    episode_sums = []
+    per_chunk = max(1, chunk_steps // max(horizon, 1))
+    for start in range(0, int(episodes), per_chunk):
+        n = min(per_chunk, int(episodes) - start)
+        ep = sample_episodes(mdp, policy, n, rng, horizon)
+        if ep["states"].size == 0:  # every episode started in a terminal state
+            episode_sums.append(np.zeros((n, k)))
+            continue
+        alive, s, a = ep["alive"], ep["states"], ep["actions"]
+        features = mdp.features[s, a] * alive[..., None]  # (T, n, k)
+        discount = gamma ** np.arange(len(s))[:, None]
+        episode_sums.append(np.einsum("tn,tnk->nk", discount, features))
+        done = ep["terminated"] | (alive & ~np.roll(alive, -1, axis=0))
+        done[-1] = alive[-1]  # truncated at the horizon (or the batch's last step)
+        batch = {"features": features, "done": (done | ~alive).astype(float),
+                 "terminated": (ep["terminated"] | ~alive).astype(float)}
+        if critic is not None:
+            batch["values"] = critic[s] * alive[..., None]
+            batch["next_values"] = critic[ep["next_states"]] * alive[..., None]
+        adv, _ = feature_advantages(batch, gamma, gae_lambda,
+                                    "rtg" if estimator == "rtg" else "gae")
+        weight = (discount if discount_states else 1.0) * alive  # (T, n)
+        contribution = (weight[..., None] * adv).reshape(-1, k)
+        index = (s * A + a).reshape(-1)
+        for j in range(k):  # score of a softmax: e_a - pi(s), in row s
+            by_action[:, j] += np.bincount(index, contribution[:, j], minlength=S * A)
+            by_state[:, j] += np.bincount(s.reshape(-1), contribution[:, j], minlength=S)
+    psi = posterior.returns(np.concatenate(episode_sums).mean(axis=0))
+    weigh = paper_weights if estimator == "paper" else broil_weights
+    w_bar = posterior.weights.T @ weigh(psi, posterior.probs, alpha, lam)
+    grad = by_action.reshape(S, A, k) - policy[..., None] * by_state[:, None, :]
+    return grad @ w_bar / int(episodes)
 
 
 def exact_natural_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: float,

@@ -50,8 +50,10 @@ def test_lam_one_is_policy_iteration_on_the_mean_reward(seed):
 def test_lp_beats_every_deterministic_policy(seed, alpha, lam):
     mdp, post = random_instance(3, 3, 2, 6, seed)
     sol = solve_broil(mdp, post, alpha=alpha, lam=lam)
-    # the exact evaluation of the returned policy is the LP optimum
-    assert sol.objective == pytest.approx(sol.lp_objective, rel=1e-6, abs=1e-7)
+    # the exact evaluation of the returned policy is the LP optimum (to the solver's
+    # accuracy, which the hinge's 1 / (1 - alpha) amplifies: 2.4e-7 seen at alpha 0.99)
+    assert sol.objective == pytest.approx(sol.lp_objective, rel=1e-6,
+                                          abs=max(1e-7, 1e-8 / (1 - alpha)))
     for actions in itertools.product(range(3), repeat=3):
         ev = evaluate_policy(mdp, post, np.array(actions), alpha, lam)
         assert ev.objective <= sol.objective + 1e-6

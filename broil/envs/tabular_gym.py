@@ -17,8 +17,9 @@ from broil.mdp import TabularMDP
 from broil.posterior import RewardPosterior
 
 
-def _terminal_states(mdp: TabularMDP) -> np.ndarray:
-    """Absorbing states (every action stays, with probability 1) whose features are zero."""
+def terminal_states(mdp: TabularMDP) -> np.ndarray:
+    """(S,) bool: absorbing states (every action stays, with probability 1) whose features
+    are zero. Entering one ends an episode: nothing more can be earned there."""
     S, A = mdp.n_states, mdp.n_actions
     rows = np.arange(S * A)
     stay = np.asarray(mdp.transition_matrix[rows, rows // A]).reshape(S, A)
@@ -34,7 +35,7 @@ class TabularGymEnv(gym.Env):
         self.mdp, self.horizon = mdp, int(horizon)
         self.observation_space = gym.spaces.Box(0.0, 1.0, (mdp.n_states,), dtype=np.float32)
         self.action_space = gym.spaces.Discrete(mdp.n_actions)
-        self._terminal = _terminal_states(mdp)
+        self._terminal = terminal_states(mdp)
         T = mdp.transition_matrix
         # per (s, a): the successor states and their cumulative probabilities
         self._next = [(T.indices[T.indptr[r]:T.indptr[r + 1]],
@@ -64,6 +65,41 @@ class TabularGymEnv(gym.Env):
         truncated = not terminated and self._t >= self.horizon
         return self._obs(), 0.0, terminated, truncated, {"phi": phi.copy(),
                                                          "state": self._state}
+
+
+class TransitionSampler:
+    """Successor states of many (state, action) pairs at once, drawn from ``mdp``'s sparse
+    transitions by one ``searchsorted``: the vectorised core of tabular roll-outs.
+
+    Row ``r = s * A + a`` of the transition matrix holds P(. | s, a); its cumulative sums,
+    offset by r, form one increasing array, so ``r + u`` (u uniform in [0, 1)) falls in
+    row r's segment at the entry of the sampled successor.
+    """
+
+    def __init__(self, mdp: TabularMDP):
+        T = mdp.transition_matrix.tocsr()
+        self.mdp, self.n_actions = mdp, mdp.n_actions
+        counts = np.diff(T.indptr)
+        total = np.cumsum(T.data)
+        before = np.repeat(np.concatenate([[0.0], total])[T.indptr[:-1]], counts)
+        row_sums = np.repeat(np.add.reduceat(T.data, T.indptr[:-1]), counts)
+        # row + P(successor <= this entry | row); the last entry of row r is exactly r + 1
+        self._keys = np.repeat(np.arange(T.shape[0]), counts) + (total - before) / row_sums
+        self._indices, self._row_end = T.indices, T.indptr[1:] - 1
+        self._initial_cum = np.cumsum(mdp.initial)
+
+    def initial(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """(n,) start states drawn from ``mdp.initial``."""
+        pick = np.searchsorted(self._initial_cum, rng.random(n) * self._initial_cum[-1],
+                               side="right")
+        return np.minimum(pick, self.mdp.n_states - 1)
+
+    def step(self, states: np.ndarray, actions: np.ndarray,
+             rng: np.random.Generator) -> np.ndarray:
+        """(n,) successor states of the pairs ``(states[i], actions[i])``."""
+        rows = states * self.n_actions + actions
+        entry = np.searchsorted(self._keys, rows + rng.random(len(rows)), side="right")
+        return self._indices[np.minimum(entry, self._row_end[rows])]
 
 
 def tabular_posterior_spec(posterior: RewardPosterior) -> PosteriorSpec:
