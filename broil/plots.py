@@ -209,3 +209,35 @@ def plot_gap_history(rows, path, title=None) -> Path:
     if len(rows) <= 10:
         ax.legend(fontsize=7)
     return save_figure(fig, path)
+
+
+def plot_gradient_errors(rows, path, title=None) -> Path:
+    """Relative error of each gradient estimator against the number of episodes, log-log,
+    one panel per policy (median over seeds, seeds as dots), with a 1/sqrt(N) guide."""
+    policies = list(dict.fromkeys(r["policy"] for r in rows))
+    estimators = list(dict.fromkeys(r["estimator"] for r in rows))
+    fig, axes = subplots(1, len(policies), figsize=(4.2 * len(policies), 3.6), sharey=True,
+                         squeeze=False)
+    for ax, policy in zip(axes[0], policies, strict=True):
+        for i, estimator in enumerate(estimators):
+            sel = [r for r in rows if r["policy"] == policy and r["estimator"] == estimator]
+            ns = sorted({r["episodes"] for r in sel})
+            med = [np.median([r["rel_error"] for r in sel if r["episodes"] == n]) for n in ns]
+            ax.plot(ns, med, "o-", color=f"C{i}", label=estimator, ms=4)
+            ax.scatter([r["episodes"] for r in sel], [r["rel_error"] for r in sel],
+                       color=f"C{i}", s=6, alpha=0.4)
+        ns = np.array(sorted({r["episodes"] for r in rows}), dtype=float)
+        first = [np.median([r["rel_error"] for r in rows if r["policy"] == policy
+                            and r["estimator"] == "gae" and r["episodes"] == ns[0]])]
+        if np.isfinite(first[0]):
+            ax.plot(ns, first[0] * np.sqrt(ns[0] / ns), "k:", lw=1, label="1/sqrt(N)")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("episodes N")
+        ax.set_title(f"policy: {policy}", fontsize=9)
+        ax.grid(alpha=0.3, which="both")
+    axes[0][0].set_ylabel("|g_hat - g| / |g|")
+    axes[0][0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return save_figure(fig, path)

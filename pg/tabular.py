@@ -146,20 +146,36 @@ def estimate_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: float,
     Advantages are not standardised (training standardises them; that rescales the step).
     Episodes are sampled in chunks of about ``chunk_steps`` steps, so memory stays bounded.
     """
+    return estimate_gradients(mdp, posterior, alpha, lam, logits,
+                              [(estimator, discount_states)], episodes, seed, gae_lambda,
+                              horizon, chunk_steps)[(estimator, discount_states)]
+
+
+def estimate_gradients(mdp: TabularMDP, posterior: RewardPosterior, alpha: float, lam: float,
+                       logits, variants, episodes: int = 5000, seed: int = 0,
+                       gae_lambda: float = 0.97, horizon: int | None = None,
+                       chunk_steps: int = 2_000_000) -> dict:
+    """``estimate_gradient`` for several ``(estimator, discount_states)`` variants from the
+    same sampled episodes: ``{variant: (S, A)}`` (what the gradient check compares)."""
     alpha, lam = check_alpha(alpha), check_lam(lam)
     mdp.check_posterior(posterior)
-    if estimator not in GRADIENT_ESTIMATORS:
-        raise ValueError(f"estimator must be one of {GRADIENT_ESTIMATORS}, got {estimator!r}")
+    variants = [(str(e), bool(d)) for e, d in variants]
+    for estimator, _ in variants:
+        if estimator not in GRADIENT_ESTIMATORS:
+            raise ValueError(f"estimator must be one of {GRADIENT_ESTIMATORS}, "
+                             f"got {estimator!r}")
     if int(episodes) < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
     policy = softmax(_check_logits(mdp, logits))
     S, A, k, gamma = mdp.n_states, mdp.n_actions, mdp.k, mdp.gamma
     horizon = default_horizon(gamma) if horizon is None else int(horizon)
-    critic = successor_features(mdp, policy) if estimator != "rtg" else None
+    # paper uses the gae advantage; only its BROIL weights differ
+    kinds = {("rtg" if e == "rtg" else "gae", d) for e, d in variants}
+    critic = successor_features(mdp, policy) if any(k_ == "gae" for k_, _ in kinds) else None
     rng = np.random.default_rng(seed)
     # the estimate is linear in w_bar, which needs every episode first: accumulate the
-    # gradient of each feature channel, (S*A, k), and project once c is known
-    by_action, by_state = np.zeros((S * A, k)), np.zeros((S, k))
+    # gradient of each feature channel, (S*A, k) and (S, k), and project once c is known
+    sums = {kind: (np.zeros((S * A, k)), np.zeros((S, k))) for kind in kinds}
     episode_sums = []
     per_chunk = max(1, chunk_steps // max(horizon, 1))
     for start in range(0, int(episodes), per_chunk):
@@ -172,26 +188,33 @@ def estimate_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: float,
         features = mdp.features[s, a] * alive[..., None]  # (T, n, k)
         discount = gamma ** np.arange(len(s))[:, None]
         episode_sums.append(np.einsum("tn,tnk->nk", discount, features))
-        done = ep["terminated"] | (alive & ~np.roll(alive, -1, axis=0))
-        done[-1] = alive[-1]  # truncated at the horizon (or the batch's last step)
+        done = ep["terminated"].copy()
+        done[-1] |= alive[-1]  # truncated at the horizon: GAE bootstraps there
         batch = {"features": features, "done": (done | ~alive).astype(float),
                  "terminated": (ep["terminated"] | ~alive).astype(float)}
         if critic is not None:
             batch["values"] = critic[s] * alive[..., None]
             batch["next_values"] = critic[ep["next_states"]] * alive[..., None]
-        adv, _ = feature_advantages(batch, gamma, gae_lambda,
-                                    "rtg" if estimator == "rtg" else "gae")
-        weight = (discount if discount_states else 1.0) * alive  # (T, n)
-        contribution = (weight[..., None] * adv).reshape(-1, k)
-        index = (s * A + a).reshape(-1)
-        for j in range(k):  # score of a softmax: e_a - pi(s), in row s
-            by_action[:, j] += np.bincount(index, contribution[:, j], minlength=S * A)
-            by_state[:, j] += np.bincount(s.reshape(-1), contribution[:, j], minlength=S)
+        index, states = (s * A + a).reshape(-1), s.reshape(-1)
+        for kind in {kind for kind, _ in kinds}:
+            adv, _ = feature_advantages(batch, gamma, gae_lambda, kind)
+            for discounted in {d for kind_, d in kinds if kind_ == kind}:
+                weight = (discount if discounted else 1.0) * alive  # (T, n)
+                contribution = (weight[..., None] * adv).reshape(-1, k)
+                by_action, by_state = sums[(kind, discounted)]
+                for j in range(k):  # score of a softmax: e_a - pi(s), in row s
+                    by_action[:, j] += np.bincount(index, contribution[:, j],
+                                                   minlength=S * A)
+                    by_state[:, j] += np.bincount(states, contribution[:, j], minlength=S)
     psi = posterior.returns(np.concatenate(episode_sums).mean(axis=0))
-    weigh = paper_weights if estimator == "paper" else broil_weights
-    w_bar = posterior.weights.T @ weigh(psi, posterior.probs, alpha, lam)
-    grad = by_action.reshape(S, A, k) - policy[..., None] * by_state[:, None, :]
-    return grad @ w_bar / int(episodes)
+    out = {}
+    for estimator, discounted in variants:
+        weigh = paper_weights if estimator == "paper" else broil_weights
+        w_bar = posterior.weights.T @ weigh(psi, posterior.probs, alpha, lam)
+        by_action, by_state = sums[("rtg" if estimator == "rtg" else "gae", discounted)]
+        grad = by_action.reshape(S, A, k) - policy[..., None] * by_state[:, None, :]
+        out[(estimator, discounted)] = grad @ w_bar / int(episodes)
+    return out
 
 
 def exact_natural_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: float,

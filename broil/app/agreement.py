@@ -90,6 +90,87 @@ def measure(env_name: str, method: str, alphas=ALPHAS, lams=LAMS, seed: int = 0,
 
 TARGETS = {"exact": 1e-3, "ppo": 0.02, "vpg": 0.02, "rtg": 0.05}
 
+# ----------------------------------------------------------------- the gradient check
+#: (estimator, discount_states) of ``pg.tabular.estimate_gradients``, with their labels
+GRADIENT_VARIANTS = {("rtg", True): "rtg", ("gae", True): "gae", ("paper", True): "paper",
+                     ("gae", False): "gae, no gamma^t"}
+GRADIENT_POLICIES = ("uniform", "random", "near-optimum")
+GRADIENT_EPISODES = (10, 100, 1_000, 10_000, 100_000)
+
+
+def gradient_policy(name: str, mdp, posterior, alpha: float, lam: float, seed: int = 0):
+    """Logits (S, A) of a policy the gradient is checked at: ``uniform``; ``random``
+    (standard normal logits); ``near-optimum``: 0.9 x the LP's optimal policy + 0.1 x
+    uniform (interior, so the gradient is not zero)."""
+    S, A = mdp.n_states, mdp.n_actions
+    if name == "uniform":
+        return np.zeros((S, A))
+    if name == "random":
+        return np.random.default_rng(seed).normal(size=(S, A))
+    if name == "near-optimum":
+        return np.log(0.9 * solve_broil(mdp, posterior, alpha, lam).policy + 0.1 / A)
+    raise ValueError(f"policy must be one of {GRADIENT_POLICIES}, got {name!r}")
+
+
+def gradient_errors(env_name: str, alpha: float = 0.9, lam: float = 0.5,
+                    policies=GRADIENT_POLICIES, episodes=GRADIENT_EPISODES, seeds=(0, 1, 2),
+                    progress=None, skip=()) -> list[dict]:
+    """Relative error ``|g_hat - g| / |g|`` and cosine of every estimator variant against
+    ``pg.tabular.exact_gradient``, one row per (policy, variant, episodes, seed). The
+    variants share their sampled episodes (``estimate_gradients``); ``progress(rows)`` is
+    called after each (policy, episodes, seed), and the ones in ``skip`` are not run."""
+    mdp, post = make_env(env_name)
+    rows = []
+    for policy in policies:
+        logits = gradient_policy(policy, mdp, post, alpha, lam)
+        exact = tabular.exact_gradient(mdp, post, alpha, lam, logits)
+        norm = float(np.linalg.norm(exact))
+        for n in episodes:
+            for seed in seeds:
+                if (policy, int(n), seed) in skip:
+                    continue
+                start = time.perf_counter()
+                estimates = tabular.estimate_gradients(mdp, post, alpha, lam, logits,
+                                                       list(GRADIENT_VARIANTS), int(n),
+                                                       seed=seed)
+                seconds = time.perf_counter() - start
+                for variant, g_hat in estimates.items():
+                    rows.append({
+                        "env": env_name, "alpha": alpha, "lam": lam, "policy": policy,
+                        "estimator": GRADIENT_VARIANTS[variant], "episodes": int(n),
+                        "seed": seed, "rel_error": float(np.linalg.norm(g_hat - exact) / norm),
+                        "cosine": float(np.sum(g_hat * exact) / max(
+                            np.linalg.norm(g_hat) * norm, 1e-300)),
+                        "gradient_norm": norm, "seconds": seconds})
+                if progress is not None:
+                    progress(rows[-len(estimates):])
+    return rows
+
+
+def gradient_summary(rows: list[dict]) -> list[dict]:
+    """Per (policy, estimator, episodes): median relative error and mean cosine over seeds,
+    and per (policy, estimator) the slope of log error against log episodes from 1,000 on
+    (-0.5: an unbiased estimator's 1/sqrt(N); near 0: a bias floor)."""
+    out = []
+    keys = sorted({(r["policy"], r["estimator"]) for r in rows},
+                  key=lambda k: (GRADIENT_POLICIES.index(k[0]) if k[0] in GRADIENT_POLICIES
+                                 else 99, k[1]))
+    for policy, estimator in keys:
+        sel = [r for r in rows if r["policy"] == policy and r["estimator"] == estimator]
+        ns = sorted({r["episodes"] for r in sel})
+        medians = [float(np.median([r["rel_error"] for r in sel if r["episodes"] == n]))
+                   for n in ns]
+        tail = [(n, e) for n, e in zip(ns, medians, strict=True) if n >= 1_000]
+        slope = (float(np.polyfit(np.log10([n for n, _ in tail]),
+                                  np.log10([e for _, e in tail]), 1)[0])
+                 if len(tail) >= 2 else float("nan"))
+        for n, median in zip(ns, medians, strict=True):
+            out.append({"policy": policy, "estimator": estimator, "episodes": n,
+                        "rel_error": median, "cosine": float(np.mean(
+                            [r["cosine"] for r in sel if r["episodes"] == n])),
+                        "slope": slope})
+    return out
+
 
 def markdown_summary(folders) -> str:
     """One table row per ``agreement.json`` (as written by ``broil validate``): settings

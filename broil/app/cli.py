@@ -17,7 +17,15 @@ from pathlib import Path
 import numpy as np
 
 from broil.app.agreement import ENVS as VALIDATION_ENVS
-from broil.app.agreement import TARGETS, make_env, measure
+from broil.app.agreement import (
+    GRADIENT_EPISODES,
+    GRADIENT_POLICIES,
+    TARGETS,
+    gradient_errors,
+    gradient_summary,
+    make_env,
+    measure,
+)
 from broil.app.flags import add_dataclass_flags, field_names, values
 from broil.app.pipeline import PipelineConfig, run_pipeline
 from broil.brex import sample_posterior
@@ -29,6 +37,7 @@ from broil.plots import (
     plot_distribution,
     plot_frontier,
     plot_gap_history,
+    plot_gradient_errors,
     plot_occupancy,
     plot_trace,
 )
@@ -169,7 +178,9 @@ def _parser() -> argparse.ArgumentParser:
         "validate", help="LP versus policy gradient: the relative gap to the exact optimum",
         description="Train BROIL with a policy-gradient method on a tabular MDP for each "
                     "(alpha, lam), evaluate the policy exactly, and compare with the LP: "
-                    "gap = (LP - PG) / (LP - uniform policy).")
+                    "gap = (LP - PG) / (LP - uniform policy). With --gradient: the gradient "
+                    "check instead, every estimator's sampled gradient against the exact "
+                    "one, over the number of episodes.")
     p_va.add_argument("--env", default="lava", choices=VALIDATION_ENVS)
     p_va.add_argument("--method", default="ppo", choices=tabular.METHODS)
     p_va.add_argument("--alphas", default="0,0.5,0.9,0.95,0.99", help=ALPHA_HELP)
@@ -180,7 +191,21 @@ def _parser() -> argparse.ArgumentParser:
                            "PPO, 1e-2 for VPG and RTG, which take one step per epoch)")
     p_va.add_argument("--seed", type=int, default=0)
     p_va.add_argument("--out", type=Path, default=None,
-                      help="output folder (default results/validate-ENV-METHOD)")
+                      help="output folder (default results/validate-ENV-METHOD, with "
+                           "--gradient results/validate-gradient-ENV)")
+    grad = p_va.add_argument_group(
+        "gradient check (--gradient)",
+        "relative error |g_hat - g| / |g| and cosine of the estimators rtg, gae (exact "
+        "successor-feature critic), paper (Eq. 9 weights) and gae without gamma^t, against "
+        "pg.tabular.exact_gradient; resumable (finished points are kept in OUT)")
+    grad.add_argument("--gradient", action="store_true", help="run the gradient check")
+    grad.add_argument("--alpha", type=float, default=0.9, help=ALPHA_HELP + " (default 0.9)")
+    grad.add_argument("--lam", type=float, default=0.5, help=LAM_HELP + " (default 0.5)")
+    grad.add_argument("--episodes", default=",".join(map(str, GRADIENT_EPISODES)),
+                      help="numbers of episodes (default %(default)s)")
+    grad.add_argument("--seeds", type=int, default=3, help="seeds per point (default 3)")
+    grad.add_argument("--policies", default=",".join(GRADIENT_POLICIES),
+                      help="policies to check the gradient at (default %(default)s)")
     p_va.set_defaults(func=cmd_validate)
 
     p_sw = sub.add_parser(
@@ -389,6 +414,8 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_validate(args) -> int:
+    if args.gradient:
+        return cmd_gradient(args)
     alphas, lams = _parse_floats(args.alphas, "--alphas"), _parse_floats(args.lams, "--lams")
     out = args.out or Path("results") / f"validate-{args.env}-{args.method}"
     target = TARGETS[args.method]
@@ -416,6 +443,43 @@ def cmd_validate(args) -> int:
     plot_gap_history(rows, out / "gap_history.png",
                      title=f"{args.env}: {args.method}, gap to the LP over training")
     print(f"wrote {out}/agreement.json, frontier.png, gap_history.png")
+    return 0
+
+
+def cmd_gradient(args) -> int:
+    out = args.out or Path("results") / f"validate-gradient-{args.env}"
+    episodes = [int(n) for n in _parse_floats(args.episodes, "--episodes")]
+    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    bad = set(policies) - set(GRADIENT_POLICIES)
+    if bad or not policies:
+        raise ValueError(f"--policies must be among {GRADIENT_POLICIES}, got {args.policies!r}")
+    if args.seeds < 1 or not episodes or min(episodes) < 1:
+        raise ValueError("--seeds and every --episodes must be at least 1")
+    saved = out / "gradient_rows.json"
+    rows = json.loads(saved.read_text()) if saved.exists() else []
+    rows = [r for r in rows if r["alpha"] == args.alpha and r["lam"] == args.lam]
+    print(f"{args.env}: gradient check at alpha={args.alpha:g}, lam={args.lam:g}; "
+          f"{len(rows)} estimates kept from an earlier run")
+
+    def progress(new):
+        rows.extend(new)
+        write_json(saved, rows)
+        r = new[0]
+        print(f"  {r['policy']} N={r['episodes']} seed {r['seed']}: " + ", ".join(
+            f"{x['estimator']} {x['rel_error']:.3g}" for x in new) + f" ({r['seconds']:.1f} s)",
+            file=sys.stderr, flush=True)
+
+    done = {(r["policy"], r["episodes"], r["seed"]) for r in rows}
+    gradient_errors(args.env, args.alpha, args.lam, policies, episodes,
+                    seeds=range(args.seeds), progress=progress, skip=done)
+    summary = gradient_summary(rows)
+    print_table(summary, ["policy", "estimator", "episodes", "rel_error", "cosine", "slope"])
+    write_json(out / "gradient.json", {"env": args.env, "alpha": args.alpha,
+                                       "lam": args.lam, "rows": rows, "summary": summary})
+    plot_gradient_errors(rows, out / "gradient.png",
+                         title=f"{args.env}: sampled against exact gradient, alpha = "
+                               f"{args.alpha:g}, lam = {args.lam:g}")
+    print(f"wrote {out}/gradient.json, gradient.png")
     return 0
 
 
