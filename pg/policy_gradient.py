@@ -212,10 +212,16 @@ def collect(envs, actor, critic, config: Config, epoch: int, k: int) -> dict:
     batch = {name: np.asarray(v) for name, v in buf.items()}
     # the last step of each environment ends the segment: GAE stops and bootstraps there
     batch["done"][-1] = 1.0
-    if not episodes["features"]:
-        # no episode finished: estimate psi from the open ones, bootstrapped by the critic
-        tail = discount[:, None] * batch["next_values"][-1] if critic is not None else 0.0
-        episodes["features"] = list(running_features + tail)
+    # psi comes from every episode the window started: those still open at its end count
+    # too, bootstrapped by the critic. Dropping them over-represents short episodes (the
+    # inspection paradox), and an episode's length correlates with its return. Without a
+    # critic (rtg) the open ones count, unbootstrapped, only when no episode finished.
+    open_ = lengths > 0
+    if critic is not None:
+        tail = discount[open_, None] * batch["next_values"][-1][open_]
+        episodes["features"].extend(running_features[open_] + tail)
+    elif not episodes["features"]:
+        episodes["features"] = list(running_features)
     batch["episodes"] = {name: np.asarray(v) for name, v in episodes.items()}
     return batch
 
@@ -295,15 +301,22 @@ class TrainResult:
 
 def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
           env_fn: Callable[[], gym.Env] | None = None, progress: bool = True,
-          resume: bool = False, epoch_callback=None) -> TrainResult:
+          resume: bool = False, epoch_callback=None,
+          vector_env_fn: Callable[[], gym.vector.VectorEnv] | None = None) -> TrainResult:
     """Train a BROIL policy. ``spec`` overrides ``config.posterior``; ``env_fn`` builds
-    the environment instead of ``gym.make(config.env)``; ``epoch_callback(actor, epoch)``
-    is called after every epoch's update."""
+    the environment instead of ``gym.make(config.env)``; ``vector_env_fn`` builds all
+    ``config.n_envs`` of them at once (a vector environment with same-step autoreset that
+    puts the features in ``info`` itself, like ``TabularVectorEnv``);
+    ``epoch_callback(actor, epoch)`` is called after every epoch's update."""
     spec = spec or get_posterior(config.posterior)
     posterior, k = spec.posterior, spec.posterior.k
     run_dir = None if run_dir is None else Path(run_dir)
     torch.manual_seed(config.seed)
-    envs = make_vector_env(config, spec, env_fn)
+    envs = vector_env_fn() if vector_env_fn is not None else make_vector_env(config, spec,
+                                                                             env_fn)
+    if envs.num_envs != config.n_envs:
+        raise ValueError(f"vector_env_fn made {envs.num_envs} environments, config.n_envs "
+                         f"is {config.n_envs}")
     obs_dim = int(np.prod(envs.single_observation_space.shape))
     actor = make_actor(envs.single_action_space, obs_dim, config.hidden, config.normalize_obs)
     # the critic shares the actor's normaliser (one set of statistics)

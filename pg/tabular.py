@@ -29,6 +29,7 @@ from broil import RewardPosterior, TabularMDP
 from broil._validation import as_finite_array, check_alpha, check_lam
 from broil.envs.tabular_gym import (
     TabularGymEnv,
+    TabularVectorEnv,
     TransitionSampler,
     tabular_posterior_spec,
     terminal_states,
@@ -291,7 +292,7 @@ def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
 def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
           lam: float = 0.5, method: str = "exact", seed: int = 0, epochs: int = 50,
           steps_per_epoch: int = 4000, horizon: int | None = None, history=None,
-          **options) -> np.ndarray:
+          vectorized: bool = True, **options) -> np.ndarray:
     """A BROIL policy (S, A) for a tabular MDP; see the module docstring for the methods.
 
     ``options`` go to ``exact_natural_gradient`` (iterations; step_size and
@@ -313,7 +314,7 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
         # one policy step per epoch: Spinning Up's 3e-4 barely moves a one-hot softmax in
         # tens of epochs (lava: gap 0.96 after 20 epochs at 3e-4, below 1e-6 after 40 at 1e-2)
         options.setdefault("pi_lr", 1e-2)
-    horizon = horizon or int(np.ceil(np.log(1e-4) / np.log(max(mdp.gamma, 1e-12))))
+    horizon = horizon or default_horizon(mdp.gamma)
     config = Config(env="tabular", posterior="tabular", algo=method, alpha=alpha, lam=lam,
                     epochs=epochs, steps_per_epoch=steps_per_epoch, gamma=mdp.gamma,
                     seed=seed, **options)
@@ -323,8 +324,16 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
         def callback(actor, epoch):
             history.append(evaluate_policy(mdp, posterior, policy_table(actor, mdp), alpha,
                                            lam).objective)
-    result = pg_train(config, spec=spec, env_fn=lambda: TabularGymEnv(mdp, horizon),
-                      progress=False, epoch_callback=callback)
+    if vectorized:
+        envs = {"vector_env_fn": lambda: TabularVectorEnv(mdp, config.n_envs, horizon)}
+    else:
+        envs = {"env_fn": lambda: TabularGymEnv(mdp, horizon)}
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # small networks gain nothing from intra-op threads
+    try:
+        result = pg_train(config, spec=spec, progress=False, epoch_callback=callback, **envs)
+    finally:
+        torch.set_num_threads(threads)
     return policy_table(result.actor, mdp)
 
 

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from broil import TabularMDP
 from broil.app.agreement import policy_gap as relative_gap
 from broil.envs import lava_corridor
-from broil.envs.tabular_gym import TabularGymEnv
+from broil.envs.tabular_gym import TabularGymEnv, TabularVectorEnv
 from broil.envs.wrappers import FeatureReward, info_phi_features
 from pg import TabularPolicy, run_episodes, tabular
 
@@ -69,3 +69,64 @@ def test_bad_method():
     env = lava_corridor()
     with pytest.raises(ValueError, match="method must be one of"):
         tabular.train(env.mdp, env.posterior, 0.9, 0.5, method="sgd")
+
+
+# ----------------------------------------------------------------- the vectorised env, psi
+def variable_length_mdp():
+    """From state 0: w.p. 0.5 a short episode (state 1: feature +1, then the terminal state
+    3), w.p. 0.5 a long one (state 2: feature -0.1 per step, leaves for 3 w.p. 0.05)."""
+    P = np.zeros((4, 1, 4))
+    P[0, 0, [1, 2]] = 0.5
+    P[1, 0, 3] = 1.0
+    P[2, 0, 2], P[2, 0, 3] = 0.95, 0.05
+    P[3, 0, 3] = 1.0
+    phi = np.zeros((4, 1, 1))
+    phi[1], phi[2] = 1.0, -0.1
+    return TabularMDP(P, [1.0, 0, 0, 0], 0.99, phi)
+
+
+def test_vector_env_steps_like_the_mdp():
+    mdp, _ = random_instance(5, 3, 2, 2, seed=4, concentration=0.5)
+    env = TabularVectorEnv(mdp, 20_000, horizon=10)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (20_000, 5) and np.all(obs.sum(axis=1) == 1)
+    start = obs.argmax(axis=1)
+    obs, _, terminated, truncated, info = env.step(np.full(20_000, 2))
+    counts = np.bincount(info["final_obs"][start == 1].argmax(axis=1), minlength=5)
+    np.testing.assert_allclose(counts / counts.sum(), mdp.transitions[1, 2], atol=0.03)
+    np.testing.assert_array_equal(info["features"], mdp.features[start, 2])
+    assert not truncated.any()
+    for _ in range(9):
+        obs, _, terminated, truncated, info = env.step(np.zeros(20_000, int))
+    assert truncated.all() and not terminated.any()  # the horizon, then autoreset
+    again = TabularVectorEnv(mdp, 20_000, horizon=10)
+    np.testing.assert_array_equal(again.reset(seed=0)[0], env.reset(seed=0)[0])
+
+
+def test_psi_from_a_window_is_unbiased_when_episode_lengths_vary():
+    """Episodes still open at the end of an epoch count, bootstrapped by the critic (here
+    the exact successor features): the estimate of mu is unbiased. Only the finished ones
+    would over-represent short episodes, which here are the better ones."""
+    import torch
+
+    from pg.core import CategoricalActor
+    from pg.policy_gradient import Config, collect
+
+    mdp = variable_length_mdp()
+    exact = mdp.feature_expectations(np.ones((4, 1)))
+    critic = torch.nn.Linear(4, 1, bias=False)
+    with torch.no_grad():
+        critic.weight.copy_(torch.as_tensor(
+            tabular.successor_features(mdp, np.ones((4, 1))).T, dtype=torch.float32))
+    actor = CategoricalActor(4, 1, hidden=(4,))
+    config = Config(n_envs=16, steps_per_epoch=16 * 30, gamma=mdp.gamma)
+    envs = TabularVectorEnv(mdp, 16, horizon=2_000)
+    estimates, finished_only = [], []
+    for epoch in range(300):
+        batch = collect(envs, actor, critic, config, epoch, k=1)
+        sums, n_finished = batch["episodes"]["features"], len(batch["episodes"]["length"])
+        estimates.append(sums.mean(axis=0)[0])
+        finished_only.append(sums[:n_finished].mean(axis=0)[0])
+    stderr = np.std(estimates) / np.sqrt(len(estimates))
+    assert abs(np.mean(estimates) - exact[0]) < 4 * stderr
+    assert np.mean(finished_only) - exact[0] > 10 * stderr  # the inspection paradox

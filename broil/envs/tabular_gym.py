@@ -102,6 +102,71 @@ class TransitionSampler:
         return self._indices[np.minimum(entry, self._row_end[rows])]
 
 
+class TabularVectorEnv(gym.vector.VectorEnv):
+    """``num_envs`` copies of ``TabularGymEnv`` stepped together as numpy arrays.
+
+    The same episodes in distribution as a ``SyncVectorEnv`` of ``FeatureReward``-wrapped
+    ``TabularGymEnv`` (one-hot observations, termination on entering a terminal state,
+    truncation after ``horizon`` steps, same-step autoreset), without gymnasium's per-step
+    Python loop: ``info["features"]`` (E, k) holds each step's phi(s, a) and
+    ``info["true_reward"]`` zeros, as the wrapper puts them, and an environment that ended
+    reports its last observation in ``info["final_obs"]`` and its step in
+    ``info["final_info"]``. ``reset(seed=...)`` seeds one generator for all copies (a list
+    of seeds, as ``pg.train`` passes, is one seed sequence).
+    """
+
+    metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+
+    def __init__(self, mdp: TabularMDP, num_envs: int, horizon: int = 1000):
+        if int(num_envs) < 1:
+            raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+        if int(horizon) < 1:
+            raise ValueError(f"horizon must be at least 1, got {horizon}")
+        self.mdp, self.num_envs, self.horizon = mdp, int(num_envs), int(horizon)
+        self.single_observation_space = gym.spaces.Box(0.0, 1.0, (mdp.n_states,),
+                                                       dtype=np.float32)
+        self.single_action_space = gym.spaces.Discrete(mdp.n_actions)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space,
+                                                              self.num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space,
+                                                         self.num_envs)
+        self._sampler, self._terminal = TransitionSampler(mdp), terminal_states(mdp)
+        self._rng = np.random.default_rng()
+        self._state = np.zeros(self.num_envs, dtype=np.int64)
+        self._t = np.zeros(self.num_envs, dtype=np.int64)
+
+    def _one_hot(self, states) -> np.ndarray:
+        obs = np.zeros((len(states), self.mdp.n_states), dtype=np.float32)
+        obs[np.arange(len(states)), states] = 1.0
+        return obs
+
+    def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self._state = self._sampler.initial(self.num_envs, self._rng)
+        self._t[:] = 0
+        return self._one_hot(self._state), {"state": self._state.copy()}
+
+    def step(self, actions):
+        actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
+        phi = self.mdp.features[self._state, actions]
+        state = self._sampler.step(self._state, actions, self._rng)
+        self._t += 1
+        terminated = self._terminal[state]
+        truncated = ~terminated & (self._t >= self.horizon)
+        done = terminated | truncated
+        final_obs = self._one_hot(state)
+        if done.any():  # same-step autoreset
+            state = state.copy()
+            state[done] = self._sampler.initial(int(done.sum()), self._rng)
+            self._t[done] = 0
+        self._state = state
+        step_info = {"features": phi, "true_reward": np.zeros(self.num_envs)}
+        info = dict(step_info, state=state.copy(), final_obs=final_obs,
+                    final_info=step_info, _final_obs=done, _final_info=done)
+        return (self._one_hot(state), np.zeros(self.num_envs), terminated, truncated, info)
+
+
 def tabular_posterior_spec(posterior: RewardPosterior) -> PosteriorSpec:
     """A ``PosteriorSpec`` whose feature function reads ``info["phi"]`` of the tabular env."""
     return PosteriorSpec(name="tabular", feature_fn=info_phi_features,
