@@ -15,12 +15,15 @@ from __future__ import annotations
 import json
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
+from functools import cache
 from pathlib import Path
 
 import numpy as np
 
 from broil.envs import make_tabular, random_mdp
 from broil.evaluation import evaluate_policy
+from broil.io import write_json
 from lp import solve_broil
 from pg import tabular
 
@@ -58,34 +61,100 @@ def policy_gap(mdp, posterior, policy, alpha: float, lam: float) -> float:
                         evaluate_policy(mdp, posterior, policy, alpha, lam).objective)
 
 
+def measure_setting(mdp, post, env_name: str, method: str, alpha: float, lam: float,
+                    seed: int = 0, epochs: int = 30, **options) -> dict:
+    """Train ``method`` at (alpha, lam) and compare with the LP: the row of one setting
+    (LP optimum, uniform policy, the method's policy, the gap, the gap after every
+    iteration / epoch in ``gap_history``)."""
+    best = solve_broil(mdp, post, alpha, lam)
+    base = uniform_objective(mdp, post, alpha, lam)
+    history: list[float] = []
+    start = time.perf_counter()
+    kwargs = dict(options) if method == "exact" else dict(options, epochs=epochs)
+    policy = tabular.train(mdp, post, alpha, lam, method=method, seed=seed, history=history,
+                           **kwargs)
+    seconds = time.perf_counter() - start
+    ev = evaluate_policy(mdp, post, policy, alpha, lam)
+    return {
+        "env": env_name, "method": method, "alpha": alpha, "lam": lam, "seed": seed,
+        "lp_objective": best.objective, "uniform_objective": base,
+        "objective": ev.objective, "expected_return": ev.expected_return, "cvar": ev.cvar,
+        "gap": relative_gap(best.objective, base, ev.objective), "seconds": seconds,
+        "gap_history": [relative_gap(best.objective, base, v) for v in history],
+    }
+
+
 def measure(env_name: str, method: str, alphas=ALPHAS, lams=LAMS, seed: int = 0,
             epochs: int = 30, progress=None, **options) -> list[dict]:
-    """One row per (alpha, lam): LP optimum, uniform policy, the method's policy, the gap,
-    and the gap after every iteration / epoch (``gap_history``)."""
+    """One row per (alpha, lam) (``measure_setting``); ``random-mdp`` is the one of
+    ``seed``."""
     mdp, post = make_env(env_name, seed)
     rows = []
     for alpha in alphas:
         for lam in lams:
-            best = solve_broil(mdp, post, alpha, lam)
-            base = uniform_objective(mdp, post, alpha, lam)
-            history: list[float] = []
-            start = time.perf_counter()
-            kwargs = dict(options) if method == "exact" else dict(options, epochs=epochs)
-            policy = tabular.train(mdp, post, alpha, lam, method=method, seed=seed,
-                                   history=history, **kwargs)
-            seconds = time.perf_counter() - start
-            ev = evaluate_policy(mdp, post, policy, alpha, lam)
-            rows.append({
-                "env": env_name, "method": method, "alpha": alpha, "lam": lam,
-                "lp_objective": best.objective, "uniform_objective": base,
-                "objective": ev.objective, "expected_return": ev.expected_return,
-                "cvar": ev.cvar, "gap": relative_gap(best.objective, base, ev.objective),
-                "seconds": seconds,
-                "gap_history": [relative_gap(best.objective, base, v) for v in history],
-            })
+            rows.append(measure_setting(mdp, post, env_name, method, alpha, lam, seed,
+                                        epochs, **options))
             if progress is not None:
                 progress(rows[-1])
     return rows
+
+
+# ----------------------------------------------------------------- the whole table
+SAMPLED_METHODS = ("ppo", "vpg", "rtg")
+
+
+@cache
+def _instance(env_name: str):
+    return make_env(env_name, 0)
+
+
+def _setting_job(job) -> dict:
+    path, env_name, method, alpha, lam, seed, epochs = job
+    mdp, post = _instance(env_name)
+    row = measure_setting(mdp, post, env_name, method, alpha, lam, seed, epochs)
+    write_json(path, row)
+    return row
+
+
+def table_folder(root, env_name: str, method: str, seed: int) -> Path:
+    return Path(root) / f"{env_name}-{method}-s{seed}"
+
+
+def agreement_table(root, envs=ENVS, methods=SAMPLED_METHODS, alphas=ALPHAS, lams=LAMS,
+                    seeds=(0,), epochs: int = 20, workers: int = 2, log=print) -> list[Path]:
+    """Every (env, method, alpha, lam, seed) of the agreement table, on ``workers``
+    processes, resumable: each setting's row is written to
+    ``ROOT/ENV-METHOD-sSEED/a{alpha}-l{lam}.json`` when it finishes and skipped by a rerun;
+    each folder then gets its ``agreement.json`` (``markdown_summary`` reads them). The MDP
+    is the same for every seed (the random MDP is ``broil.envs.random_mdp(seed=0)``); the
+    seed is the training seed."""
+    jobs, folders = [], []
+    for env_name in envs:
+        for method in methods:
+            for seed in seeds:
+                folder = table_folder(root, env_name, method, seed)
+                folders.append(folder)
+                for alpha in alphas:
+                    for lam in lams:
+                        path = folder / f"a{alpha:g}-l{lam:g}.json"
+                        if not path.exists():
+                            jobs.append((path, env_name, method, alpha, lam, seed, epochs))
+    total = len(folders) * len(alphas) * len(lams)
+    log(f"agreement table: {total} settings, {total - len(jobs)} done, {len(jobs)} to run "
+        f"on {workers} processes")
+    start = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+        for i, row in enumerate(pool.map(_setting_job, jobs), 1):
+            elapsed = time.perf_counter() - start
+            log(f"  [{i}/{len(jobs)}] {row['env']} {row['method']} seed {row['seed']} "
+                f"alpha={row['alpha']:g} lam={row['lam']:g}: gap {row['gap']:.2e} "
+                f"({row['seconds']:.0f} s; {elapsed / 60:.1f} min, about "
+                f"{elapsed / i * (len(jobs) - i) / 60:.0f} min left)")
+    for folder in folders:
+        rows = [json.loads((folder / f"a{a:g}-l{x:g}.json").read_text())
+                for a in alphas for x in lams]
+        write_json(folder / "agreement.json", rows)
+    return folders
 
 
 TARGETS = {"exact": 1e-3, "ppo": 0.02, "vpg": 0.02, "rtg": 0.05}
@@ -175,15 +244,19 @@ def gradient_summary(rows: list[dict]) -> list[dict]:
 def markdown_summary(folders) -> str:
     """One table row per ``agreement.json`` (as written by ``broil validate``): settings
     within the target, worst and median gap, seconds per setting, failing settings."""
-    lines = ["| env | method | target | settings within | worst gap | median gap | "
-             "s / setting | failing (alpha, lam) |", "|---|---|---:|---:|---:|---:|---:|---|"]
+    lines = ["| env | method | seed | target | settings within | worst gap | median gap | "
+             "s / setting | failing (alpha, lam) |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---|"]
     for folder in folders:
         rows = json.loads((Path(folder) / "agreement.json").read_text())
         method, target = rows[0]["method"], TARGETS[rows[0]["method"]]
         gaps = np.array([r["gap"] for r in rows])
         failing = [f"({r['alpha']:g}, {r['lam']:g})" for r in rows if r["gap"] >= target]
+        if len(failing) == len(rows):
+            failing = ["all"]
         lines.append(
-            f"| {rows[0]['env']} | {method} | {target:g} | {int(np.sum(gaps < target))} / "
+            f"| {rows[0]['env']} | {method} | {rows[0].get('seed', 0)} | {target:g} | "
+            f"{int(np.sum(gaps < target))} / "
             f"{len(rows)} | {gaps.max():.1e} | {np.median(gaps):.1e} | "
             f"{np.mean([r['seconds'] for r in rows]):.0f} | {', '.join(failing) or '-'} |")
     return "\n".join(lines)

@@ -20,10 +20,13 @@ from broil.app.agreement import ENVS as VALIDATION_ENVS
 from broil.app.agreement import (
     GRADIENT_EPISODES,
     GRADIENT_POLICIES,
+    SAMPLED_METHODS,
     TARGETS,
+    agreement_table,
     gradient_errors,
     gradient_summary,
     make_env,
+    markdown_summary,
     measure,
 )
 from broil.app.flags import add_dataclass_flags, field_names, values
@@ -193,6 +196,19 @@ def _parser() -> argparse.ArgumentParser:
     p_va.add_argument("--out", type=Path, default=None,
                       help="output folder (default results/validate-ENV-METHOD, with "
                            "--gradient results/validate-gradient-ENV)")
+    table = p_va.add_argument_group(
+        "the whole agreement table (--all)",
+        "every environment x sampled method x (alpha, lam) x seed on a process pool, "
+        "resumable (each setting's row is kept in OUT/ENV-METHOD-sSEED/); prints the "
+        "summary table")
+    table.add_argument("--all", action="store_true", help="run the whole table")
+    table.add_argument("--methods", default=",".join(SAMPLED_METHODS),
+                       help="methods of the table (default %(default)s)")
+    table.add_argument("--envs", default=",".join(VALIDATION_ENVS),
+                       help="environments of the table (default %(default)s)")
+    table.add_argument("--table-seeds", default="0",
+                       help="training seeds of the table (default %(default)s)")
+    table.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     grad = p_va.add_argument_group(
         "gradient check (--gradient)",
         "relative error |g_hat - g| / |g| and cosine of the estimators rtg, gae (exact "
@@ -416,6 +432,8 @@ def cmd_evaluate(args) -> int:
 def cmd_validate(args) -> int:
     if args.gradient:
         return cmd_gradient(args)
+    if args.all:
+        return cmd_table(args)
     alphas, lams = _parse_floats(args.alphas, "--alphas"), _parse_floats(args.lams, "--lams")
     out = args.out or Path("results") / f"validate-{args.env}-{args.method}"
     target = TARGETS[args.method]
@@ -443,6 +461,26 @@ def cmd_validate(args) -> int:
     plot_gap_history(rows, out / "gap_history.png",
                      title=f"{args.env}: {args.method}, gap to the LP over training")
     print(f"wrote {out}/agreement.json, frontier.png, gap_history.png")
+    return 0
+
+
+def cmd_table(args) -> int:
+    out = args.out or Path("results/validate")
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    envs = [e.strip() for e in args.envs.split(",") if e.strip()]
+    if not methods or set(methods) - set(tabular.METHODS):
+        raise ValueError(f"--methods must be among {tabular.METHODS}, got {args.methods!r}")
+    if not envs or set(envs) - set(VALIDATION_ENVS):
+        raise ValueError(f"--envs must be among {VALIDATION_ENVS}, got {args.envs!r}")
+    seeds = [int(x) for x in _parse_floats(args.table_seeds, "--table-seeds")]
+    start = time.perf_counter()
+    folders = agreement_table(out, envs, methods, _parse_floats(args.alphas, "--alphas"),
+                              _parse_floats(args.lams, "--lams"), seeds, args.epochs,
+                              args.workers, log=lambda line: print(line, flush=True))
+    summary = markdown_summary(folders)
+    (out / "table.md").write_text(summary + "\n")
+    print(summary)
+    print(f"wrote {out}/table.md ({(time.perf_counter() - start) / 60:.1f} min in this run)")
     return 0
 
 
