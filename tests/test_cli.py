@@ -249,3 +249,31 @@ def test_sweep_defaults_are_the_sweep_specs():
     assert changed.config["normalize_obs"] is False and changed.config["hidden"] == (8,)
     assert changed.config["train_v_iters"] == 5 and changed.config["epochs"] == 200
     assert changed.alphas == (0.0, 0.5) and changed.seeds == 2
+
+
+def test_validate_gradient_writes_the_check_and_resumes(tmp_path, capsys):
+    args = ["validate", "--gradient", "--env", "random-mdp", "--episodes", "10,1000",
+            "--seeds", "2", "--policies", "uniform,random", "--out", str(tmp_path)]
+    assert main(args) == 0
+    data = json.loads((tmp_path / "gradient.json").read_text())
+    assert len(data["rows"]) == 2 * 2 * 2 * 4  # policies x episodes x seeds x estimators
+    big = [r for r in data["rows"] if r["episodes"] == 1000 and r["estimator"] == "gae"]
+    assert all(r["rel_error"] < 0.2 and r["cosine"] > 0.98 for r in big)
+    assert (tmp_path / "gradient.png").stat().st_size > 1000
+    capsys.readouterr()
+    assert main(args) == 0
+    assert "32 estimates kept" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(args[:-2] + ["--policies", "optimal", "--out", str(tmp_path)])
+
+
+def test_validate_all_runs_the_table_and_resumes(tmp_path, capsys):
+    args = ["validate", "--all", "--envs", "lava", "--methods", "rtg", "--alphas", "0.9",
+            "--lams", "0,1", "--epochs", "1", "--workers", "1", "--out", str(tmp_path)]
+    assert main(args) == 0
+    rows = json.loads((tmp_path / "lava-rtg-s0" / "agreement.json").read_text())
+    assert [(r["alpha"], r["lam"], r["seed"]) for r in rows] == [(0.9, 0.0, 0), (0.9, 1.0, 0)]
+    assert "| lava | rtg | 0 |" in (tmp_path / "table.md").read_text()
+    capsys.readouterr()
+    assert main(args) == 0
+    assert "2 done, 0 to run" in capsys.readouterr().out
