@@ -1,6 +1,6 @@
 """broil: risk-averse imitation learning under reward uncertainty (B-REX + BROIL).
 
-Conventions (see DESIGN.md): ``lam = 1`` is risk-neutral, ``lam = 0`` pure CVaR; ``alpha``
+Conventions (see docs/design.md): ``lam = 1`` is risk-neutral, ``lam = 0`` pure CVaR; ``alpha``
 is the CVaR tail level (CVaR_alpha averages the worst 1 - alpha of the posterior mass).
 """
 

@@ -288,6 +288,12 @@ class TabularMDP:
         r_pi = np.sum(pi * r, axis=1)
         return solve_discounted(self._system(self.policy_transitions(pi)), r_pi)
 
+    def advantage(self, policy, reward) -> np.ndarray:
+        """``A_pi(s, a) = r(s, a) + gamma E[V_pi(s')] - V_pi(s)`` (S, A) for a reward (S, A)."""
+        values = self.evaluate(policy, reward)
+        return (self._check_reward(reward) + self.gamma * (self.transition_matrix @ values)
+                .reshape(self.n_states, self.n_actions) - values[:, None])
+
     def _check_reward(self, reward) -> np.ndarray:
         r = as_finite_array(reward, "reward")
         if r.shape != (self.n_states, self.n_actions):

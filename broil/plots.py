@@ -13,6 +13,7 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
 
 from broil.envs.tabular import COMPASS_MOVES, GRID_MOVES
 from broil.io import atomic_write
@@ -38,8 +39,6 @@ def save_figure(fig, path) -> Path:
 
 
 def _draw_obstacles(ax, env):
-    from matplotlib.patches import Rectangle
-
     for box in env.info.get("obstacles", ()):
         ax.add_patch(Rectangle((box.x_min, box.y_min), box.x_max - box.x_min,
                                box.y_max - box.y_min, fill=False, ec="red", lw=2))

@@ -163,7 +163,7 @@ def broil_advantage(batch: dict, w_bar, gamma: float, gae_lambda: float = 0.97,
 
     ``batch`` and ``estimator`` as for ``feature_advantages``; ``w_bar`` (k,) is ``W^T c``
     for the BROIL weights c. The feature advantage is projected on ``w_bar``, which equals
-    ``sum_i c_i A_i`` (Eq. 13 with the exact weights of DESIGN.md) because each A_i is the
+    ``sum_i c_i A_i`` (Eq. 13 with the exact weights of docs/design.md) because each A_i is the
     same linear function of its reward ``phi . w_i``.
 
     Returns ``(advantages (T, E), targets)``: advantages standardised over the batch when

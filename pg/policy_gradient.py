@@ -154,7 +154,10 @@ def step_features(info: dict, done: np.ndarray, key: str = "features") -> np.nda
 
 # ----------------------------------------------------------------- one epoch of experience
 def collect(envs, actor, critic, config: Config, epoch: int, k: int) -> dict:
-    """Roll out one epoch; returns arrays of shape (T, E, ...) and the finished episodes."""
+    """Roll out one epoch; returns arrays of shape (T, E, ...) and ``episodes``: the
+    discounted feature sums of every episode the window started (``features``; the ones
+    still open at its end bootstrapped by the critic) and the true return and length of
+    the finished ones (``true_return``, ``length``: what the metrics report)."""
     E, T = config.n_envs, config.steps_per_epoch // config.n_envs
     seeds = [config.seed * 1_000_003 + epoch * E + e for e in range(E)]
     obs, _ = envs.reset(seed=seeds)

@@ -153,9 +153,10 @@ def sweep(spec: SweepSpec, root, backend: str = "local", workers: int | None = N
     todo = []
     for alpha, lam, seed in spec.runs():
         path = root / run_name(alpha, lam, seed) / "result.json"
-        if path.exists():
-            results[(alpha, lam, seed)] = json.loads(path.read_text())
-        else:
+        row = json.loads(path.read_text()) if path.exists() else {}
+        if set(RESULT_KEYS) <= set(row):
+            results[(alpha, lam, seed)] = row
+        else:  # not run, or a row from before the episode_* names: (re)evaluate it
             todo.append((alpha, lam, seed))
     total = len(spec.runs())
     log(f"sweep {root}: {total} runs, {total - len(todo)} done, {len(todo)} to run "

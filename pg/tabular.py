@@ -8,7 +8,9 @@
   sampling), against CVaR weights that move by optimistic projected gradient steps so the
   iterates settle at kinks of the objective (``exact_natural_gradient``).
 * ``method="ppo" | "vpg" | "rtg"``: the very same estimator code as on gymnasium
-  environments (``pg.policy_gradient.train``), on ``TabularGymEnv``: one-hot observations,
+  environments (``pg.policy_gradient.train``), on ``TabularVectorEnv`` (numpy over all
+  the environments; ``vectorized=False``: a ``SyncVectorEnv`` of ``TabularGymEnv``, the
+  same episodes in distribution): one-hot observations,
   the features of each step in ``info``, and the MDP's own discount in the algorithm, so
   the discounted feature sums of sampled episodes estimate the LP's discounted return
   without bias (episodes end in absorbing zero-feature states, or are truncated after
@@ -90,10 +92,7 @@ def exact_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: float, la
     policy = softmax(_check_logits(mdp, logits))
     psi = mdp.returns(policy, posterior)
     c = broil_weights(psi, posterior.probs, alpha, lam)
-    reward = mdp.reward(posterior.weights.T @ c)
-    values = mdp.evaluate(policy, reward)
-    advantage = reward + mdp.gamma * (mdp.transition_matrix @ values).reshape(
-        mdp.n_states, mdp.n_actions) - values[:, None]
+    advantage = mdp.advantage(policy, mdp.reward(posterior.weights.T @ c))
     return mdp.state_occupancy(policy)[:, None] * policy * advantage
 
 
@@ -252,10 +251,7 @@ def exact_natural_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: f
         previous = psi
         q = project_to_envelope(q - adversary_step / scale * optimistic, p, alpha)
         c = broil_mixture(p, q, lam)
-        reward = mdp.reward(posterior.weights.T @ c)  # r = phi . w_bar
-        values = mdp.evaluate(policy, reward)
-        advantage = reward + mdp.gamma * (mdp.transition_matrix @ values).reshape(S, A) \
-            - values[:, None]
+        advantage = mdp.advantage(policy, mdp.reward(posterior.weights.T @ c))  # phi.w_bar
         logits += step_size / scale * advantage
         logits -= logits.max(axis=1, keepdims=True)  # keep exp() in range
         if t >= iterations // 2:

@@ -227,3 +227,13 @@ def test_modified_policy_iteration_bad_input():
         mdp.modified_policy_iteration(np.zeros((5, 3)), 0.0)
     with pytest.raises(ValueError, match="values must have shape"):
         mdp.modified_policy_iteration(np.zeros((5, 3)), 1e-3, values=np.zeros(4))
+
+
+def test_advantage_is_q_minus_v_and_averages_to_zero_under_the_policy():
+    mdp = random_mdp(S=6, A=3, seed=2)
+    pi = random_policy(mdp, seed=2)
+    reward = np.random.default_rng(2).normal(size=(6, 3))
+    V = mdp.evaluate(pi, reward)
+    Q = reward + mdp.gamma * mdp.transitions @ V  # dense, independently
+    np.testing.assert_allclose(mdp.advantage(pi, reward), Q - V[:, None], atol=1e-12)
+    np.testing.assert_allclose(np.sum(pi * mdp.advantage(pi, reward), axis=1), 0, atol=1e-12)

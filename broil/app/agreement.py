@@ -112,6 +112,7 @@ def _setting_job(job) -> dict:
     path, env_name, method, alpha, lam, seed, epochs = job
     mdp, post = _instance(env_name)
     row = measure_setting(mdp, post, env_name, method, alpha, lam, seed, epochs)
+    row["epochs"] = epochs
     write_json(path, row)
     return row
 
@@ -137,7 +138,8 @@ def agreement_table(root, envs=ENVS, methods=SAMPLED_METHODS, alphas=ALPHAS, lam
                 for alpha in alphas:
                     for lam in lams:
                         path = folder / f"a{alpha:g}-l{lam:g}.json"
-                        if not path.exists():
+                        if not path.exists() or json.loads(path.read_text()).get(
+                                "epochs") != epochs:  # a row of another budget is redone
                             jobs.append((path, env_name, method, alpha, lam, seed, epochs))
     total = len(folders) * len(alphas) * len(lams)
     log(f"agreement table: {total} settings, {total - len(jobs)} done, {len(jobs)} to run "

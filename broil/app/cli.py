@@ -64,17 +64,6 @@ SWEEP_FIELDS = field_names(SweepSpec, exclude=("config",))
 SWEEP_TRAINING_FIELDS = field_names(Config, exclude=SweepSpec.SET_BY_SWEEP)
 #: ``broil pipeline``: every ``PipelineConfig`` field
 PIPELINE_FIELDS = field_names(PipelineConfig)
-PIPELINE_HELP = {
-    "alpha": ALPHA_HELP, "lam": LAM_HELP + " (of the PPO policy)",
-    "seed": "seeds the demonstrations, the chains and PPO",
-    "n_through": "demonstrations through the obstacle",
-    "n_around": "demonstrations around it",
-    "brex_steps": "MCMC steps per chain", "brex_chains": "MCMC chains",
-    "cost_scale": "Eq. 21 costs = this x the unit B-REX weights",
-    "lp_lams": "lam values of the exact frontier",
-    "pg_epochs": "BROIL-PPO epochs", "pg_steps_per_epoch": "environment steps per epoch",
-    "eval_episodes": "episodes to evaluate the PPO policy",
-}
 
 
 def sweep_training_defaults() -> dict:
@@ -192,7 +181,8 @@ def _parser() -> argparse.ArgumentParser:
     p_va.add_argument("--pi-lr", type=float, default=None,
                       help="policy learning rate of the sampled methods (default: 3e-4 for "
                            "PPO, 1e-2 for VPG and RTG, which take one step per epoch)")
-    p_va.add_argument("--seed", type=int, default=0)
+    p_va.add_argument("--seed", type=int, default=0,
+                      help="training seed; for random-mdp also the seed of the MDP")
     p_va.add_argument("--out", type=Path, default=None,
                       help="output folder (default results/validate-ENV-METHOD, with "
                            "--gradient results/validate-gradient-ENV)")
@@ -207,7 +197,9 @@ def _parser() -> argparse.ArgumentParser:
     table.add_argument("--envs", default=",".join(VALIDATION_ENVS),
                        help="environments of the table (default %(default)s)")
     table.add_argument("--table-seeds", default="0",
-                       help="training seeds of the table (default %(default)s)")
+                       help="training seeds of the table (default %(default)s); the "
+                            "random MDP stays the one of seed 0 (with one --env, --seed "
+                            "picks the random MDP too)")
     table.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     grad = p_va.add_argument_group(
         "gradient check (--gradient)",
@@ -255,7 +247,7 @@ def _parser() -> argparse.ArgumentParser:
                     "The defaults take about 3.5 minutes on 2 idle CPU cores.")
     p_pi.add_argument("--out", type=Path, default=Path("results/pipeline"),
                       help="output folder (default results/pipeline)")
-    add_dataclass_flags(p_pi, PipelineConfig, PIPELINE_FIELDS, helps=PIPELINE_HELP)
+    add_dataclass_flags(p_pi, PipelineConfig, PIPELINE_FIELDS)
     p_pi.add_argument("--quick", action="store_true",
                       help="tiny budgets (seconds): checks that every stage runs")
     p_pi.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -465,6 +457,9 @@ def cmd_validate(args) -> int:
 
 
 def cmd_table(args) -> int:
+    if args.pi_lr is not None:
+        raise ValueError("--all runs pg.tabular.train's defaults; --pi-lr goes with one "
+                         "--env and --method")
     out = args.out or Path("results/validate")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     envs = [e.strip() for e in args.envs.split(",") if e.strip()]
@@ -494,14 +489,16 @@ def cmd_gradient(args) -> int:
     if args.seeds < 1 or not episodes or min(episodes) < 1:
         raise ValueError("--seeds and every --episodes must be at least 1")
     saved = out / "gradient_rows.json"
-    rows = json.loads(saved.read_text()) if saved.exists() else []
-    rows = [r for r in rows if r["alpha"] == args.alpha and r["lam"] == args.lam]
+    every = json.loads(saved.read_text()) if saved.exists() else []
+    ours = {"env": args.env, "alpha": args.alpha, "lam": args.lam}
+    others = [r for r in every if any(r[k] != v for k, v in ours.items())]
+    rows = [r for r in every if all(r[k] == v for k, v in ours.items())]
     print(f"{args.env}: gradient check at alpha={args.alpha:g}, lam={args.lam:g}; "
           f"{len(rows)} estimates kept from an earlier run")
 
     def progress(new):
         rows.extend(new)
-        write_json(saved, rows)
+        write_json(saved, others + rows)
         r = new[0]
         print(f"  {r['policy']} N={r['episodes']} seed {r['seed']}: " + ", ".join(
             f"{x['estimator']} {x['rel_error']:.3g}" for x in new) + f" ({r['seconds']:.1f} s)",

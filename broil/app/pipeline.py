@@ -152,20 +152,35 @@ def train_pointbot(spec, run_dir, algo: str = "ppo", alpha: float = 0.95, lam: f
 # ----------------------------------------------------------------- the main job
 @dataclass
 class PipelineConfig:
-    """Defaults finish in about 3.5 minutes on 2 idle CPU cores (the issue asked for 5)."""
+    """Settings of ``broil pipeline`` (one flag per field). The defaults finish in about
+    3.5 minutes on 2 idle CPU cores."""
 
     seed: int = 0
-    n_through: int = 5  # demonstrations through the obstacle (Figure 6's set)
+    """seeds the demonstrations, the chains and PPO"""
+    n_through: int = 5
+    """demonstrations through the obstacle (Figure 6's set)"""
     n_around: int = 5
+    """demonstrations around it"""
     brex_steps: int = 200_000
+    """MCMC steps per chain"""
     brex_chains: int = 4
-    cost_scale: float = 100.0  # Eq. 21 costs = cost_scale x the unit B-REX weights
+    """MCMC chains"""
+    cost_scale: float = 100.0
+    """Eq. 21 costs = this x the unit B-REX weights"""
     alpha: float = 0.95
-    lam: float = 0.5  # of the PPO policy
-    lp_lams: int = 21  # frontier points
-    pg_epochs: int = 250  # 1M steps: about 3.5 minutes of the 5 on 2 idle cores
+    """CVaR tail level in [0, 1): CVaR averages the worst (1 - alpha) of the posterior;
+    higher alpha = more risk-averse"""
+    lam: float = 0.5
+    """weight on the expected return in [0, 1] of the PPO policy: lam * E + (1 - lam) *
+    CVaR; lam = 1 is risk-neutral"""
+    lp_lams: int = 21
+    """lam values of the exact frontier"""
+    pg_epochs: int = 250
+    """BROIL-PPO epochs (1M steps: about 3.5 minutes on 2 idle cores)"""
     pg_steps_per_epoch: int = 4000
+    """environment steps per epoch"""
     eval_episodes: int = 20
+    """episodes to evaluate the PPO policy"""
 
     def __post_init__(self):
         self.alpha, self.lam = check_alpha(self.alpha), check_lam(self.lam)
@@ -284,7 +299,8 @@ def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
 
     # 4. BROIL-PPO on the continuous PointBot
     t0 = time.perf_counter()
-    if not stages.done("pg"):
+    summary_path = out / "pg_summary.json"
+    if not stages.done("pg") or "episode_cvar" not in json.loads(summary_path.read_text()):
         log(f"[pg] BROIL-PPO on PointBot-v0: {config.pg_epochs} epochs x "
             f"{config.pg_steps_per_epoch} steps, alpha = {config.alpha}, lam = {config.lam}")
         run_dir = out / "ppo"
@@ -309,7 +325,7 @@ def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
         stages.finish("pg", time.perf_counter() - t0)
     else:
         log("[pg] reused")
-    pg = json.loads((out / "pg_summary.json").read_text())
+    pg = json.loads(summary_path.read_text())
 
     # 5. the report
     summary = {

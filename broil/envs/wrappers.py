@@ -235,9 +235,10 @@ def locomotion_spec(name: str, env_label: str) -> PosteriorSpec:
 CHEETAH = locomotion_spec("cheetah", "HalfCheetah")
 ANT = locomotion_spec("ant", "Ant")
 
-for _name, _fn in (("cartpole", cartpole_features), ("env_reward", env_reward_features),
-                   ("info_phi", info_phi_features), ("locomotion", locomotion_features)):
-    register_features(_name, _fn)
+register_features("cartpole", cartpole_features)
+register_features("env_reward", env_reward_features)
+register_features("info_phi", info_phi_features)
+register_features("locomotion", locomotion_features)
 
 POSTERIORS = {spec.name: spec for spec in (CARTPOLE, ENV_REWARD, POINTBOT, CHEETAH, ANT)}
 
