@@ -13,6 +13,7 @@ so 0 is optimal and 1 is no better than acting at random. Part of the front end
 from __future__ import annotations
 
 import json
+import multiprocessing
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -145,7 +146,10 @@ def agreement_table(root, envs=ENVS, methods=SAMPLED_METHODS, alphas=ALPHAS, lam
     log(f"agreement table: {total} settings, {total - len(jobs)} done, {len(jobs)} to run "
         f"on {workers} processes")
     start = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+    # spawn, not fork: a child forked while torch's or BLAS's threads hold a lock hangs
+    # (seen in the test suite)
+    with ProcessPoolExecutor(max_workers=max(1, workers),
+                             mp_context=multiprocessing.get_context("spawn")) as pool:
         for i, row in enumerate(pool.map(_setting_job, jobs), 1):
             elapsed = time.perf_counter() - start
             log(f"  [{i}/{len(jobs)}] {row['env']} {row['method']} seed {row['seed']} "
