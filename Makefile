@@ -30,6 +30,7 @@ lint: $(STAMP)
 bench: $(STAMP)  ## benchmarks (tens of minutes; pg_speed needs the [bench] extra)
 	$(PY) benchmarks/lp_scaling.py
 	$(PY) benchmarks/brex_speed.py
+	$(PY) benchmarks/tabular_sampling.py
 	$(PY) -m pip install --quiet -e ".[bench]"
 	$(PY) benchmarks/pg_speed.py
 
