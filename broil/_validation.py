@@ -66,10 +66,76 @@ def check_gamma(gamma) -> float:
 
 
 def _as_scalar(value, name: str) -> float:
+    if isinstance(value, str | bytes):  # float("0.5") would pass: a string is not a number
+        raise ValueError(f"{name} must be a number, got {value!r}")
     try:
         out = float(value)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a number, got {value!r}") from exc
+        raise ValueError(f"{name} must be a number, got {plain(value)!r}") from exc
     if not np.isfinite(out):
-        raise ValueError(f"{name} must be finite, got {value!r}")
+        raise ValueError(f"{name} must be finite, got {out}")
     return out
+
+
+def plain(value):
+    """``value`` with numpy scalars and arrays (also inside tuples and lists) turned into
+    Python numbers and lists, so that a message shows ``0``, not ``np.int64(0)``."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, tuple | list):
+        return type(value)(plain(v) for v in value)
+    return value
+
+
+def check_positive(value, name: str) -> float:
+    """A finite number > 0 (a learning rate, a step size, a clip range)."""
+    out = _as_scalar(value, name)
+    if not out > 0:
+        raise ValueError(f"{name} must be positive, got {out}")
+    return out
+
+
+def check_int(value, name: str, minimum: int | None = None) -> int:
+    """An integer (``3`` or ``3.0``; not ``2.5``, ``True`` or ``"3"``), at least ``minimum``."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.number):
+        raise ValueError(f"{name} must be an integer, got {plain(value)!r}")
+    if isinstance(value, float | np.floating) and not (np.isfinite(value)
+                                                         and float(value).is_integer()):
+        raise ValueError(f"{name} must be an integer, got {plain(value)}")
+    out = int(value)
+    if minimum is not None and out < minimum:
+        raise ValueError(f"{name} must be at least {minimum}, got {out}")
+    return out
+
+
+def check_env_id(env_id, name: str = "env") -> str:
+    """A gymnasium environment id that ``gymnasium.make`` knows (``module:Id`` imports
+    ``module`` first; an id without ``-vN`` stands for its latest version)."""
+    if not isinstance(env_id, str) or not env_id:
+        raise ValueError(f"{name} must be a gymnasium environment id, got {plain(env_id)!r}")
+    import importlib
+
+    import gymnasium as gym
+
+    spec_id = env_id
+    if ":" in env_id:
+        module, spec_id = env_id.split(":", 1)
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:
+            raise ValueError(f"{name} {env_id!r}: cannot import module {module!r} ({exc})") from exc
+    try:
+        gym.spec(spec_id)
+    except gym.error.Error as exc:
+        try:  # gymnasium.make takes an id without -vN to mean the latest version
+            namespace, env_name, version = gym.envs.registration.parse_env_id(spec_id)
+        except gym.error.Error:
+            version = -1
+        if version is not None or not any(
+                (spec.namespace, spec.name) == (namespace, env_name)
+                for spec in gym.registry.values()):
+            raise ValueError(f"{name} must be a registered gymnasium environment id, got "
+                             f"{env_id!r} ({exc})") from exc
+    return env_id

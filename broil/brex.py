@@ -26,12 +26,13 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from broil._validation import as_finite_array
-from broil.io import save_npz
+from broil._validation import as_finite_array, check_int, check_positive, plain
+from broil.io import read_npz, reading, save_npz
 from broil.posterior import RewardPosterior
 
 __all__ = [
     "trajectory_features", "check_preferences", "log_likelihood", "sample_posterior",
+    "check_sampler_settings",
     "BrexResult", "to_posterior", "diagnostics",
 ]
 
@@ -73,7 +74,7 @@ def check_preferences(preferences, n_demos: int) -> np.ndarray:
     bad = (prefs < 0) | (prefs >= n_demos)
     if bad.any():
         row = int(np.argwhere(bad)[0, 0])
-        raise ValueError(f"preference {row} = {tuple(prefs[row])} has an index out of range "
+        raise ValueError(f"preference {row} = {tuple(plain(prefs[row]))} has an index out of range "
                          f"[0, {n_demos})")
     same = np.flatnonzero(prefs[:, 0] == prefs[:, 1])
     if same.size:
@@ -99,10 +100,7 @@ def log_likelihood(weights, features, preferences, beta: float = 1.0) -> np.ndar
 
 
 def _check_beta(beta) -> float:
-    beta = float(beta)
-    if not (np.isfinite(beta) and beta > 0):
-        raise ValueError(f"beta (the demonstrator's confidence) must be positive, got {beta}")
-    return beta
+    return check_positive(beta, "beta (the demonstrator's confidence)")
 
 
 # ----------------------------------------------------------------- the sampler
@@ -205,9 +203,13 @@ class BrexResult:
 
     @classmethod
     def load(cls, path) -> BrexResult:
+        """Read a result written by ``save``; ``ValueError`` naming ``path`` when it is
+        damaged or not one (``broil.io.reading``)."""
         import json
 
-        with np.load(path) as data:
+        with reading(path, "saved B-REX result (.npz)"):
+            data = read_npz(path, ("chains", "log_likelihoods", "accept_rates", "seconds",
+                                   "config"))
             return cls(chains=data["chains"], log_likelihoods=data["log_likelihoods"],
                        accept_rates=data["accept_rates"], seconds=float(data["seconds"]),
                        config=json.loads(str(data["config"])))
@@ -228,6 +230,25 @@ def diagnostics(chains) -> dict:
     return {"rhat": rhat, "ess": ess}
 
 
+def check_sampler_settings(beta=1.0, n_steps=200_000, step_size=0.5, burn_in=5_000,
+                           thin=20, chains=1, seed=0, block=20_000) -> tuple:
+    """The settings of ``sample_posterior`` (same names and defaults), checked: ``(beta,
+    n_steps, step_size, burn_in, thin, chains, seed, block)``, or ``ValueError`` naming the
+    first bad one. ``broil brex`` calls it before it makes any demonstration."""
+    beta = _check_beta(beta)
+    n_steps = check_int(n_steps, "n_steps", minimum=1)
+    burn_in = check_int(burn_in, "burn_in", minimum=0)
+    if burn_in >= n_steps:
+        raise ValueError(f"burn_in must be in [0, n_steps={n_steps}), got {burn_in}")
+    thin = check_int(thin, "thin", minimum=1)
+    chains = check_int(chains, "chains", minimum=1)
+    block = check_int(block, "block", minimum=1)
+    step_size = check_positive(step_size, "step_size")
+    if not (seed is None or isinstance(seed, np.random.Generator)):
+        seed = check_int(seed, "seed (an integer or a numpy Generator)", minimum=0)
+    return beta, n_steps, step_size, burn_in, thin, chains, seed, block
+
+
 def sample_posterior(features, preferences, beta: float = 1.0, n_steps: int = 200_000,
                      step_size: float = 0.5, burn_in: int = 5_000, thin: int = 20,
                      chains: int = 1, seed=0, init=None, progress: bool = False,
@@ -243,23 +264,17 @@ def sample_posterior(features, preferences, beta: float = 1.0, n_steps: int = 20
         ``thin``-th is kept.
     chains : independent chains, run together; each starts at a random unit vector
         (or at ``init``, shape (k,) or (chains, k)).
-    seed : int or ``numpy.random.Generator``; the same seed gives the same chains.
+    seed : int >= 0 or ``numpy.random.Generator`` (None: fresh entropy); the same seed
+        gives the same chains.
     progress : show a progress bar (tqdm).
+
+    Warns (``UserWarning``) when every preference compares equal features: such
+    preferences carry no information and the chain samples the prior.
     """
     feats = _check_features(features)
     prefs = check_preferences(preferences, feats.shape[0])
-    beta = _check_beta(beta)
-    n_steps, burn_in, thin, chains = int(n_steps), int(burn_in), int(thin), int(chains)
-    if n_steps < 1:
-        raise ValueError(f"n_steps must be at least 1, got {n_steps}")
-    if not 0 <= burn_in < n_steps:
-        raise ValueError(f"burn_in must be in [0, n_steps={n_steps}), got {burn_in}")
-    if thin < 1:
-        raise ValueError(f"thin must be at least 1, got {thin}")
-    if chains < 1:
-        raise ValueError(f"chains must be at least 1, got {chains}")
-    if not (np.isfinite(step_size) and step_size > 0):
-        raise ValueError(f"step_size must be positive, got {step_size}")
+    beta, n_steps, step_size, burn_in, thin, chains, seed, block = check_sampler_settings(
+        beta, n_steps, step_size, burn_in, thin, chains, seed, block)
     # one generator per chain, so a chain's draws do not depend on how chains share threads
     root = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     rngs = root.spawn(chains + 1)
@@ -267,13 +282,21 @@ def sample_posterior(features, preferences, beta: float = 1.0, n_steps: int = 20
     if init is None:
         w = rngs[-1].standard_normal((chains, k))
     else:
-        w = np.array(np.broadcast_to(as_finite_array(init, "init"), (chains, k)), dtype=float)
+        start = as_finite_array(init, "init", ndim=(1, 2))
+        if start.shape not in ((k,), (1, k), (chains, k)):
+            raise ValueError(f"init must have shape ({k},) or (chains={chains}, {k}) for "
+                             f"{k} features, got shape {start.shape}")
+        w = np.array(np.broadcast_to(start, (chains, k)), dtype=float)
     norms = np.linalg.norm(w, axis=1, keepdims=True)
     if np.any(norms == 0):
         raise ValueError("init must not be the zero vector")
     w = np.ascontiguousarray(w / norms)
 
     diffs = np.ascontiguousarray(beta * (feats[prefs[:, 1]] - feats[prefs[:, 0]]))
+    if not np.any(diffs):
+        warnings.warn("every preference compares demonstrations with the same features: "
+                      "the preferences carry no information, so the chain samples the "
+                      "uniform prior (acceptance rate 1.0)", UserWarning, stacklevel=2)
     ll = -np.sum(np.logaddexp(0.0, -(w @ diffs.T)), axis=1)
     n_kept = (n_steps - burn_in - 1) // thin + 1
     samples = np.empty((chains, n_kept, k))
@@ -318,9 +341,7 @@ def to_posterior(samples, bins: int = 50, bounds=None) -> RewardPosterior:
     x = as_finite_array(samples, "samples", ndim=2)
     if x.shape[0] == 0:
         raise ValueError("samples must not be empty")
-    bins = int(bins)
-    if bins < 1:
-        raise ValueError(f"bins must be at least 1, got {bins}")
+    bins = check_int(bins, "bins", minimum=1)
     if bounds is None:
         lo, hi = x.min(axis=0), x.max(axis=0)
     else:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from broil._validation import as_finite_array, check_probabilities
-from broil.io import save_npz
+from broil.io import read_npz, reading, save_npz
 
 
 class RewardPosterior:
@@ -43,10 +43,10 @@ class RewardPosterior:
 
     @classmethod
     def load(cls, path) -> RewardPosterior:
-        """Read a posterior written by ``save`` (validated again on the way in)."""
-        with np.load(path) as data:
-            if "weights" not in data or "probs" not in data:
-                raise ValueError(f"{path} is not a saved RewardPosterior (needs weights, probs)")
+        """Read a posterior written by ``save`` (validated again on the way in);
+        ``ValueError`` naming ``path`` when it is damaged or not one (``broil.io.reading``)."""
+        with reading(path, "saved RewardPosterior (.npz with weights, probs)"):
+            data = read_npz(path, ("weights", "probs"))
             return cls(data["weights"], data["probs"])
 
     @property

@@ -21,17 +21,14 @@ def run_dir(alpha: float, lam: float, seed: int, quick: bool) -> Path:
 
 def _train_one(job) -> str:
     alpha, lam, seed, quick = job
-    import torch
-
     from pg import Config, train
 
-    torch.set_num_threads(1)  # one process per core
     out = run_dir(alpha, lam, seed, quick)
     if not (out / "policy.pt").exists():
         config = Config(env="CartPole-v1", posterior="cartpole", algo="ppo", alpha=alpha,
                         lam=lam, seed=seed, **settings(quick))
-        train(config, run_dir=out, progress=False,
-              resume=(out / "checkpoint.pt").exists())
+        train(config, run_dir=out, progress=False,  # one torch thread per process
+              resume=(out / "checkpoint.pt").exists(), threads=1)
     return str(out)
 
 

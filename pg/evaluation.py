@@ -24,6 +24,7 @@ from broil.posterior import RewardPosterior
 from broil.risk import summary
 from pg.core import CategoricalActor
 from pg.policy_gradient import load_run, make_env
+from pg.threads import DEFAULT_THREADS, check_threads, torch_threads
 
 
 class TabularPolicy:
@@ -116,29 +117,35 @@ def summarize_episodes(episodes: list[dict], posterior: RewardPosterior, alpha: 
 
 def run_policy(path, episodes: int = 20, seed: int = 12345, spec: PosteriorSpec | None = None,
                env_fn=None, env_id: str | None = None, deterministic: bool = False,
-               record_obs: bool = False, record_info: tuple[str, ...] = ()):
+               record_obs: bool = False, record_info: tuple[str, ...] = (),
+               threads: int | None = DEFAULT_THREADS):
     """``(episodes, config, spec)``: ``run_episodes`` of the policy saved in ``path`` (a run
     directory or a ``policy.pt``) in its own environment (``env_id`` or ``env_fn``
-    instead, if given) with its own posterior (``spec`` instead, if given)."""
+    instead, if given) with its own posterior (``spec`` instead, if given), on ``threads``
+    torch threads (``pg.threads``)."""
+    check_threads(threads)
     actor, config, spec = load_run(path, spec)
     env_config = config if env_id is None else dataclasses.replace(config, env=env_id)
     env = make_env(env_config, spec, env_fn)
     try:
-        eps = run_episodes(actor, env, episodes, seed=seed, gamma=config.gamma,
-                           deterministic=deterministic, record_obs=record_obs,
-                           record_info=record_info)
+        with torch_threads(threads):
+            eps = run_episodes(actor, env, episodes, seed=seed, gamma=config.gamma,
+                               deterministic=deterministic, record_obs=record_obs,
+                               record_info=record_info)
     finally:
         env.close()
     return eps, config, spec
 
 
 def evaluate(path, episodes: int = 20, seed: int = 12345, spec: PosteriorSpec | None = None,
-             env_fn=None, deterministic: bool = False, record_obs: bool = False) -> dict:
+             env_fn=None, deterministic: bool = False, record_obs: bool = False,
+             threads: int | None = DEFAULT_THREADS) -> dict:
     """Run a saved policy for ``episodes`` seeded episodes and summarise them
     (``summarize_episodes``) at the run's alpha and lam; with ``record_obs`` also every
     observation (``observations``, (total steps, obs_dim))."""
     eps, config, spec = run_policy(path, episodes, seed, spec, env_fn,
-                                   deterministic=deterministic, record_obs=record_obs)
+                                   deterministic=deterministic, record_obs=record_obs,
+                                   threads=threads)
     out = summarize_episodes(eps, spec.posterior, config.alpha, config.lam)
     if record_obs:
         out["observations"] = np.concatenate([e["observations"] for e in eps])

@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,8 +33,17 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from broil._validation import check_alpha, check_lam
+from broil._validation import (
+    _as_scalar,
+    check_alpha,
+    check_env_id,
+    check_int,
+    check_lam,
+    check_positive,
+    plain,
+)
 from broil.envs.wrappers import FeatureReward, PosteriorSpec, get_posterior
+from broil.io import exclusive_directory, reading
 from pg import runs
 from pg.core import (
     CategoricalActor,
@@ -44,6 +54,7 @@ from pg.core import (
     broil_step_weights,
     ppo_policy_loss,
 )
+from pg.threads import DEFAULT_THREADS, check_threads, torch_threads
 
 ALGOS = ("rtg", "vpg", "ppo")
 
@@ -81,6 +92,9 @@ class Config:
     """policy learning rate (Adam)"""
     vf_lr: float = 1e-3
     """critic learning rate (Adam)"""
+    anneal_lr: bool = False
+    """decay both learning rates linearly to 0 over the epochs (CleanRL's PPO default):
+    constant Adam steps keep circling a kink of the CVaR objective"""
     train_pi_iters: int = 80
     """PPO: most policy gradient steps per epoch (RTG and VPG take one)"""
     train_v_iters: int = 80
@@ -104,24 +118,46 @@ class Config:
     """also log the metrics to TensorBoard"""
 
     def __post_init__(self):
+        # env and posterior are names: train() looks them up when it builds the
+        # environments (no env_fn / vector_env_fn) and the posterior (no spec) itself;
+        # internal callers with their own (pg.tabular: "tabular") pass any name
+        for name in ("env", "posterior"):
+            if not isinstance(getattr(self, name), str) or not getattr(self, name):
+                raise ValueError(f"{name} must be a non-empty string, got "
+                                 f"{plain(getattr(self, name))!r}")
         self.alpha, self.lam = check_alpha(self.alpha), check_lam(self.lam)
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
         for name in ("epochs", "steps_per_epoch", "n_envs", "train_pi_iters", "train_v_iters",
                      "checkpoint_every"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+            setattr(self, name, check_int(getattr(self, name), name, minimum=1))
         if self.steps_per_epoch < self.n_envs:
-            raise ValueError("steps_per_epoch must be at least n_envs")
-        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
-            raise ValueError("gamma and gae_lambda must be in [0, 1]")
-        self.hidden = tuple(int(h) for h in self.hidden)
+            raise ValueError(f"steps_per_epoch must be at least n_envs={self.n_envs}, got "
+                             f"{self.steps_per_epoch}")
+        self.seed = check_int(self.seed, "seed", minimum=0)
+        if self.max_episode_steps is not None:
+            self.max_episode_steps = check_int(self.max_episode_steps, "max_episode_steps",
+                                               minimum=1)
+        for name in ("gamma", "gae_lambda"):
+            value = _as_scalar(getattr(self, name), name)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {value}")
+            setattr(self, name, value)
+        for name in ("pi_lr", "vf_lr", "clip_ratio", "target_kl"):
+            setattr(self, name, check_positive(getattr(self, name), name))
+        if isinstance(self.hidden, str) or not hasattr(self.hidden, "__iter__"):
+            raise ValueError(f"hidden must be a sequence of layer widths, got "
+                             f"{plain(self.hidden)!r}")
+        self.hidden = tuple(check_int(h, f"hidden[{i}] (a layer width)", minimum=1)
+                            for i, h in enumerate(self.hidden))
+        if not self.hidden:
+            raise ValueError("hidden must list at least one layer width, got ()")
 
 
 def make_env(config: Config, spec: PosteriorSpec, env_fn: Callable[[], gym.Env] | None):
     env = env_fn() if env_fn is not None else gym.make(
         config.env, max_episode_steps=config.max_episode_steps)
-    return FeatureReward(env, spec.feature_fn, spec.posterior)
+    return FeatureReward(env, spec.feature_fn, spec.posterior, spec.name)
 
 
 def make_vector_env(config, spec, env_fn):
@@ -305,12 +341,28 @@ class TrainResult:
 def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
           env_fn: Callable[[], gym.Env] | None = None, progress: bool = True,
           resume: bool = False, epoch_callback=None,
-          vector_env_fn: Callable[[], gym.vector.VectorEnv] | None = None) -> TrainResult:
+          vector_env_fn: Callable[[], gym.vector.VectorEnv] | None = None,
+          threads: int | None = DEFAULT_THREADS) -> TrainResult:
     """Train a BROIL policy. ``spec`` overrides ``config.posterior``; ``env_fn`` builds
     the environment instead of ``gym.make(config.env)``; ``vector_env_fn`` builds all
     ``config.n_envs`` of them at once (a vector environment with same-step autoreset that
     puts the features in ``info`` itself, like ``TabularVectorEnv``);
-    ``epoch_callback(actor, epoch)`` is called after every epoch's update."""
+    ``epoch_callback(actor, epoch)`` is called after every epoch's update. torch uses
+    ``threads`` threads (``pg.threads``; None: as set), and ``run_dir`` is held
+    exclusively (``broil.io.exclusive_directory``: a second writer gets ``DirectoryBusy``).
+    """
+    check_threads(threads)
+    # the names in config, looked up before anything is built or written
+    spec = spec or get_posterior(config.posterior)
+    if env_fn is None and vector_env_fn is None:
+        check_env_id(config.env)
+    with torch_threads(threads), (nullcontext() if run_dir is None
+                                  else exclusive_directory(run_dir)):
+        return _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback,
+                      vector_env_fn)
+
+
+def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vector_env_fn):
     spec = spec or get_posterior(config.posterior)
     posterior, k = spec.posterior, spec.posterior.k
     run_dir = None if run_dir is None else Path(run_dir)
@@ -333,16 +385,17 @@ def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
     if resume:
         if checkpoint is None or not checkpoint.exists():
             raise ValueError(f"cannot resume: no checkpoint in {run_dir}")
-        state = runs.load_torch(checkpoint)
-        if state["config"] != dataclasses.asdict(config):
+        state = runs.load_torch(checkpoint, CHECKPOINT, CHECKPOINT_FIX)
+        if not isinstance(state, dict) or state.get("config") != dataclasses.asdict(config):
             raise ValueError("cannot resume: the config differs from the checkpoint's")
-        actor.load_state_dict(state["actor"])
-        pi_opt.load_state_dict(state["pi_opt"])
-        if critic is not None:
-            critic.load_state_dict(state["critic"])
-            vf_opt.load_state_dict(state["vf_opt"])
-        torch.set_rng_state(state["torch_rng"])
-        history, start_epoch = state["history"], state["epoch"]
+        with reading(checkpoint, CHECKPOINT, CHECKPOINT_FIX):  # a plain file, not ours
+            actor.load_state_dict(state["actor"])
+            pi_opt.load_state_dict(state["pi_opt"])
+            if critic is not None:
+                critic.load_state_dict(state["critic"])
+                vf_opt.load_state_dict(state["vf_opt"])
+            torch.set_rng_state(state["torch_rng"])
+            history, start_epoch = state["history"], state["epoch"]
     if run_dir is not None:
         runs.write_config(run_dir, dataclasses.asdict(config) | {"posterior_spec":
                                                                  spec.to_record()})
@@ -356,6 +409,11 @@ def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
                    desc=f"BROIL-{config.algo.upper()} alpha={config.alpha} lam={config.lam}")
     for epoch in range(start_epoch, config.epochs):
         t0 = time.perf_counter()
+        if config.anneal_lr:
+            fraction = 1.0 - epoch / config.epochs
+            for opt, lr in ((pi_opt, config.pi_lr), (vf_opt, config.vf_lr)):
+                for group in (opt.param_groups if opt is not None else ()):
+                    group["lr"] = fraction * lr
         batch = collect(envs, actor, critic, config, epoch, k)
         if not np.all(np.isfinite(batch["episodes"]["features"])):
             raise FloatingPointError(f"non-finite feature sums at epoch {epoch}: check the "
@@ -378,6 +436,8 @@ def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
                for key in ("expected_return", "cvar", "var", "objective")}, **losses,
             "steps_per_second": config.steps_per_epoch / seconds, "seconds": seconds,
         }
+        # numpy scalars become Python numbers: the checkpoint holds plain data only
+        row = {key: v.item() if isinstance(v, np.generic) else v for key, v in row.items()}
         history.append(row)
         if epoch_callback is not None:
             epoch_callback(actor, epoch + 1)
@@ -416,15 +476,41 @@ def _tensorboard(run_dir):
 
 
 # ----------------------------------------------------------------- saved policies
+CHECKPOINT, CHECKPOINT_FIX = "broil checkpoint", "delete it and train again"
+POLICY, POLICY_FIX = "broil policy", "retrain, or delete the run directory"
+
+
 def save_policy(path, actor, config: Config, spec: PosteriorSpec, envs) -> Path:
-    """``policy.pt``: the actor, the config (environment id and options included) and the
-    posterior as data (``PosteriorSpec.to_record``), all that evaluation needs."""
+    """``policy.pt``: the actor, the config (environment id and options included), the
+    posterior and the action space as data (``PosteriorSpec.to_record``,
+    ``space_record``), all that evaluation needs."""
     return runs.save_torch(path, {
         "actor": actor.state_dict(), "config": dataclasses.asdict(config),
         "posterior": spec.to_record(),
-        "action_space": envs.single_action_space, "obs_dim":
+        "action_space": space_record(envs.single_action_space), "obs_dim":
         int(np.prod(envs.single_observation_space.shape)),
     })
+
+
+def space_record(space: gym.Space) -> dict:
+    """An action space as plain data (a pickled gymnasium Space would need code to load)."""
+    if isinstance(space, gym.spaces.Discrete):
+        return {"type": "discrete", "n": int(space.n), "start": int(space.start)}
+    if isinstance(space, gym.spaces.Box):
+        return {"type": "box", "low": space.low.tolist(), "high": space.high.tolist(),
+                "shape": list(space.shape), "dtype": str(space.dtype)}
+    raise ValueError(f"unsupported action space {space}")
+
+
+def space_from_record(record: dict) -> gym.Space:
+    """The action space ``space_record`` describes."""
+    if record["type"] == "discrete":
+        return gym.spaces.Discrete(record["n"], start=record["start"])
+    if record["type"] == "box":
+        dtype = np.dtype(record["dtype"])
+        return gym.spaces.Box(np.array(record["low"], dtype), np.array(record["high"], dtype),
+                              tuple(record["shape"]), dtype)
+    raise ValueError(f"unknown action space type {record['type']!r}")
 
 
 def load_run(path, spec: PosteriorSpec | None = None):
@@ -437,11 +523,12 @@ def load_run(path, spec: PosteriorSpec | None = None):
         path = path / "policy.pt"
     if not path.exists():
         raise ValueError(f"no saved policy at {path}")
-    state = runs.load_torch(path)
-    config = Config(**state["config"])
-    actor = make_actor(state["action_space"], state["obs_dim"], config.hidden,
-                       config.normalize_obs)
-    actor.load_state_dict(state["actor"])
+    state = runs.load_torch(path, POLICY, POLICY_FIX)
+    with reading(path, POLICY, POLICY_FIX):  # plain data, but maybe not a broil policy
+        config = Config(**state["config"])
+        actor = make_actor(space_from_record(state["action_space"]), state["obs_dim"],
+                           config.hidden, config.normalize_obs)
+        actor.load_state_dict(state["actor"])
     actor.eval()
     if spec is None and "posterior" in state:
         spec = PosteriorSpec.from_record(state["posterior"], where=str(path))

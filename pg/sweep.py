@@ -29,10 +29,10 @@ from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
-import torch
 
-from broil._validation import check_alpha, check_lam
-from broil.io import write_json
+from broil._validation import check_alpha, check_env_id, check_lam
+from broil.envs.wrappers import get_posterior
+from broil.io import exclusive_directory, write_json
 from pg.evaluation import evaluate
 from pg.policy_gradient import ALGOS, Config, train
 
@@ -88,6 +88,8 @@ class SweepSpec:
         if fixed:
             raise ValueError(f"config must not set {sorted(fixed)}: the sweep does")
         self.config_for(self.alphas[0], self.lams[0], 0)  # fail now, not in a worker
+        check_env_id(self.env)  # every run makes it with gym.make and the posterior by name
+        get_posterior(self.posterior)
 
     def resolved(self) -> dict:
         """The settings as JSON data, ``config`` with every training field filled in: two
@@ -110,14 +112,13 @@ def run_name(alpha: float, lam: float, seed: int) -> str:
 
 def run_one(spec: SweepSpec, root: str, alpha: float, lam: float, seed: int) -> dict:
     """Train (or resume) one run and evaluate it; returns the result row."""
-    torch.set_num_threads(1)  # one run per core
     run_dir = Path(root) / run_name(alpha, lam, seed)
     config = spec.config_for(alpha, lam, seed)
     start = time.perf_counter()
     if not (run_dir / "policy.pt").exists():
-        train(config, run_dir=run_dir, progress=False,
-              resume=(run_dir / "checkpoint.pt").exists())
-    ev = evaluate(run_dir, episodes=spec.eval_episodes)
+        train(config, run_dir=run_dir, progress=False,  # one thread: one run per core
+              resume=(run_dir / "checkpoint.pt").exists(), threads=1)
+    ev = evaluate(run_dir, episodes=spec.eval_episodes, threads=1)
     return {"alpha": alpha, "lam": lam, "seed": seed, "run_dir": str(run_dir)} | {
         key: ev[key] for key in RESULT_KEYS} | {"seconds": time.perf_counter() - start}
 
@@ -133,10 +134,15 @@ def _run_task(args) -> dict:
 
 def sweep(spec: SweepSpec, root, backend: str = "local", workers: int | None = None,
           address: str | None = None, log=print) -> list[dict]:
-    """Run every (alpha, lam, seed) not finished yet; returns all result rows."""
+    """Run every (alpha, lam, seed) not finished yet; returns all result rows. ``root``
+    is held exclusively (a second sweep on it raises ``broil.io.DirectoryBusy``)."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    root = Path(root)
+    with exclusive_directory(root):
+        return _sweep(spec, Path(root), backend, workers, address, log)
+
+
+def _sweep(spec, root, backend, workers, address, log):
     settings = spec.resolved()
     marker = root / "sweep.json"
     if marker.exists():

@@ -288,13 +288,14 @@ def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
 def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
           lam: float = 0.5, method: str = "exact", seed: int = 0, epochs: int = 50,
           steps_per_epoch: int = 4000, horizon: int | None = None, history=None,
-          vectorized: bool = True, **options) -> np.ndarray:
+          vectorized: bool = True, threads: int | None = 1, **options) -> np.ndarray:
     """A BROIL policy (S, A) for a tabular MDP; see the module docstring for the methods.
 
     ``options`` go to ``exact_natural_gradient`` (iterations; step_size and
     adversary_step, else each pair of ``EXACT_STEPS`` is run and the best kept) or to
     ``pg.policy_gradient.Config`` (pi_lr, n_envs, ...). ``history``, a list, receives the
-    exact objective after every iteration (exact) or epoch (sampled methods).
+    exact objective after every iteration (exact) or epoch (sampled methods). The
+    sampled methods run on ``threads`` torch threads (``pg.threads``).
     """
     alpha, lam = check_alpha(alpha), check_lam(lam)
     if method not in METHODS:
@@ -324,12 +325,8 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
         envs = {"vector_env_fn": lambda: TabularVectorEnv(mdp, config.n_envs, horizon)}
     else:
         envs = {"env_fn": lambda: TabularGymEnv(mdp, horizon)}
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # small networks gain nothing from intra-op threads
-    try:
-        result = pg_train(config, spec=spec, progress=False, epoch_callback=callback, **envs)
-    finally:
-        torch.set_num_threads(threads)
+    result = pg_train(config, spec=spec, progress=False, epoch_callback=callback,
+                      threads=threads, **envs)
     return policy_table(result.actor, mdp)
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from broil._validation import check_int
 from broil.app.agreement import ENVS as VALIDATION_ENVS
 from broil.app.agreement import (
     GRADIENT_EPISODES,
@@ -31,10 +32,10 @@ from broil.app.agreement import (
 )
 from broil.app.flags import add_dataclass_flags, field_names, values
 from broil.app.pipeline import PipelineConfig, run_pipeline
-from broil.brex import sample_posterior
+from broil.brex import check_sampler_settings, sample_posterior
 from broil.envs import TABULAR_ENVS, make_tabular
 from broil.envs.pointbot_demos import demo_set, rank_by_return
-from broil.io import write_json
+from broil.io import read_npz, reading, write_json
 from broil.plots import (
     plot_agreement_frontier,
     plot_distribution,
@@ -43,10 +44,12 @@ from broil.plots import (
     plot_gradient_errors,
     plot_occupancy,
     plot_trace,
+    snap,
 )
-from lp import DEFAULT_LAMS, baselines, frontier, solve_broil
+from lp import DEFAULT_LAMS, baselines, exact_frontier, frontier, solve_broil
 from pg import Config, evaluate, tabular, train
 from pg.sweep import SweepSpec, aggregate, sweep
+from pg.threads import DEFAULT_THREADS
 
 ALPHA_HELP = ("CVaR tail level in [0, 1): CVaR averages the worst (1 - alpha) of the posterior; "
               "higher alpha = more risk-averse")
@@ -73,8 +76,18 @@ def sweep_training_defaults() -> dict:
     return {name: getattr(config, name) for name in SWEEP_TRAINING_FIELDS} | SweepSpec().config
 
 
+#: the value of a ``broil pipeline`` flag that was not given
+_UNSET = object()
+
+
 def _env_names():
     return sorted(TABULAR_ENVS)
+
+
+def _threads_flag(p) -> None:
+    p.add_argument("--threads", type=int, default=DEFAULT_THREADS,
+                   help=f"torch threads (default {DEFAULT_THREADS}: small networks gain "
+                   "nothing from more, and on a busy machine extra threads spin)")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -127,18 +140,28 @@ def _parser() -> argparse.ArgumentParser:
     p_bx.add_argument("--prefs", type=Path,
                       help="preferences: lines 'i,j' (.csv/.txt) or a JSON list of [i, j]; "
                            "(i, j) means demonstration i is worse than j")
-    p_bx.add_argument("--through", type=int, default=5, help="PointBot: demos through (5)")
-    p_bx.add_argument("--around", type=int, default=5, help="PointBot: demos around (5)")
+    p_bx.add_argument("--through", type=int, default=5,
+                      help="PointBot: demos through (default %(default)s)")
+    p_bx.add_argument("--around", type=int, default=5,
+                      help="PointBot: demos around (default %(default)s)")
     p_bx.add_argument("--ranking-cost", type=float, default=-100.0,
-                      help="PointBot: rank demos by true return with this collision cost")
-    p_bx.add_argument("--beta", type=float, default=1.0, help="demonstrator confidence (1)")
-    p_bx.add_argument("--steps", type=int, default=200_000, help="MCMC steps per chain")
-    p_bx.add_argument("--burn-in", type=int, default=5_000)
-    p_bx.add_argument("--thin", type=int, default=20)
-    p_bx.add_argument("--step-size", type=float, default=0.5, help="proposal width (0.5)")
-    p_bx.add_argument("--chains", type=int, default=4)
-    p_bx.add_argument("--bins", type=int, default=50, help="boxes per weight coordinate (50)")
-    p_bx.add_argument("--seed", type=int, default=0)
+                      help="PointBot: rank demos by true return with this collision cost "
+                           "(default %(default)s)")
+    p_bx.add_argument("--beta", type=float, default=1.0,
+                      help="demonstrator confidence (default %(default)s)")
+    p_bx.add_argument("--steps", type=int, default=200_000,
+                      help="MCMC steps per chain (default %(default)s)")
+    p_bx.add_argument("--burn-in", type=int, default=5_000,
+                      help="first steps of each chain not kept (default %(default)s)")
+    p_bx.add_argument("--thin", type=int, default=20,
+                      help="keep every n-th step after the burn-in (default %(default)s)")
+    p_bx.add_argument("--step-size", type=float, default=0.5,
+                      help="proposal width (default %(default)s)")
+    p_bx.add_argument("--chains", type=int, default=4, help="MCMC chains (default %(default)s)")
+    p_bx.add_argument("--bins", type=int, default=50,
+                      help="boxes per weight coordinate (default %(default)s)")
+    p_bx.add_argument("--seed", type=int, default=0, help="seeds the demonstrations and the "
+                      "chains (default %(default)s)")
     p_bx.add_argument("--no-progress", action="store_true", help="no progress bar")
     p_bx.add_argument("--out", type=Path, default=Path("results/brex"),
                       help="output folder (default results/brex)")
@@ -150,6 +173,7 @@ def _parser() -> argparse.ArgumentParser:
                     "config.json, metrics.csv (per epoch), checkpoint.pt and policy.pt.")
     add_dataclass_flags(p_pg.add_argument_group("training settings (pg.Config)"), Config,
                         PG_FIELDS)
+    _threads_flag(p_pg)
     p_pg.add_argument("--resume", action="store_true",
                       help="continue the run in --out from its last checkpoint")
     p_pg.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -161,9 +185,12 @@ def _parser() -> argparse.ArgumentParser:
                           description="Run a saved policy and report its true return and "
                                       "the posterior's expected return, CVaR and VaR.")
     p_ev.add_argument("run_dir", type=Path)
-    p_ev.add_argument("--episodes", type=int, default=20)
-    p_ev.add_argument("--seed", type=int, default=12345)
+    p_ev.add_argument("--episodes", type=int, default=20,
+                      help="episodes to run (default %(default)s)")
+    p_ev.add_argument("--seed", type=int, default=12345,
+                      help="seeds the environments and the actions (default %(default)s)")
     p_ev.add_argument("--deterministic", action="store_true", help="greedy actions")
+    _threads_flag(p_ev)
     p_ev.set_defaults(func=cmd_evaluate)
 
     p_va = sub.add_parser(
@@ -173,16 +200,23 @@ def _parser() -> argparse.ArgumentParser:
                     "gap = (LP - PG) / (LP - uniform policy). With --gradient: the gradient "
                     "check instead, every estimator's sampled gradient against the exact "
                     "one, over the number of episodes.")
-    p_va.add_argument("--env", default="lava", choices=VALIDATION_ENVS)
-    p_va.add_argument("--method", default="ppo", choices=tabular.METHODS)
-    p_va.add_argument("--alphas", default="0,0.5,0.9,0.95,0.99", help=ALPHA_HELP)
-    p_va.add_argument("--lams", default="0,0.25,0.5,0.75,1", help=LAM_HELP)
-    p_va.add_argument("--epochs", type=int, default=30, help="epochs per run (sampled methods)")
+    p_va.add_argument("--env", default="lava", choices=VALIDATION_ENVS,
+                      help="tabular environment (default %(default)s)")
+    p_va.add_argument("--method", default="ppo", choices=tabular.METHODS,
+                      help="exact (natural gradient from exact quantities, no sampling) or a "
+                           "sampled method (default %(default)s)")
+    p_va.add_argument("--alphas", default="0,0.5,0.9,0.95,0.99",
+                      help="comma-separated alphas (default %(default)s). " + ALPHA_HELP)
+    p_va.add_argument("--lams", default="0,0.25,0.5,0.75,1",
+                      help="comma-separated lams (default %(default)s). " + LAM_HELP)
+    p_va.add_argument("--epochs", type=int, default=30, help="epochs per run (sampled methods) "
+                      "(default %(default)s)")
     p_va.add_argument("--pi-lr", type=float, default=None,
                       help="policy learning rate of the sampled methods (default: 3e-4 for "
                            "PPO, 1e-2 for VPG and RTG, which take one step per epoch)")
     p_va.add_argument("--seed", type=int, default=0,
-                      help="training seed; for random-mdp also the seed of the MDP")
+                      help="training seed; for random-mdp also the seed of the MDP "
+                           "(default %(default)s)")
     p_va.add_argument("--out", type=Path, default=None,
                       help="output folder (default results/validate-ENV-METHOD, with "
                            "--gradient results/validate-gradient-ENV)")
@@ -229,7 +263,7 @@ def _parser() -> argparse.ArgumentParser:
             "SweepSpec().config)"),
         Config, SWEEP_TRAINING_FIELDS, defaults=sweep_training_defaults())
     p_sw.add_argument("--backend", default="local", choices=["local", "ray"],
-                      help="local: a process pool; ray: one Ray task per run")
+                      help="local: a process pool; ray: one Ray task per run (default %(default)s)")
     p_sw.add_argument("--workers", type=int, default=None,
                       help="local processes (default: the machine's cores)")
     p_sw.add_argument("--address", default=None,
@@ -248,8 +282,14 @@ def _parser() -> argparse.ArgumentParser:
     p_pi.add_argument("--out", type=Path, default=Path("results/pipeline"),
                       help="output folder (default results/pipeline)")
     add_dataclass_flags(p_pi, PipelineConfig, PIPELINE_FIELDS)
+    # a flag left out stays _UNSET (its help still shows PipelineConfig's default), so
+    # that --quick's budgets give way to the options given explicitly
+    p_pi.set_defaults(**dict.fromkeys(PIPELINE_FIELDS, _UNSET))
     p_pi.add_argument("--quick", action="store_true",
-                      help="tiny budgets (seconds): checks that every stage runs")
+                      help="tiny budgets (seconds): checks that every stage runs; options "
+                           "given explicitly (--pg-epochs, --brex-steps, ...) override them; "
+                           "writes results/pipeline-quick/ unless --out names another "
+                           "folder")
     p_pi.add_argument("--no-progress", action="store_true", help="no progress bars")
     p_pi.set_defaults(func=cmd_pipeline)
     return parser
@@ -259,9 +299,18 @@ def _fmt(x) -> str:
     return f"{x:.4g}" if isinstance(x, float) else str(x)
 
 
+def _shown(values: list) -> list:
+    """A column as the table shows it: floats within ``broil.plots.SHOW_REL_TOL`` of each
+    other equal, and of 0 zero (not 8.8e-10)."""
+    if values and all(isinstance(v, float) for v in values):
+        return [float(v) for v in snap(values)]
+    return values
+
+
 def print_table(rows: list[dict], columns: list[str], file=None) -> None:
     file = sys.stdout if file is None else file
-    cells = [[_fmt(r[c]) for c in columns] for r in rows]
+    shown = {c: _shown([r[c] for r in rows]) for c in columns}
+    cells = [[_fmt(shown[c][i]) for c in columns] for i in range(len(rows))]
     widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(columns)]
     print("  ".join(c.rjust(w) for c, w in zip(columns, widths, strict=True)), file=file)
     for row in cells:
@@ -322,7 +371,9 @@ def cmd_frontier(args) -> int:
         "env": env.name, "alpha": args.alpha, "rows": rows,
         "baselines": {name: ev.summary() for name, ev in base.items()},
     })
-    plot = plot_frontier(front, out / "frontier.png", baselines=base,
+    exact = exact_frontier(env.mdp, env.posterior, args.alpha, lams, solver=args.solver,
+                           method=args.method, solved=front)  # its line: every vertex
+    plot = plot_frontier(front, out / "frontier.png", baselines=base, exact=exact,
                          title=f"{env.name}: exact BROIL frontier, alpha = {args.alpha}")
     print(f"wrote {out / 'frontier.json'} and {plot}")
     return 0
@@ -332,14 +383,13 @@ def load_demo_features(path: Path):
     """Trajectory feature counts from .npy, .npz (key 'features') or .csv/.txt."""
     if not path.exists():
         raise ValueError(f"--demos file {path} does not exist")
-    if path.suffix == ".npy":
-        return np.load(path)
-    if path.suffix == ".npz":
-        with np.load(path) as data:
-            if "features" not in data:
-                raise ValueError(f"--demos {path} has no array named 'features'")
-            return data["features"]
-    return np.loadtxt(path, delimiter=",", ndmin=2)
+    with reading(path, "feature file (--demos)", "pass a .npy, an .npz with an array "
+                 "'features' or a .csv, one row of feature counts per demonstration"):
+        if path.suffix == ".npy":
+            return np.load(path)  # allow_pickle stays False: object arrays are refused
+        if path.suffix == ".npz":
+            return read_npz(path, ("features",))["features"]
+        return np.loadtxt(path, delimiter=",", ndmin=2)
 
 
 def load_preferences(path: Path):
@@ -347,12 +397,21 @@ def load_preferences(path: Path):
 
     if not path.exists():
         raise ValueError(f"--prefs file {path} does not exist")
-    if path.suffix == ".json":
-        return json.loads(path.read_text())
-    return np.loadtxt(path, delimiter=",", ndmin=2)
+    with reading(path, "preference file (--prefs)", "pass a JSON list of [i, j] pairs or "
+                 "lines 'i,j'"):
+        if path.suffix == ".json":
+            return json.loads(path.read_text())
+        return np.loadtxt(path, delimiter=",", ndmin=2)
 
 
 def cmd_brex(args) -> int:
+    # every option is checked before any demonstration is made or the chain runs
+    check_sampler_settings(beta=args.beta, n_steps=args.steps, step_size=args.step_size,
+                           burn_in=args.burn_in, thin=args.thin, chains=args.chains,
+                           seed=args.seed)
+    bins = check_int(args.bins, "--bins", minimum=1)
+    if not args.pointbot and args.prefs is None:
+        raise ValueError("--prefs is required with --demos")
     if args.pointbot:
         demos = demo_set(args.through, args.around, seed=args.seed)
         features = [d.features for d in demos]
@@ -363,13 +422,11 @@ def cmd_brex(args) -> int:
               f"{len(prefs)} preferences (ranked by true return, collision cost "
               f"{args.ranking_cost:g})")
     else:
-        if args.prefs is None:
-            raise ValueError("--prefs is required with --demos")
         features, prefs, names = load_demo_features(args.demos), load_preferences(args.prefs), None
     res = sample_posterior(features, prefs, beta=args.beta, n_steps=args.steps,
                            step_size=args.step_size, burn_in=args.burn_in, thin=args.thin,
                            chains=args.chains, seed=args.seed, progress=not args.no_progress)
-    post = res.to_posterior(bins=args.bins)
+    post = res.to_posterior(bins=bins)
     diag = res.diagnostics()
     k = res.chains.shape[-1]
     names = names or [f"w{d}" for d in range(k)]
@@ -399,11 +456,12 @@ def cmd_pg(args) -> int:
         f"{args.env}-{args.posterior}-{args.algo}-a{args.alpha:g}-l{args.lam:g}-s{args.seed}")
     if not args.resume and (out / "checkpoint.pt").exists():
         raise ValueError(f"{out} already holds a run: pass --resume to continue it, or --out")
-    result = train(config, run_dir=out, progress=not args.no_progress, resume=args.resume)
+    result = train(config, run_dir=out, progress=not args.no_progress, resume=args.resume,
+                   threads=args.threads)
     columns = ["epoch", "true_return", "discounted_expected_return", "discounted_cvar",
                "discounted_var", "kl", "entropy", "steps_per_second"]
     print_table([result.history[-1]], columns)
-    ev = evaluate(out, episodes=10)
+    ev = evaluate(out, episodes=10, threads=args.threads)
     print(f"evaluation over 10 episodes: true return {ev['true_return']:.1f}, posterior "
           f"E {ev['episode_expected_return']:.1f}, CVaR {ev['episode_cvar']:.1f} "
           "(undiscounted episode returns)")
@@ -413,7 +471,7 @@ def cmd_pg(args) -> int:
 
 def cmd_evaluate(args) -> int:
     ev = evaluate(args.run_dir, episodes=args.episodes, seed=args.seed,
-                  deterministic=args.deterministic)
+                  deterministic=args.deterministic, threads=args.threads)
     print_table([ev], ["episodes", "alpha", "lam", "true_return", "true_return_std",
                        "episode_expected_return", "episode_cvar", "episode_var",
                        "discounted_expected_return", "discounted_cvar"])
@@ -447,7 +505,7 @@ def cmd_validate(args) -> int:
     write_json(out / "agreement.json", rows)
     mdp, post = make_env(args.env, args.seed)
     plot_alpha = 0.95 if 0.95 in alphas else alphas[-1]
-    front = frontier(mdp, post, plot_alpha, sorted(set(lams) | {0.0, 0.5, 1.0}))
+    front = exact_frontier(mdp, post, plot_alpha, sorted(set(lams) | {0.0, 0.5, 1.0}))
     plot_agreement_frontier(front, rows, out / "frontier.png",
                             title=f"{args.env}: {args.method} on the exact frontier")
     plot_gap_history(rows, out / "gap_history.png",
@@ -540,12 +598,13 @@ QUICK_PIPELINE = {"brex_steps": 2_000, "brex_chains": 2, "lp_lams": 3, "pg_epoch
 
 
 def cmd_pipeline(args) -> int:
-    settings = values(args, PIPELINE_FIELDS)
-    if args.quick:
-        settings |= QUICK_PIPELINE
+    settings = {k: v for k, v in values(args, PIPELINE_FIELDS).items() if v is not _UNSET}
+    if args.quick:  # an option given explicitly beats --quick's budget
+        settings = QUICK_PIPELINE | settings
         if args.out == Path("results/pipeline"):
             args.out = Path("results/pipeline-quick")
-    summary = run_pipeline(args.out, PipelineConfig(**settings), progress=not args.no_progress)
+    config = PipelineConfig(**settings)  # every option checked before the first stage
+    summary = run_pipeline(args.out, config, progress=not args.no_progress)
     pg = summary["pg"]
     print(f"PPO policy: true return {pg['true_return']:.1f}, posterior E "
           f"{pg['episode_expected_return']:.1f}, CVaR {pg['episode_cvar']:.1f}, "

@@ -2,18 +2,22 @@
 
 ``run_pipeline(out)`` (``broil pipeline``, ``make demo``) runs five stages, each saving its
 output under ``out`` and reused by a later run with the same settings (a stage whose
-settings changed runs again, and so does every stage after it):
+settings changed, or one of whose outputs is damaged or missing by its recorded size and
+sha256, runs again, and so does every stage after it):
 
   1. ``demos``: scripted demonstrations through / around the obstacle, ranked by their true
      return (collision cost -100): ``demos.npz``, ``preferences.json``;
   2. ``brex``: the B-REX posterior over the (inside, outside) weights: ``brex_chain.npz``,
      ``posterior.npz``, ``brex.png``;
   3. ``lp``: the exact BROIL frontier over lam on the discretised arena for the Eq. 21
-     reward built from that posterior: ``lp_frontier.json``, ``lp_frontier.png``;
+     reward built from that posterior: ``lp_frontier.json`` (one row per lam),
+     ``lp_frontier.png`` (its line through the optima and every vertex between them,
+     ``lp.exact_frontier``);
   4. ``pg``: a short BROIL-PPO run on the continuous ``PointBot-v0`` with the same reward
      posterior: run directory ``ppo/`` (resumable), ``pg_rollouts.json``,
      ``pg_trajectories.png``;
-  5. ``report``: ``report.md``, one page with the figures and a table.
+  5. ``report``: ``report.md``, one page with the figures, every lam's row and this run's
+     wall time beside the compute time of the stages it ran and of those it reused.
 
 Like ``broil.app.agreement`` it composes ``lp`` and ``pg``. The helpers (``rollouts``,
 ``summarize_rollouts``, ``lp_switch_lam``, ``train_pointbot``, ``plot_trajectories``) are
@@ -23,29 +27,30 @@ undiscounted episode sums (``episode_*``), the LP's of discounted returns.
 
 from __future__ import annotations
 
+import hashlib
 import json
-import os
 import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
-from matplotlib.patches import Circle, Rectangle
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle, Patch, Rectangle
 
-from broil._validation import check_alpha, check_lam
+from broil._validation import check_alpha, check_int, check_lam, check_positive
 from broil.brex import BrexResult, sample_posterior
 from broil.envs import pointbot_geometry as geo
 from broil.envs import pointbot_grid
 from broil.envs.pointbot_demos import demo_set, rank_by_return
 from broil.envs.wrappers import pointbot_brex_spec
-from broil.io import save_npz, write_json
-from broil.plots import plot_brex, plot_frontier, save_figure, subplots
+from broil.io import exclusive_directory, read_json, read_npz, reading, save_npz, write_json
+from broil.plots import plot_brex, plot_frontier, save_figure, snap, subplots
 from broil.posterior import RewardPosterior
-from lp import frontier
+from lp import exact_frontier, frontier
 from pg import Config, run_policy, train
 from pg.evaluation import summarize_episodes
+from pg.threads import check_threads
 
 STAGES = ("demos", "brex", "lp", "pg", "report")
 #: an episode "goes through" the obstacle when it spends at least this many steps inside
@@ -104,13 +109,19 @@ def switch_lams(rows: list[dict]) -> dict:
     return {"enters": first(1e-3), "through": first(THROUGH_STEPS - 1e-9)}
 
 
-def plot_trajectories(ax, episodes: list[dict], obstacles=(geo.OBSTACLE,), title=None):
-    """The arena with its obstacle(s), start, goal and each episode's path."""
+#: path colours: matplotlib's cycle without its green and red (the goal's and obstacle's)
+PATH_COLORS = ("C0", "C1", "C4", "C5", "C6", "C7", "C8", "C9")
+
+
+def plot_trajectories(ax, episodes: list[dict], obstacles=(geo.OBSTACLE,), title=None,
+                      legend: bool = True):
+    """The arena with its obstacle(s), start, goal and each episode's path, axis labels and
+    a legend; ``title`` defaults to the number of episodes drawn."""
     for box in obstacles:
         ax.add_patch(Rectangle((box.x_min, box.y_min), box.x_max - box.x_min,
                                box.y_max - box.y_min, color="red", alpha=0.3, lw=0))
     for i, e in enumerate(episodes):
-        ax.plot(*e["positions"].T, lw=1.2, color=f"C{i % 10}")
+        ax.plot(*e["positions"].T, lw=1.2, color=PATH_COLORS[i % len(PATH_COLORS)])
     ax.add_patch(Circle(geo.GOAL, geo.GOAL_RADIUS, color="green", alpha=0.4))
     ax.plot(*geo.START, "ks", ms=5)
     x0, x1, y0, y1 = geo.ARENA
@@ -118,8 +129,18 @@ def plot_trajectories(ax, episodes: list[dict], obstacles=(geo.OBSTACLE,), title
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal")
     ax.tick_params(labelsize=7)
-    if title:
-        ax.set_title(title, fontsize=9)
+    ax.set_xlabel("x", fontsize=8)
+    ax.set_ylabel("y", fontsize=8)
+    if legend:
+        handles = [Line2D([], [], ls="none", marker="s", color="k", ms=5, label="start"),
+                   Line2D([], [], ls="none", marker="o", color="green", alpha=0.4, ms=9,
+                          label=f"goal (radius {geo.GOAL_RADIUS:g})"),
+                   Patch(color="red", alpha=0.3, lw=0,
+                         label="obstacle" if len(obstacles) == 1 else "obstacles"),
+                   Line2D([], [], color=PATH_COLORS[0], lw=1.2, label="episode path")]
+        ax.legend(handles=handles, loc="lower left", fontsize=6)
+    n = len(episodes)
+    ax.set_title(title or f"{n} episode{'s' * (n != 1)}", fontsize=9)
 
 
 def train_pointbot(spec, run_dir, algo: str = "ppo", alpha: float = 0.95, lam: float = 0.5,
@@ -139,13 +160,8 @@ def train_pointbot(spec, run_dir, algo: str = "ppo", alpha: float = 0.95, lam: f
     config = Config(env=env_id, posterior=spec.name, algo=algo, alpha=alpha, lam=lam,
                     epochs=epochs, steps_per_epoch=steps_per_epoch, seed=seed,
                     normalize_obs=True, pi_lr=pi_lr)
-    before = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:  # leave the caller's thread count as it was (oversubscribed threads crawl)
-        train(config, run_dir=run_dir, spec=spec, progress=progress,
-              resume=(run_dir / "checkpoint.pt").exists())
-    finally:
-        torch.set_num_threads(before)
+    train(config, run_dir=run_dir, spec=spec, progress=progress,
+          resume=(run_dir / "checkpoint.pt").exists(), threads=threads)
     return run_dir
 
 
@@ -181,17 +197,20 @@ class PipelineConfig:
     """environment steps per epoch"""
     eval_episodes: int = 20
     """episodes to evaluate the PPO policy"""
+    threads: int = 1
+    """torch threads of the PPO stage (more only help on an idle machine with big networks;
+    on a busy one extra threads spin: benchmarks/threads_under_load.py)"""
 
     def __post_init__(self):
         self.alpha, self.lam = check_alpha(self.alpha), check_lam(self.lam)
+        self.threads = check_threads(self.threads)
         for name in ("n_through", "n_around", "brex_steps", "brex_chains", "lp_lams",
                      "pg_epochs", "pg_steps_per_epoch", "eval_episodes"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+            setattr(self, name, check_int(getattr(self, name), name, minimum=1))
+        self.seed = check_int(self.seed, "seed", minimum=0)
         if self.n_through + self.n_around < 2:
             raise ValueError("need at least two demonstrations to rank")
-        if not self.cost_scale > 0:
-            raise ValueError(f"cost_scale must be positive, got {self.cost_scale}")
+        self.cost_scale = check_positive(self.cost_scale, "cost_scale")
 
     def stage_settings(self, stage: str) -> dict:
         """The settings a stage's output depends on (its own and every earlier stage's)."""
@@ -206,26 +225,65 @@ class PipelineConfig:
         return out
 
 
+#: the files each stage writes under ``out``: its marker records their sizes and hashes
+OUTPUTS = {"demos": ("demos.npz", "preferences.json"),
+           "brex": ("brex_chain.npz", "posterior.npz", "brex.png"),
+           "lp": ("lp_frontier.json", "lp_frontier.png"),
+           "pg": ("ppo/policy.pt", "pg_summary.json", "pg_trajectories.png"),
+           "report": ("summary.json", "report.md")}
+
+
+def _file_record(path: Path) -> dict | None:
+    """{"size", "sha256"} of a file, None when there is none."""
+    if not path.is_file():
+        return None
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return {"size": path.stat().st_size, "sha256": digest.hexdigest()}
+
+
 class _Stages:
-    """Bookkeeping: ``done(stage)`` is true when its marker holds the same settings."""
+    """Bookkeeping. A stage's marker ``stages/STAGE.json`` holds its settings and the size
+    and sha256 of each of its ``OUTPUTS``; ``done(stage)`` is true when the settings are
+    the same, every output is still the file it recorded and no earlier stage ran in this
+    run (a stage that runs again makes every later one run, as a settings change does)."""
 
     def __init__(self, out: Path, config: PipelineConfig, log):
         self.out, self.config, self.log = out, config, log
+        self.ran = False
+        self.damaged: set[str] = set()  # outputs found damaged or missing
 
     def marker(self, stage: str) -> Path:
         return self.out / "stages" / f"{stage}.json"
 
     def done(self, stage: str) -> bool:
         path = self.marker(stage)
-        if not path.exists():
+        if self.ran or not path.exists():
             return False
-        saved = json.loads(path.read_text())
-        return saved.get("settings") == json.loads(json.dumps(
-            self.config.stage_settings(stage)))
+        try:
+            saved = read_json(path, "pipeline stage marker")
+        except ValueError:
+            self.log(f"[{stage}] {path} is damaged: running the stage again")
+            return False
+        recorded = saved.get("outputs", {})
+        if (saved.get("settings") != json.loads(json.dumps(self.config.stage_settings(stage)))
+                or set(recorded) != set(OUTPUTS[stage])):  # or the marker of an older broil
+            return False
+        for name in OUTPUTS[stage]:
+            if recorded[name] is None or _file_record(self.out / name) != recorded[name]:
+                self.damaged.add(name)
+                self.log(f"[{stage}] {self.out / name} is damaged or missing: running the "
+                         "stage again")
+                return False
+        return True
 
     def finish(self, stage: str, seconds: float) -> None:
-        write_json(self.marker(stage), {"settings": self.config.stage_settings(stage),
-                                        "seconds": seconds})
+        self.ran = True
+        write_json(self.marker(stage), {
+            "settings": self.config.stage_settings(stage), "seconds": seconds,
+            "outputs": {name: _file_record(self.out / name) for name in OUTPUTS[stage]}})
         self.log(f"[{stage}] done in {seconds:.1f} s")
 
     def seconds(self) -> float:
@@ -236,11 +294,28 @@ class _Stages:
 
 def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
                  log=print, progress: bool = True) -> dict:
-    """Run (or finish) the five stages; returns the summary written into the report."""
+    """Run (or finish) the five stages; returns the summary written into the report.
+
+    ``out`` is held exclusively while the pipeline runs: a second pipeline on it raises
+    ``broil.io.DirectoryBusy`` (naming the first) before touching anything."""
     config = config or PipelineConfig()
-    out = Path(out)
+    with exclusive_directory(out):
+        return _run_pipeline(Path(out), config, log, progress)
+
+
+def _run_pipeline(out: Path, config: PipelineConfig, log, progress: bool) -> dict:
     stages = _Stages(out, config, log)
     t_all = time.perf_counter()
+    ran: dict[str, float] = {}  # compute seconds of each stage this run ran
+    reused: list[str] = []  # the stages this run took from the saved outputs
+
+    def finish(stage: str, t0: float) -> None:
+        ran[stage] = time.perf_counter() - t0
+        stages.finish(stage, ran[stage])
+
+    def reuse(stage: str) -> None:
+        reused.append(stage)
+        log(f"[{stage}] reused")
 
     # 1. demonstrations and preferences
     t0 = time.perf_counter()
@@ -253,12 +328,13 @@ def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
                  true_returns=np.array([d.true_return(geo.TRUE_COLLISION_COST)
                                         for d in demos]))
         write_json(out / "preferences.json", [list(map(int, p)) for p in prefs])
-        stages.finish("demos", time.perf_counter() - t0)
+        finish("demos", t0)
     else:
-        log("[demos] reused")
-    with np.load(out / "demos.npz") as data:
-        demo_features, routes = data["features"], data["routes"]
-    prefs = [tuple(p) for p in json.loads((out / "preferences.json").read_text())]
+        reuse("demos")
+    with reading(out / "demos.npz", "demonstration file (.npz)"):
+        data = read_npz(out / "demos.npz", ("features", "routes"))
+    demo_features, routes = data["features"], data["routes"]
+    prefs = [tuple(p) for p in read_json(out / "preferences.json", "preference list")]
 
     # 2. B-REX
     t0 = time.perf_counter()
@@ -275,9 +351,9 @@ def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
         post.save(out / "posterior.npz")
         plot_brex(res, post, out / "brex.png", feature_names=["inside", "outside"],
                   title=f"B-REX: {len(routes)} demonstrations, {len(prefs)} preferences")
-        stages.finish("brex", time.perf_counter() - t0)
+        finish("brex", t0)
     else:
-        log("[brex] reused")
+        reuse("brex")
     res, brex_post = BrexResult.load(out / "brex_chain.npz"), RewardPosterior.load(
         out / "posterior.npz")
     diag = res.diagnostics()
@@ -290,11 +366,14 @@ def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
         log(f"[lp] exact BROIL frontier, {len(lams)} lams, alpha = {config.alpha}")
         _, rows, front = lp_switch_lam(spec.posterior, config.alpha, lams)
         write_json(out / "lp_frontier.json", rows)
-        plot_frontier(front, out / "lp_frontier.png",
+        grid = pointbot_grid(posterior=spec.posterior)  # the arena lp_switch_lam solved
+        # the line through the optima at these lams and at every vertex between them
+        drawn = exact_frontier(grid.mdp, grid.posterior, config.alpha, lams, solved=front)
+        plot_frontier(front, out / "lp_frontier.png", exact=drawn,
                       title=f"exact BROIL, discretised PointBot, alpha = {config.alpha}")
-        stages.finish("lp", time.perf_counter() - t0)
+        finish("lp", t0)
     else:
-        log("[lp] reused")
+        reuse("lp")
     lp_rows = json.loads((out / "lp_frontier.json").read_text())
 
     # 4. BROIL-PPO on the continuous PointBot
@@ -308,23 +387,25 @@ def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
         # only if it was made with this stage's settings, which include the posterior's
         made_with = run_dir / "pipeline_settings.json"
         settings = json.loads(json.dumps(config.stage_settings("pg")))
-        if run_dir.exists() and (not made_with.exists()
-                                 or json.loads(made_with.read_text()) != settings):
+        # (a damaged policy would be reused, not retrained: start the run afresh)
+        if run_dir.exists() and (not made_with.exists() or "ppo/policy.pt" in stages.damaged
+                                 or read_json(made_with, "settings record") != settings):
             shutil.rmtree(run_dir)
         write_json(made_with, settings)
         train_pointbot(spec, run_dir, "ppo", config.alpha, config.lam, config.seed,
                        config.pg_epochs, config.pg_steps_per_epoch, progress=progress,
-                       threads=os.cpu_count() or 1)
+                       threads=config.threads)
         episodes = rollouts(run_dir, spec, config.eval_episodes)
         summary = summarize_rollouts(episodes, spec.posterior, config.alpha, config.lam)
         write_json(out / "pg_summary.json", summary)
         fig, ax = subplots(figsize=(6, 4))
-        plot_trajectories(ax, episodes[:5], title=f"BROIL-PPO, alpha = {config.alpha}, "
-                                                  f"lam = {config.lam}: 5 episodes")
+        drawn = episodes[:5]
+        plot_trajectories(ax, drawn, title=f"BROIL-PPO, alpha = {config.alpha}, lam = "
+                          f"{config.lam}: {len(drawn)} of {len(episodes)} evaluation episodes")
         save_figure(fig, out / "pg_trajectories.png")
-        stages.finish("pg", time.perf_counter() - t0)
+        finish("pg", t0)
     else:
-        log("[pg] reused")
+        reuse("pg")
     pg = json.loads(summary_path.read_text())
 
     # 5. the report
@@ -336,7 +417,10 @@ def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
                  "mean_weights": res.mean_weights.tolist(),
                  "map_weights": res.map_weights.tolist(),
                  "rhat_max": float(np.max(diag["rhat"]))},
-        "lp": lp_rows, "pg": pg, "seconds": time.perf_counter() - t_all,
+        "lp": lp_rows, "pg": pg,
+        # wall time of this run (to the report), the compute time of the stages it ran,
+        # and of every stage whenever it ran (from the markers)
+        "seconds": time.perf_counter() - t_all, "ran": ran, "reused": reused,
         "compute_seconds": stages.seconds(),
     }
     write_json(out / "summary.json", summary)
@@ -346,6 +430,53 @@ def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
     return summary
 
 
+#: the report's LP table lists every lam up to this many; beyond, an even subset
+REPORT_MAX_ROWS = 41
+
+
+def _timing(s: dict) -> str:
+    """The report's sentence on time: this run's wall time, the compute time of the stages
+    it ran, and which stages it reused (with their compute time when they ran)."""
+    ran = {k: v for k, v in s.get("ran", {}).items() if k != "report"}
+    reused = [k for k in s.get("reused", []) if k != "report"]
+    ran_s = sum(ran.values())
+    text = (f"Wall time of this run: {s['seconds']:.1f} s, of which {ran_s:.1f} s computing "
+            f"the stages it ran ({', '.join(ran) or 'none'}).")
+    if not reused:
+        return text + " No stage was reused from an earlier run."
+    earlier = max(0.0, s["compute_seconds"] - ran_s)
+    return text + (f" Reused from an earlier run: {', '.join(reused)} ({earlier:.1f} s of "
+                   f"computing when they ran); all stages together: "
+                   f"{s['compute_seconds']:.1f} s of computing.")
+
+
+def _fixed(x: float, digits: int) -> str:
+    """``x`` to ``digits`` decimals, without a sign on a zero (-0.000)."""
+    text = f"{x:.{digits}f}"
+    return text[1:] if text.startswith("-") and float(text) == 0 else text
+
+
+def _lp_table(rows: list[dict]) -> list[str]:
+    """The LP frontier's table: every lam (an even subset beyond ``REPORT_MAX_ROWS``, said
+    so), values within ``broil.plots.SHOW_REL_TOL`` of each other shown equal."""
+    keys = ("expected_return", "cvar", "objective", "time_in_obstacle")
+    returns = snap([r[k] for r in rows for k in keys[:3]])  # one scale for the returns
+    cols = dict(zip(keys[:3], returns.reshape(len(rows), 3).T, strict=True))
+    cols["time_in_obstacle"] = snap([r["time_in_obstacle"] for r in rows])
+    shown = list(range(len(rows)))
+    note = []
+    if len(rows) > REPORT_MAX_ROWS:
+        step = -(-(len(rows) - 1) // (REPORT_MAX_ROWS - 1))
+        shown = sorted(set(shown[::step]) | {len(rows) - 1})
+        note = ["", f"Shown: one lam in {step} of the {len(rows)} (and the last), "
+                    f"{len(shown)} rows; lp_frontier.json has them all."]
+    return ["| lam | E[return] | CVaR | objective | time in obstacle |",
+            "|---:|---:|---:|---:|---:|",
+            *[f"| {rows[i]['lam']:g} | {_fixed(cols['expected_return'][i], 1)} | "
+              f"{_fixed(cols['cvar'][i], 1)} | {_fixed(cols['objective'][i], 1)} | "
+              f"{_fixed(cols['time_in_obstacle'][i], 3)} |" for i in shown], *note]
+
+
 def _report(s: dict) -> str:
     c, b, pg = s["config"], s["brex"], s["pg"]
     lp_at = min(s["lp"], key=lambda r: abs(r["lam"] - c["lam"]))
@@ -353,8 +484,7 @@ def _report(s: dict) -> str:
     w_in, w_out = (c["cost_scale"] * w for w in b["mean_weights"])
     lines = [
         "# broil pipeline: PointBot from ranked demonstrations to a robust policy", "",
-        f"Seed {c['seed']}; {s['compute_seconds']:.0f} s of computing in all stages, "
-        f"{s['seconds']:.0f} s in this run (the others reused saved stages).", "",
+        f"Seed {c['seed']}. {_timing(s)}", "",
         "## 1. Demonstrations and B-REX", "",
         f"{s['demos']['n']} scripted demonstrations ({s['demos']['through']} through the "
         f"obstacle), ranked by their true return (collision cost "
@@ -369,10 +499,7 @@ def _report(s: dict) -> str:
         f"alpha = {c['alpha']}; discounted (gamma 0.99) returns. The optimal policy first "
         "enters the obstacle at lam = " + ("never (it avoids it for every lam)"
                                            if switch is None else f"{switch:g}") + ".", "",
-        "| lam | E[return] | CVaR | objective | time in obstacle |",
-        "|---:|---:|---:|---:|---:|",
-        *[f"| {r['lam']:.2f} | {r['expected_return']:.1f} | {r['cvar']:.1f} | "
-          f"{r['objective']:.1f} | {r['time_in_obstacle']:.3f} |" for r in s["lp"][::5]],
+        *_lp_table(s["lp"]),
         "", "![LP frontier](lp_frontier.png)", "",
         "## 3. BROIL-PPO on the continuous PointBot", "",
         f"{c['pg_epochs']} epochs x {c['pg_steps_per_epoch']} steps, alpha = {c['alpha']}, "

@@ -48,7 +48,9 @@ class Box:
 
     def __post_init__(self):
         if not (self.x_min < self.x_max and self.y_min < self.y_max):
-            raise ValueError(f"Box needs x_min < x_max and y_min < y_max, got {self}")
+            raise ValueError("Box needs x_min < x_max and y_min < y_max, got " + ", ".join(
+                f"{k}={float(getattr(self, k)):g}" for k in ("x_min", "x_max", "y_min",
+                                                             "y_max")))
 
     def contains(self, x, y) -> np.ndarray:
         x, y = np.asarray(x, float), np.asarray(y, float)

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import scipy.sparse as sp
 
-from broil._validation import as_finite_array
+from broil._validation import as_finite_array, plain
 from broil.envs import pointbot_geometry as geo
 from broil.mdp import TabularMDP
 from broil.posterior import RewardPosterior
@@ -226,9 +226,9 @@ def _cell_index(cell, n_rows, n_cols, name):
     try:
         r, c = (int(v) for v in cell)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a (row, col) pair, got {cell!r}") from exc
+        raise ValueError(f"{name} must be a (row, col) pair, got {plain(cell)!r}") from exc
     if not (0 <= r < n_rows and 0 <= c < n_cols):
-        raise ValueError(f"{name} {cell} is outside the {n_rows} x {n_cols} grid")
+        raise ValueError(f"{name} ({r}, {c}) is outside the {n_rows} x {n_cols} grid")
     return r * n_cols + c
 
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
+from broil._validation import plain
 from broil.envs import pointbot_geometry as geo
 from broil.posterior import RewardPosterior
 
@@ -94,11 +95,22 @@ class FeatureReward(gym.Wrapper):
     """
 
     def __init__(self, env: gym.Env, feature_fn: FeatureFn,
-                 posterior: RewardPosterior | None = None):
+                 posterior: RewardPosterior | None = None, name: str | None = None):
         super().__init__(env)
         self.feature_fn = feature_fn
         self.mean_weights = None if posterior is None else posterior.mean_weights
+        self.name = name  # the posterior's, for messages
         self._obs = None
+
+    def _features_of(self) -> str:
+        fn = feature_function_name(self.feature_fn) or getattr(
+            self.feature_fn, "__name__", type(self.feature_fn).__name__)
+        return (f"posterior {self.name!r} (feature function {fn!r})" if self.name
+                else f"feature function {fn!r}")
+
+    def _env_name(self) -> str:
+        spec = getattr(self.env, "spec", None)
+        return spec.id if spec is not None else type(self.env.unwrapped).__name__
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
@@ -107,9 +119,24 @@ class FeatureReward(gym.Wrapper):
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        phi = np.asarray(self.feature_fn(self._obs, action, obs, reward, info), dtype=float)
+        try:
+            phi = np.asarray(self.feature_fn(self._obs, action, obs, reward, info),
+                             dtype=float)
+        except KeyError as exc:  # e.g. info["phi"] of PointBot, asked of CartPole
+            raise ValueError(
+                f"{self._features_of()} needs info[{plain(exc.args[0])!r}], which environment "
+                f"{self._env_name()} does not provide: use a posterior made for this "
+                "environment") from exc
+        except (IndexError, TypeError) as exc:
+            raise ValueError(f"{self._features_of()} does not fit environment "
+                             f"{self._env_name()}: {exc}") from exc
         if phi.ndim != 1 or not np.all(np.isfinite(phi)):
-            raise ValueError(f"feature_fn must return a finite 1-D vector, got {phi!r}")
+            raise ValueError(f"{self._features_of()} must return a finite 1-D vector, got "
+                             f"{plain(phi)} on environment {self._env_name()}")
+        if self.mean_weights is not None and phi.shape != self.mean_weights.shape:
+            raise ValueError(f"{self._features_of()} gives {phi.size} features on "
+                             f"environment {self._env_name()}, the posterior's weights have "
+                             f"{self.mean_weights.size}")
         self._obs = obs
         info = dict(info, features=phi, true_reward=float(reward))
         shaped = 0.0 if self.mean_weights is None else float(phi @ self.mean_weights)
