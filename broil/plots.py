@@ -8,6 +8,7 @@ a notebook's inline backend (or any other) as it was.
 from __future__ import annotations
 
 import sys
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -72,8 +73,21 @@ def plot_occupancy(env, solution, path, title: str | None = None) -> Path:
               scale_units="xy", scale=1, color="white", width=0.004)
     ax.plot(*pos[env.start], "o", color="orange", ms=9, label="start")
     if env.goal is not None:
-        ax.plot(*pos[env.goal], "*", color="gold", ms=14, label="goal")
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, fontsize=7)
+        ax.plot(*pos[env.goal], "*", color="gold", ms=14, mec="black", label="goal")
+    else:  # say so, rather than leave the reader looking for it
+        ax.plot([], [], ls="none", label="no goal state (the task never ends)")
+    if env.info.get("cell_size"):  # positions are coordinates (the PointBot arena)
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+    else:  # positions are (column, -row): ticks at the cells, rows numbered from the top
+        cols, rows = xs[:: max(1, len(xs) // 10)], ys[:: -max(1, len(ys) // 10)]
+        ax.set_xticks(cols, [str(round(c)) for c in cols])
+        ax.set_yticks(rows, [str(round(-r)) for r in rows])  # an int: no "-0"
+        ax.set_xlabel("column")
+        ax.set_ylabel("row")
+    # below the x label whatever the figure's height: the gap is in font sizes, not axes
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, 0), borderaxespad=5.5, ncol=4,
+              fontsize=7)
     ax.set_title(title or f"{env.name}: alpha={solution.alpha}, lam={solution.lam}")
     return save_figure(fig, path)
 
@@ -85,39 +99,131 @@ def _action_vectors(env) -> np.ndarray:
     return np.stack([GRID_MOVES[:, 1], -GRID_MOVES[:, 0]], axis=1).astype(float)
 
 
-def _group_points(frontier, rel: float = 1e-6) -> dict:
-    """Frontier points that coincide (to ``rel`` of the frontier's extent) -> their lams."""
-    x, y = frontier.cvars, frontier.expected_returns
-    step = rel * max(np.ptp(x), np.ptp(y), np.abs(x).max(), np.abs(y).max(), 1e-12)
+#: values closer than this, relative to their scale (at least 1), are shown as equal, and
+#: values this close to 0 as 0: the LP solvers' optima are accurate to about 1e-7 of the
+#: returns (the PointBot grid's equal policies differ by 1e-4 at -1,600)
+SHOW_REL_TOL = 1e-6
+
+
+def snap(values, rel: float = SHOW_REL_TOL, scale: float | None = None) -> np.ndarray:
+    """``values`` as a figure or a table shows them: within ``rel * scale`` of 0 becomes 0,
+    and values within ``rel * scale`` of each other (runs of the sorted values no wider than
+    that) become their mean. ``scale`` defaults to max(1, max |values|); nan stays nan."""
+    x = np.array(values, dtype=float, copy=True).reshape(-1)
+    finite = np.flatnonzero(np.isfinite(x))
+    if finite.size == 0:
+        return x
+    scale = max(1.0, float(np.abs(x[finite]).max())) if scale is None else float(scale)
+    tol = rel * scale
+    x[finite[np.abs(x[finite]) <= tol]] = 0.0
+    order = finite[np.argsort(x[finite], kind="stable")]
+    first = 0
+    for i in range(1, order.size + 1):
+        if i == order.size or x[order[i]] - x[order[first]] > tol:
+            if i - first > 1:
+                x[order[first:i]] = x[order[first:i]].mean()
+            first = i
+    return x
+
+
+def _snap_together(arrays, rel: float = SHOW_REL_TOL) -> list[np.ndarray]:
+    """``snap`` over the values of all ``arrays`` at once (one axis of one figure)."""
+    arrays = [np.asarray(a, float).reshape(-1) for a in arrays]
+    flat = snap(np.concatenate(arrays) if arrays else np.zeros(0), rel)
+    return np.split(flat, np.cumsum([a.size for a in arrays])[:-1])
+
+
+def settle_axes(ax, xs, ys, rel: float = SHOW_REL_TOL) -> None:
+    """No offset (``-1.600015e3`` above the ticks) on either axis, and an axis whose values
+    are all equal within ``rel`` a range of 5% of their size around them, so that a flat
+    line looks flat instead of a zigzag of round-off."""
+    ax.ticklabel_format(axis="both", useOffset=False)
+    for values, set_lim in ((xs, ax.set_xlim), (ys, ax.set_ylim)):
+        v = np.asarray(values, float).reshape(-1)
+        v = v[np.isfinite(v)]
+        if v.size and np.ptp(v) <= rel * max(1.0, float(np.abs(v).max())):
+            centre = float(v.mean())
+            pad = max(0.05 * abs(centre), 1.0)
+            set_lim(centre - pad, centre + pad)
+
+
+def _group_points(lams, x, y) -> dict:
+    """Points that coincide (after ``snap``: equal values) -> their lams, in order."""
     groups: dict = {}
-    for lam, xi, yi in zip(frontier.lams, x, y, strict=True):
-        key = (round(xi / step) * step, round(yi / step) * step)
-        groups.setdefault(key, []).append(float(lam))
+    for lam, xi, yi in zip(lams, x, y, strict=True):
+        groups.setdefault((float(xi), float(yi)), []).append(float(lam))
     return groups
 
 
-def _frontier_axes(frontier, title: str, **line):
-    """A figure with the LP's expected-return-versus-CVaR frontier drawn and labelled."""
-    fig, ax = subplots(figsize=(6, 4.5))
-    ax.plot(frontier.cvars, frontier.expected_returns, **line)
-    ax.set_xlabel(f"CVaR (alpha = {frontier.alpha})")
+def _lams_text(lams) -> str:
+    """``0, 0.5, 1``; ``0, 0.05, ..., 1 (21 lams)``; or ``30 lams from 0 to 1``."""
+    lams = np.asarray(lams, float)
+    if len(lams) <= 6:
+        return ", ".join(f"{lam:g}" for lam in lams)
+    if np.allclose(np.diff(lams), lams[1] - lams[0], atol=1e-9):
+        return f"{lams[0]:g}, {lams[1]:g}, ..., {lams[-1]:g} ({len(lams)} lams)"
+    return f"{len(lams)} lams from {lams.min():g} to {lams.max():g}"
+
+
+def _line_label(front) -> str:
+    """Legend text of a frontier's line: which lams it was drawn from (``lp.exact_frontier``
+    says so in its ``note``; a plain ``lp.frontier`` is a polyline through its optima)."""
+    note = front.note or (f"optima at lam = {_lams_text(front.lams)} (a polyline through "
+                          "them: a policy may lie above it)")
+    return "exact LP frontier,\n" + textwrap.fill(note, 48)
+
+
+def _frontier_axes(alpha, title: str):
+    fig, ax = subplots(figsize=(6.4, 4.8))
+    ax.set_xlabel(f"CVaR (alpha = {alpha})")
     ax.set_ylabel("expected return")
     ax.set_title(title)
     ax.grid(alpha=0.3)
     return fig, ax
 
 
-def plot_frontier(frontier, path, baselines=None, title: str | None = None) -> Path:
-    """Expected return against CVaR over lam, with the baselines as labelled points."""
-    fig, ax = _frontier_axes(frontier, title or "BROIL frontier over lam (lam = 1 is "
-                             "risk-neutral)", ls="-", marker="o", color="C0", ms=4,
-                             label="BROIL (exact LP)")
-    for (x, y), lams in _group_points(frontier).items():
+#: hollow markers of decreasing size, so that points at the same place all stay visible
+_MARKERS = ("s", "D", "^", "v", "P", "X")
+
+
+def _marker_style(i: int) -> dict:
+    return dict(marker=_MARKERS[i % len(_MARKERS)], ms=max(13 - 3 * i, 4), mfc="none",
+                mew=1.8, ls="none", zorder=3 + i)
+
+
+def draw_frontier(ax, frontier, baselines=None, exact=None) -> None:
+    """The LP's expected return against CVaR: a line through ``exact`` (from
+    ``lp.exact_frontier``: no policy lies above it), or else through ``frontier``'s
+    optima; those optima as dots labelled with their lams; the baselines as hollow markers
+    of decreasing size. Values within ``SHOW_REL_TOL`` are drawn equal, without offsets."""
+    baselines = baselines or {}
+    line = frontier if exact is None else exact
+    xs = _snap_together([line.cvars, frontier.cvars, *([ev.cvar] for ev in baselines.values())])
+    ys = _snap_together([line.expected_returns, frontier.expected_returns,
+                         *([ev.expected_return] for ev in baselines.values())])
+    ax.plot(xs[0], ys[0], "-", color="C0", lw=1.5, label=_line_label(line),
+            zorder=1)
+    ax.plot(xs[1], ys[1], "o", color="C0", ms=4, zorder=2,
+            label=f"BROIL optima at lam = {_lams_text(frontier.lams)}")
+    groups = _group_points(frontier.lams, xs[1], ys[1])
+    for (x, y), lams in groups.items():
         label = f"lam {lams[0]:g}" if len(lams) == 1 else f"lam {lams[0]:g}-{lams[-1]:g}"
+        if len(groups) == 1 and len(lams) > 1:
+            label += ": one policy is optimal for every lam"
         ax.annotate(label, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
-    for i, (name, ev) in enumerate((baselines or {}).items()):
-        ax.plot(ev.cvar, ev.expected_return, "s", color=f"C{i + 1}", ms=8, label=name)
-    ax.legend(fontsize=8)
+    for i, name in enumerate(baselines):
+        ax.plot(xs[2 + i], ys[2 + i], color=f"C{i + 1}", label=name, **_marker_style(i))
+    settle_axes(ax, np.concatenate(xs), np.concatenate(ys))
+    ax.legend(fontsize=7)
+
+
+def plot_frontier(frontier, path, baselines=None, title: str | None = None,
+                  exact=None) -> Path:
+    """Expected return against CVaR over lam (``draw_frontier``), with the baselines as
+    labelled points; ``exact`` (``lp.exact_frontier``) is the line to draw, if given."""
+    fig, ax = _frontier_axes(frontier.alpha, title or "BROIL frontier over lam (lam = 1 is "
+                             "risk-neutral)")
+    draw_frontier(ax, frontier, baselines, exact)
     return save_figure(fig, path)
 
 
@@ -174,21 +280,34 @@ def plot_brex(result, posterior, path, title=None, feature_names=None) -> Path:
     return save_figure(fig, path)
 
 
+def draw_agreement_frontier(ax, frontier, rows) -> None:
+    """The LP's frontier as a line (pass ``lp.exact_frontier``'s, which no policy lies
+    above) and the rows' policies at its alpha as hollow markers, one size per method."""
+    methods = sorted({r["method"] for r in rows})
+    sel = {m: [r for r in rows if r["method"] == m and r["alpha"] == frontier.alpha]
+           for m in methods}
+    xs = _snap_together([frontier.cvars, *([r["cvar"] for r in sel[m]] for m in methods)])
+    ys = _snap_together([frontier.expected_returns,
+                         *([r["expected_return"] for r in sel[m]] for m in methods)])
+    ax.plot(xs[0], ys[0], "-", color="k", lw=1.5, label=_line_label(frontier),
+            zorder=1)
+    for i, method in enumerate(methods):
+        ax.plot(xs[1 + i], ys[1 + i], color=f"C{i}", label=method, **_marker_style(i))
+        groups = _group_points([r["lam"] for r in sel[method]], xs[1 + i], ys[1 + i])
+        for (x, y), lams in groups.items():  # one label for the lams of coinciding points
+            ax.annotate(", ".join(f"{lam:g}" for lam in lams), (x, y),
+                        textcoords="offset points", xytext=(9, -14 - 8 * i), fontsize=7,
+                        color=f"C{i}")
+    settle_axes(ax, np.concatenate(xs), np.concatenate(ys))
+    ax.legend(fontsize=7)
+
+
 def plot_agreement_frontier(frontier, rows, path, title=None) -> Path:
-    """The LP's expected-return-versus-CVaR frontier with policy-gradient policies on it."""
-    fig, ax = _frontier_axes(frontier, title or "policy-gradient BROIL on the exact frontier "
-                             "(labels: lam)", ls="-", color="k", lw=1.5,
-                             label="exact LP frontier", zorder=1)
-    markers = {"exact": "o", "ppo": "s", "vpg": "^", "rtg": "D"}
-    for i, method in enumerate(sorted({r["method"] for r in rows})):
-        sel = [r for r in rows if r["method"] == method and r["alpha"] == frontier.alpha]
-        ax.scatter([r["cvar"] for r in sel], [r["expected_return"] for r in sel],
-                   marker=markers.get(method, "o"), s=50, color=f"C{i}", label=method,
-                   zorder=2)
-        for r in sel:
-            ax.annotate(f"{r['lam']:g}", (r["cvar"], r["expected_return"]),
-                        textcoords="offset points", xytext=(4, -10), fontsize=7)
-    ax.legend(fontsize=8)
+    """The LP's expected-return-versus-CVaR frontier with policy-gradient policies on it
+    (``draw_agreement_frontier``)."""
+    fig, ax = _frontier_axes(frontier.alpha, title or "policy-gradient BROIL on the exact "
+                             "frontier (labels: lam)")
+    draw_agreement_frontier(ax, frontier, rows)
     return save_figure(fig, path)
 
 

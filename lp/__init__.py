@@ -3,11 +3,11 @@ MDPs, the lam-frontier, baselines."""
 
 from lp.broil_lp import BroilLP, solve_broil, solve_maxmin
 from lp.colgen import BroilColumnGeneration
-from lp.frontier import DEFAULT_LAMS, Frontier, baselines, frontier
+from lp.frontier import DEFAULT_LAMS, DENSE_LAMS, Frontier, baselines, exact_frontier, frontier
 from lp.solution import BroilSolution, SolverError
 
 __all__ = [
     "BroilLP", "BroilColumnGeneration", "BroilSolution", "SolverError", "solve_broil",
     "solve_maxmin",
-    "Frontier", "frontier", "baselines", "DEFAULT_LAMS",
+    "Frontier", "frontier", "exact_frontier", "baselines", "DEFAULT_LAMS", "DENSE_LAMS",
 ]

@@ -14,6 +14,8 @@ from lp.colgen import BroilColumnGeneration
 from lp.solution import BroilSolution
 
 DEFAULT_LAMS = tuple(np.round(np.linspace(0.0, 1.0, 21), 4))
+#: the grid ``exact_frontier`` draws the frontier from by default: 0, 0.01, ..., 1
+DENSE_LAMS = tuple(np.round(np.linspace(0.0, 1.0, 101), 4))
 
 
 @dataclass(frozen=True)
@@ -23,6 +25,8 @@ class Frontier:
     alpha: float
     lams: np.ndarray  # (n,)
     solutions: list[BroilSolution]
+    #: where the lams come from, for a legend (``exact_frontier`` fills it in)
+    note: str = ""
 
     @property
     def expected_returns(self) -> np.ndarray:
@@ -78,3 +82,76 @@ def baselines(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
     maxmin = solve_maxmin(mdp, posterior, solver=solver)
     return {name: evaluate_policy(mdp, posterior, pi, alpha, lam)
             for name, pi in (("mean", mean), ("map", map_), ("maxmin", maxmin))}
+
+
+def _lam_grid_text(lams) -> str:
+    """``0, 0.01, ..., 1 (101 lams)`` for an even grid, else the lams themselves."""
+    lams = np.asarray(lams, float)
+    if len(lams) > 3 and np.allclose(np.diff(lams), lams[1] - lams[0], atol=1e-9):
+        return f"{lams[0]:g}, {lams[1]:g}, ..., {lams[-1]:g} ({len(lams)} lams)"
+    return ", ".join(f"{lam:g}" for lam in lams) + f" ({len(lams)} lam{'s' * (len(lams) > 1)})"
+
+
+def exact_frontier(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
+                   lams=DENSE_LAMS, solver: str = "clarabel", method: str = "auto",
+                   tol: float = 1e-6, solved: Frontier | None = None,
+                   max_refinements: int = 200) -> Frontier:
+    """The (CVaR, expected return) frontier to draw: no policy lies above its polyline.
+
+    The set of (CVaR, E) pairs that policies reach is convex with a piecewise-linear upper
+    boundary, and BROIL at lam finds the point where a line of slope -(1 - lam) / lam
+    touches it; a polyline through the optima at a few lams cuts corners off, and a
+    policy can sit above it. This solves BROIL at every lam of ``lams`` (plus 0 and 1;
+    solutions in ``solved``, a ``Frontier`` at the same alpha, are reused) and then, between
+    neighbouring points A and B, at the lam whose objective is constant along the chord AB:
+    an optimum above the chord is a vertex the grid missed and splits the chord; otherwise
+    no policy lies more than ``tol`` (relative to the returns' scale) above it. Returns a
+    ``Frontier`` sorted by lam whose ``note`` says which lams it was drawn from.
+    """
+    lams = as_finite_array(lams, "lams", ndim=1)
+    for lam in lams:
+        check_lam(lam)
+    if choose_method(mdp, method) == "colgen":
+        problem = BroilColumnGeneration(mdp, posterior, alpha, tol=min(tol, 1e-6))
+    else:
+        problem = BroilLP(mdp, posterior, alpha, solver)
+    if solved is not None and not np.isclose(solved.alpha, problem.alpha):
+        raise ValueError(f"solved is at alpha = {solved.alpha}, not {problem.alpha}")
+    found = {} if solved is None else {float(s.lam): s for s in solved.solutions}
+
+    def known(lam):
+        return next((s for key, s in found.items() if abs(key - lam) <= 1e-9), None)
+
+    for lam in sorted(set(map(float, lams)) | {0.0, 1.0}):
+        if known(lam) is None:
+            found[lam] = problem.solve(lam)
+    grid = sorted(found)
+
+    def point(s):
+        return float(s.cvar), float(s.expected_return)
+
+    scale = max(1.0, *(abs(v) for s in found.values() for v in point(s)))
+    atol = tol * scale
+    added = 0
+    pending = list(zip(grid[:-1], grid[1:], strict=True))
+    while pending and added < max_refinements:
+        lam_a, lam_b = pending.pop()
+        (c_a, e_a), (c_b, e_b) = point(found[lam_a]), point(found[lam_b])
+        dc, de = c_a - c_b, e_b - e_a  # both >= 0 up to the solver's round-off
+        if dc <= atol or de <= atol:  # one point, or a vertical / horizontal chord
+            continue
+        lam = dc / (dc + de)  # lam * e + (1 - lam) * c is the same at A and B
+        if not lam_a + 1e-9 < lam < lam_b - 1e-9:
+            continue
+        s = problem.solve(lam)
+        c, e = point(s)
+        above = (lam * e + (1 - lam) * c - (lam * e_a + (1 - lam) * c_a)) / lam
+        if above > atol:  # how far above the chord (vertically) the optimum lies
+            found[lam] = s
+            added += 1
+            pending += [(lam_a, lam), (lam, lam_b)]
+    order = sorted(found)
+    note = (f"optima at lam = {_lam_grid_text(grid)}"
+            + (f" and {added} more between them, at its vertices" if added else ""))
+    return Frontier(alpha=problem.alpha, lams=np.array(order),
+                    solutions=[found[lam] for lam in order], note=note)

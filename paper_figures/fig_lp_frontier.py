@@ -2,7 +2,9 @@
 
 For the discretised PointBot and the lava corridor at alpha = 0.95 it solves the LP over
 a grid of lam, plots expected return against CVaR with the baselines (posterior-mean,
-MAP and max-min policies), and draws the optimal policy's occupancy at a few lams.
+MAP and max-min policies; the line through the optima at the grid's lams and at every
+vertex of the frontier between them, ``lp.exact_frontier``), and draws the optimal
+policy's occupancy at a few lams.
 
     python paper_figures/fig_lp_frontier.py [--quick] [--out results/figures]
 """
@@ -16,7 +18,7 @@ import numpy as np
 
 from broil.envs import make_tabular
 from broil.plots import plot_frontier, plot_occupancy
-from lp import baselines, frontier
+from lp import baselines, exact_frontier, frontier
 
 
 def main(argv=None):
@@ -30,7 +32,9 @@ def main(argv=None):
         env = make_tabular(name)
         front = frontier(env.mdp, env.posterior, args.alpha, lams)
         base = baselines(env.mdp, env.posterior, args.alpha, 0.5)
+        exact = exact_frontier(env.mdp, env.posterior, args.alpha, lams, solved=front)
         path = plot_frontier(front, args.out / f"lp_frontier_{name}.png", baselines=base,
+                             exact=exact,
                              title=f"{name}: exact BROIL frontier, alpha = {args.alpha}")
         print(f"wrote {path}")
         for sol in (front.solutions[0], front.solutions[len(lams) // 2], front.solutions[-1]):

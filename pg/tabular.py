@@ -311,6 +311,12 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
         # one policy step per epoch: Spinning Up's 3e-4 barely moves a one-hot softmax in
         # tens of epochs (lava: gap 0.96 after 20 epochs at 3e-4, below 1e-6 after 40 at 1e-2)
         options.setdefault("pi_lr", 1e-2)
+    if method == "ppo":
+        # PPO's 80 Adam steps per epoch keep circling where the batch's CVaR weights jump;
+        # decaying the step to 0 settles it (50 epochs, 8 failing settings of the random MDP
+        # and the gridworld: 6 gaps smaller, e.g. 0.127 -> 0.023, 0.235 -> 0.093, 2 equal;
+        # VPG's single steps gained nothing: 4 better, 4 worse)
+        options.setdefault("anneal_lr", True)
     horizon = horizon or default_horizon(mdp.gamma)
     config = Config(env="tabular", posterior="tabular", algo=method, alpha=alpha, lam=lam,
                     epochs=epochs, steps_per_epoch=steps_per_epoch, gamma=mdp.gamma,
