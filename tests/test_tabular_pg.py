@@ -7,6 +7,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from broil import TabularMDP
+from broil.app.agreement import make_env
 from broil.app.agreement import policy_gap as relative_gap
 from broil.envs import lava_corridor
 from broil.envs.tabular_gym import TabularGymEnv, TabularVectorEnv
@@ -25,12 +26,22 @@ def test_exact_method_matches_the_lp_on_random_mdps(seed, alpha, lam):
     assert relative_gap(mdp, post, policy, alpha, lam) < 1e-3
 
 
-@pytest.mark.parametrize("alpha, lam", [(0.9, 0.0), (0.9, 1.0)])
-def test_ppo_on_the_lava_corridor(alpha, lam):
-    env = lava_corridor()
-    policy = tabular.train(env.mdp, env.posterior, alpha, lam, method="ppo", epochs=12,
-                           seed=0)
-    assert relative_gap(env.mdp, env.posterior, policy, alpha, lam) < 0.05
+# The settings where the sampled methods reach the LP's optimum today (the README's
+# agreement table): every setting of the lava corridor, and the gridworld's risk-neutral
+# ones (alpha = 0 makes CVaR the expectation). Its risk-averse settings, the random MDP's
+# and the discretised PointBot's miss the targets; the table says by how much and why.
+CONVERGING = [("lava", 0.9, 0.0), ("lava", 0.95, 0.5), ("gridworld", 0.0, 0.0),
+              ("gridworld", 0.9, 1.0)]
+TARGET = {"ppo": 0.02, "vpg": 0.02, "rtg": 0.05}
+
+
+@pytest.mark.parametrize("env_name, alpha, lam, method", [
+    (*setting, method) for setting in CONVERGING for method in TARGET
+    if method != "rtg" or setting[0] == "lava"])  # reward-to-go: on the lava corridor
+def test_sampled_methods_reach_the_lp_optimum(env_name, alpha, lam, method):
+    mdp, post = make_env(env_name)
+    policy = tabular.train(mdp, post, alpha, lam, method=method, epochs=20, seed=0)
+    assert relative_gap(mdp, post, policy, alpha, lam) < TARGET[method]
 
 
 def test_gym_view_monte_carlo_return_matches_exact_return():
