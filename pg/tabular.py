@@ -44,6 +44,7 @@ from pg.policy_gradient import train as pg_train
 from pg.reference import paper_weights
 
 METHODS = ("exact", "ppo", "vpg", "rtg")
+DEFAULT_EPOCHS = 50  # of the sampled methods; ``broil validate`` uses it too
 
 
 def softmax(logits: np.ndarray) -> np.ndarray:
@@ -286,7 +287,8 @@ def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
 
 
 def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
-          lam: float = 0.5, method: str = "exact", seed: int = 0, epochs: int = 50,
+          lam: float = 0.5, method: str = "exact", seed: int = 0,
+          epochs: int = DEFAULT_EPOCHS,
           steps_per_epoch: int = 4000, horizon: int | None = None, history=None,
           vectorized: bool = True, threads: int | None = 1, **options) -> np.ndarray:
     """A BROIL policy (S, A) for a tabular MDP; see the module docstring for the methods.

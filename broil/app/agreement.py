@@ -63,7 +63,7 @@ def policy_gap(mdp, posterior, policy, alpha: float, lam: float) -> float:
 
 
 def measure_setting(mdp, post, env_name: str, method: str, alpha: float, lam: float,
-                    seed: int = 0, epochs: int = 30, **options) -> dict:
+                    seed: int = 0, epochs: int = tabular.DEFAULT_EPOCHS, **options) -> dict:
     """Train ``method`` at (alpha, lam) and compare with the LP: the row of one setting
     (LP optimum, uniform policy, the method's policy, the gap, the gap after every
     iteration / epoch in ``gap_history``)."""
@@ -86,7 +86,7 @@ def measure_setting(mdp, post, env_name: str, method: str, alpha: float, lam: fl
 
 
 def measure(env_name: str, method: str, alphas=ALPHAS, lams=LAMS, seed: int = 0,
-            epochs: int = 30, progress=None, **options) -> list[dict]:
+            epochs: int = tabular.DEFAULT_EPOCHS, progress=None, **options) -> list[dict]:
     """One row per (alpha, lam) (``measure_setting``); ``random-mdp`` is the one of
     ``seed``."""
     mdp, post = make_env(env_name, seed)
@@ -123,7 +123,8 @@ def table_folder(root, env_name: str, method: str, seed: int) -> Path:
 
 
 def agreement_table(root, envs=ENVS, methods=SAMPLED_METHODS, alphas=ALPHAS, lams=LAMS,
-                    seeds=(0,), epochs: int = 20, workers: int = 2, log=print) -> list[Path]:
+                    seeds=(0,), epochs: int = tabular.DEFAULT_EPOCHS, workers: int = 2,
+                    log=print) -> list[Path]:
     """Every (env, method, alpha, lam, seed) of the agreement table, on ``workers``
     processes, resumable: each setting's row is written to
     ``ROOT/ENV-METHOD-sSEED/a{alpha}-l{lam}.json`` when it finishes and skipped by a rerun;

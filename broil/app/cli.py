@@ -209,8 +209,9 @@ def _parser() -> argparse.ArgumentParser:
                       help="comma-separated alphas (default %(default)s). " + ALPHA_HELP)
     p_va.add_argument("--lams", default="0,0.25,0.5,0.75,1",
                       help="comma-separated lams (default %(default)s). " + LAM_HELP)
-    p_va.add_argument("--epochs", type=int, default=30, help="epochs per run (sampled methods) "
-                      "(default %(default)s)")
+    p_va.add_argument("--epochs", type=int, default=tabular.DEFAULT_EPOCHS,
+                      help="epochs per run (sampled methods; default %(default)s, that of "
+                      "pg.tabular.train)")
     p_va.add_argument("--pi-lr", type=float, default=None,
                       help="policy learning rate of the sampled methods (default: 3e-4 for "
                            "PPO, 1e-2 for VPG and RTG, which take one step per epoch)")
