@@ -31,6 +31,9 @@ bench: $(STAMP)  ## benchmarks (tens of minutes; pg_speed needs the [bench] extr
 	$(PY) benchmarks/lp_scaling.py
 	$(PY) benchmarks/brex_speed.py
 	$(PY) benchmarks/tabular_sampling.py
+	$(PY) benchmarks/threads_under_load.py --epochs 6
+	$(PY) benchmarks/threads_under_load.py --env CartPole-v1 --epochs 6
+	$(PY) benchmarks/batched_speed.py
 	$(PY) -m pip install --quiet -e ".[bench]"
 	$(PY) benchmarks/pg_speed.py
 
