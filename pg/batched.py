@@ -49,6 +49,7 @@ from pg.policy_gradient import (
     Config,
     TrainResult,
     _tensorboard,
+    epoch_row,
     make_actor,
     make_env,
     save_policy,
@@ -539,7 +540,9 @@ def _train_batch(configs, run_dirs, spec, progress):
         losses = update_batch(agents, pi_opt, vf_opt, batch, stats, config, epoch)
         seconds = time.perf_counter() - t0
         for i, run_dir in enumerate(run_dirs):
-            row = _row(config, epoch, batch["episodes"][i], stats[i], losses[i], seconds)
+            # seconds is the batch's epoch: steps_per_second is this agent's share
+            row = epoch_row(config, epoch, batch["episodes"][i], stats[i], losses[i],
+                            seconds)
             histories[i].append(row)
             if writers[i] is not None:
                 for key, value in row.items():
@@ -559,21 +562,3 @@ def _train_batch(configs, run_dirs, spec, progress):
             save_policy(run_dir / "policy.pt", actor, c, spec, envs)
     return [TrainResult(actors[i], None if agents.vf is None else critics[i], histories[i],
                         run_dirs[i], configs[i]) for i in range(K)]
-
-
-def _row(config, epoch, eps, stats, losses, seconds) -> dict:
-    """One agent's metrics row, as ``pg.train`` writes it; ``seconds`` is the batch's
-    epoch, so ``steps_per_second`` is this agent's share (the batch makes K times as
-    many)."""
-    row = {
-        "epoch": epoch + 1, "steps": (epoch + 1) * config.steps_per_epoch,
-        "true_return": float(np.mean(eps["true_return"])) if len(eps["true_return"])
-        else float("nan"),
-        "episode_length": float(np.mean(eps["length"])) if len(eps["length"])
-        else float("nan"),
-        "episodes": len(eps["length"]),
-        **{f"discounted_{key}": stats[key]
-           for key in ("expected_return", "cvar", "var", "objective")}, **losses,
-        "steps_per_second": config.steps_per_epoch / seconds, "seconds": seconds,
-    }
-    return {key: v.item() if isinstance(v, np.generic) else v for key, v in row.items()}

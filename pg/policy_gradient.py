@@ -424,20 +424,7 @@ def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vect
             refresh_normalizer(actor, batch)
         losses = update(actor, critic, pi_opt, vf_opt, batch, stats, config, epoch)
         seconds = time.perf_counter() - t0
-        eps = batch["episodes"]
-        row = {
-            "epoch": epoch + 1, "steps": (epoch + 1) * config.steps_per_epoch,
-            "true_return": float(np.mean(eps["true_return"])) if len(eps["true_return"])
-            else float("nan"),
-            "episode_length": float(np.mean(eps["length"])) if len(eps["length"])
-            else float("nan"),
-            "episodes": len(eps["length"]),
-            **{f"discounted_{key}": stats[key]
-               for key in ("expected_return", "cvar", "var", "objective")}, **losses,
-            "steps_per_second": config.steps_per_epoch / seconds, "seconds": seconds,
-        }
-        # numpy scalars become Python numbers: the checkpoint holds plain data only
-        row = {key: v.item() if isinstance(v, np.generic) else v for key, v in row.items()}
+        row = epoch_row(config, epoch, batch["episodes"], stats, losses, seconds)
         history.append(row)
         if epoch_callback is not None:
             epoch_callback(actor, epoch + 1)
@@ -464,6 +451,25 @@ def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vect
     if run_dir is not None:
         save_policy(run_dir / "policy.pt", actor, config, spec, envs)
     return TrainResult(actor, critic, history, run_dir, config)
+
+
+def epoch_row(config: Config, epoch: int, eps: dict, stats: dict, losses: dict,
+              seconds: float) -> dict:
+    """The metrics row of one epoch (``metrics.csv``, the history): the finished episodes'
+    true return and length, the batch's ``discounted_*`` BROIL summary, the losses, speed.
+    Numpy scalars become Python numbers: the checkpoint holds plain data only."""
+    row = {
+        "epoch": epoch + 1, "steps": (epoch + 1) * config.steps_per_epoch,
+        "true_return": float(np.mean(eps["true_return"])) if len(eps["true_return"])
+        else float("nan"),
+        "episode_length": float(np.mean(eps["length"])) if len(eps["length"])
+        else float("nan"),
+        "episodes": len(eps["length"]),
+        **{f"discounted_{key}": stats[key]
+           for key in ("expected_return", "cvar", "var", "objective")}, **losses,
+        "steps_per_second": config.steps_per_epoch / seconds, "seconds": seconds,
+    }
+    return {key: v.item() if isinstance(v, np.generic) else v for key, v in row.items()}
 
 
 def _tensorboard(run_dir):
