@@ -234,11 +234,16 @@ def test_trajectories_figure_has_labels_legend_and_episode_count():
     assert "3 episodes" in ax.get_title()
 
 
+def flat_solution(env):
+    """A stand-in LP solution: every occupancy 0.1, the uniform policy."""
+    shape = (env.mdp.n_states, env.mdp.n_actions)
+    return SimpleNamespace(occupancy=np.full(shape, 0.1), policy=np.full(shape, 0.25),
+                           alpha=ALPHA, lam=0.5)
+
+
 def test_lava_policy_plot_has_cell_ticks_and_says_there_is_no_goal(figures):
     env = make_tabular("lava")
-    sol = SimpleNamespace(occupancy=np.full((env.mdp.n_states, env.mdp.n_actions), 0.1),
-                          policy=np.full((env.mdp.n_states, env.mdp.n_actions), 0.25),
-                          alpha=ALPHA, lam=0.5)
+    sol = flat_solution(env)
     plots.plot_occupancy(env, sol, "unused.png")
     ax = figures[0].axes[0]
     ticks = {t.get_text(): y for t, y in zip(ax.get_yticklabels(), ax.get_yticks(), strict=True)}
@@ -250,9 +255,7 @@ def test_lava_policy_plot_has_cell_ticks_and_says_there_is_no_goal(figures):
 
 def test_policy_plot_marks_the_goal(figures):
     env = make_tabular("gridworld")
-    sol = SimpleNamespace(occupancy=np.full((env.mdp.n_states, env.mdp.n_actions), 0.1),
-                          policy=np.full((env.mdp.n_states, env.mdp.n_actions), 0.25),
-                          alpha=ALPHA, lam=0.5)
+    sol = flat_solution(env)
     plots.plot_occupancy(env, sol, "unused.png")
     ax = figures[0].axes[0]
     assert "goal" in [t.get_text() for t in ax.get_legend().get_texts()]
