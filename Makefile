@@ -7,7 +7,7 @@ PYTHON ?= python3
 # whatever pip picks for this platform. Override with `make TORCH=... test`.
 TORCH  ?= $(if $(wildcard /opt/wheels/torch-2.13.0+cpu-*.whl),torch==2.13.0,torch)
 
-.PHONY: demo test lint bench figures gallery clean
+.PHONY: demo test docs lint bench figures gallery clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,9 @@ test: $(STAMP)  ## the whole test suite
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/lint-imports --no-cache
 	$(PY) -m pytest
+
+docs: $(STAMP)  ## the documentation site into site/: pages, API reference, executed tutorial
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --site-dir site
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
@@ -40,8 +43,8 @@ bench: $(STAMP)  ## benchmarks (tens of minutes; pg_speed needs the [bench] extr
 figures: $(STAMP)  ## regenerate every figure, quick versions, into results/figures-quick
 	for f in paper_figures/fig_*.py; do $(PY) $$f --quick --out results/figures-quick || exit 1; done
 
-gallery: figures  ## copy the quick figures into docs/gallery for README.md
+gallery: figures  ## copy the quick figures into docs/gallery for docs/gallery.md
 	$(PY) paper_figures/gallery.py
 
 clean:
-	rm -rf $(VENV) results .pytest_cache .ruff_cache
+	rm -rf $(VENV) results site .pytest_cache .ruff_cache

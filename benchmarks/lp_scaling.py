@@ -6,7 +6,7 @@ number of posterior samples m, it builds the LP of Eq. 7 once, solves it at lam 
 frontier sweep), and times one policy-iteration solve of the same MDP for the
 posterior-mean reward (what lam = 1 costs without the LP).
 
-    python benchmarks/lp_scaling.py                  # the README table (several minutes)
+    python benchmarks/lp_scaling.py                  # docs/lp-benchmark.md's table (minutes)
     python benchmarks/lp_scaling.py --sizes 10,60 --ms 200 --slips 0.1
     python benchmarks/lp_scaling.py --method colgen  # column generation, up to 1000 x 1000
 

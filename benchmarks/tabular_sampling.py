@@ -4,7 +4,7 @@ environments policy-gradient training steps (``TabularVectorEnv`` against gymnas
 
     python benchmarks/tabular_sampling.py [--episodes 5000] [--repeats 3]
 
-Prints a markdown table; the README's figures come from it. Times are the best of
+Prints a markdown table; the figures of docs/gradient-check.md come from it. Times are the best of
 ``--repeats`` runs on this machine (noisy: compare ratios within one run).
 """
 

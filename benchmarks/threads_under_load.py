@@ -11,7 +11,7 @@ pays for imports and warm-up). Four situations, in one run so their ratios compa
 * a two-worker ``pg.sweep`` of two runs against the same two runs one after the other.
 
 The target of issue 14: each of two concurrent runs keeps at least 0.9 of its speed alone.
-Prints a markdown table; the README's figures come from it.
+Prints a markdown table; the figures of docs/robustness.md come from it.
 """
 
 from __future__ import annotations

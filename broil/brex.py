@@ -257,19 +257,45 @@ def sample_posterior(features, preferences, beta: float = 1.0, n_steps: int = 20
 
     Parameters
     ----------
-    features : (n_demos, k) trajectory feature counts (``trajectory_features``).
-    preferences : sequence of (i, j): demonstration i is worse than demonstration j.
-    beta : confidence of the Boltzmann-rational demonstrator (> 0).
-    n_steps, burn_in, thin : steps per chain; the first ``burn_in`` are dropped, then every
-        ``thin``-th is kept.
-    chains : independent chains, run together; each starts at a random unit vector
-        (or at ``init``, shape (k,) or (chains, k)).
-    seed : int >= 0 or ``numpy.random.Generator`` (None: fresh entropy); the same seed
-        gives the same chains.
-    progress : show a progress bar (tqdm).
+    features : array (n_demos, k)
+        Trajectory feature counts (``trajectory_features``), n_demos >= 2.
+    preferences : sequence of (i, j) pairs, shape (n_pairs, 2)
+        Demonstration i is worse than demonstration j.
+    beta : float
+        Confidence of the Boltzmann-rational demonstrator (> 0).
+    n_steps, burn_in, thin : int
+        Steps per chain; the first ``burn_in`` are dropped, then every ``thin``-th is kept.
+    step_size : float
+        Standard deviation of the Gaussian proposal step (> 0), before normalising.
+    chains : int
+        Independent chains, run together; each starts at a random unit vector.
+    seed : int >= 0, numpy.random.Generator or None
+        The same seed gives the same chains (None: fresh entropy).
+    init : array (k,) or (chains, k), optional
+        Start of the chains instead of random unit vectors (normalised; not zero).
+    progress : bool
+        Show a progress bar (tqdm).
+    block : int
+        Steps between progress updates (the chains advance in blocks).
 
-    Warns (``UserWarning``) when every preference compares equal features: such
-    preferences carry no information and the chain samples the prior.
+    Returns
+    -------
+    BrexResult
+        ``chains`` (chains, n_kept, k) with ``n_kept = (n_steps - burn_in - 1) // thin + 1``,
+        their log-likelihoods and acceptance rates.
+
+    Raises
+    ------
+    ValueError
+        Naming the first bad argument: features not (n_demos >= 2, k >= 1) and finite,
+        preferences not integer pairs of distinct in-range indices, a setting out of range
+        (``check_sampler_settings``), ``init`` of the wrong shape or zero.
+
+    Warns
+    -----
+    UserWarning
+        When every preference compares equal features: such preferences carry no
+        information and the chain samples the prior.
     """
     feats = _check_features(features)
     prefs = check_preferences(preferences, feats.shape[0])

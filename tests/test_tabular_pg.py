@@ -26,8 +26,8 @@ def test_exact_method_matches_the_lp_on_random_mdps(seed, alpha, lam):
     assert relative_gap(mdp, post, policy, alpha, lam) < 1e-3
 
 
-# The settings where the sampled methods reach the LP's optimum today (the README's
-# agreement table): every setting of the lava corridor, and the gridworld's risk-neutral
+# The settings where the sampled methods reach the LP's optimum today (the agreement
+# table, docs/lp-vs-pg.md): every setting of the lava corridor, and the gridworld's risk-neutral
 # ones (alpha = 0 makes CVaR the expectation). Its risk-averse settings, the random MDP's
 # and the discretised PointBot's miss the targets; the table says by how much and why.
 CONVERGING = [("lava", 0.9, 0.0), ("lava", 0.95, 0.5), ("gridworld", 0.0, 0.0),

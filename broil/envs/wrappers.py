@@ -244,7 +244,7 @@ def locomotion_features(obs, action, next_obs, reward, info) -> np.ndarray:
 #: probability 0.1, heavily penalised (weight +5: -5s). Running forward at speed s:
 #: E = s, CVaR_alpha = s for every alpha. Running backward at speed s: E = 1.9 s, but
 #: CVaR_0.9 = -5 s (CVaR_0.5 = 0.8 s, CVaR_0.3 = 1.43 s). So the mean prefers backwards,
-#: CVaR at alpha >= 0.5 prefers forwards (README.md, "HalfCheetah and Ant").
+#: CVaR at alpha >= 0.5 prefers forwards (docs/mujoco.md).
 LOCOMOTION_WEIGHTS = ((1.0, -3.0), (1.0, -2.0), (1.0, 5.0))
 LOCOMOTION_PROBS = (0.6, 0.3, 0.1)
 
