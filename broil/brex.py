@@ -43,6 +43,8 @@ def trajectory_features(step_features, discount: float = 1.0) -> np.ndarray:
 
     ``step_features`` is a sequence of arrays of shape (T_i, k), one per demonstration
     (lengths may differ). Returns (n_demos, k). ``discount = 1`` is the paper's sum.
+    ``ValueError`` when ``discount`` is not in (0, 1], there is no demonstration, one is
+    not a finite 2-D array, or their numbers of features differ.
     """
     if not 0.0 < discount <= 1.0:
         raise ValueError(f"discount must be in (0, 1], got {discount}")
@@ -59,7 +61,10 @@ def trajectory_features(step_features, discount: float = 1.0) -> np.ndarray:
 
 
 def check_preferences(preferences, n_demos: int) -> np.ndarray:
-    """Validate preferences as an (n_pairs, 2) int array of (worse, better) indices."""
+    """Validate preferences as an (n_pairs, 2) int array of (worse, better) indices.
+
+    ``ValueError`` when they are empty, not (n_pairs, 2) integers, out of
+    ``[0, n_demos)``, or pair a demonstration with itself."""
     try:
         prefs = np.asarray(preferences, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -90,7 +95,10 @@ def _check_features(features) -> np.ndarray:
 
 
 def log_likelihood(weights, features, preferences, beta: float = 1.0) -> np.ndarray:
-    """Eq. 18 in log form, vectorised over weights of shape (..., k); returns shape (...,)."""
+    """Eq. 18 in log form, vectorised over weights of shape (..., k); returns shape (...,).
+
+    ``features`` (n_demos, k), ``preferences`` (n_pairs, 2). ``ValueError`` as
+    ``sample_posterior`` (features, preferences, beta) or for non-finite weights."""
     feats = _check_features(features)
     prefs = check_preferences(preferences, feats.shape[0])
     beta = _check_beta(beta)
@@ -169,10 +177,12 @@ class BrexResult:
 
     @property
     def samples(self) -> np.ndarray:
+        """Every kept draw, chain after chain: shape (n_chains * n_per_chain, k)."""
         return self.chains.reshape(-1, self.chains.shape[-1])
 
     @property
     def accept_rate(self) -> float:
+        """The mean acceptance rate over the chains."""
         return float(np.mean(self.accept_rates))
 
     @property
@@ -191,6 +201,7 @@ class BrexResult:
         return diagnostics(self.chains)
 
     def to_posterior(self, bins: int = 50) -> RewardPosterior:
+        """``to_posterior(self.samples, bins)``: the draws discretised into boxes."""
         return to_posterior(self.samples, bins=bins)
 
     def save(self, path) -> Path:
@@ -362,7 +373,10 @@ def to_posterior(samples, bins: int = 50, bounds=None) -> RewardPosterior:
 
     Each coordinate's range (``bounds`` (k, 2), default the samples' min and max) is cut
     into ``bins`` equal intervals; a box is represented by its centre with probability
-    equal to the fraction of samples inside it; empty boxes are dropped.
+    equal to the fraction of samples inside it; empty boxes are dropped. ``samples`` (n, k);
+    the posterior's weights are (boxes, k). ``ValueError`` when ``samples`` is empty or not
+    finite (n, k), ``bins`` is not a positive integer, or ``bounds`` is not (k, 2) with
+    low <= high.
     """
     x = as_finite_array(samples, "samples", ndim=2)
     if x.shape[0] == 0:

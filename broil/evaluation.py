@@ -16,8 +16,9 @@ from broil.posterior import RewardPosterior
 class PolicyEvaluation:
     """A policy with its exactly computed returns and risk summary.
 
-    ``returns[i]`` is the discounted return under hypothesis i (not rescaled by 1-gamma);
-    ``objective = lam * expected_return + (1 - lam) * cvar``.
+    ``policy`` and ``occupancy`` have shape (S, A), ``feature_expectations`` (k,),
+    ``returns`` (m,): ``returns[i]`` is the discounted return under hypothesis i (not
+    rescaled by 1-gamma); ``objective = lam * expected_return + (1 - lam) * cvar``.
     """
 
     policy: np.ndarray  # (S, A)
@@ -40,7 +41,13 @@ class PolicyEvaluation:
 
 
 def evaluate_policy(mdp: TabularMDP, posterior: RewardPosterior, policy, alpha, lam):
-    """Evaluate ``policy`` exactly (occupancy by a sparse solve, risk by ``broil.risk``)."""
+    """Evaluate ``policy`` exactly (occupancy by a sparse solve, risk by ``broil.risk``).
+
+    ``policy`` is (S, A) action probabilities or (S,) integer actions; returns a
+    ``PolicyEvaluation``. ``ValueError`` when ``alpha`` is not in [0, 1), ``lam`` not in
+    [0, 1], ``posterior`` does not fit the MDP's features or ``policy`` is not a policy of
+    it (``TabularMDP.check_policy``).
+    """
     alpha, lam = check_alpha(alpha), check_lam(lam)
     mdp.check_posterior(posterior)
     pi = mdp.check_policy(policy)

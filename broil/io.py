@@ -112,7 +112,8 @@ def read_json(path, what: str, fix: str = "delete it and rerun what wrote it"):
 def read_npz(path, keys) -> dict[str, np.ndarray]:
     """The arrays ``keys`` of the ``.npz`` archive ``path``, read in full so that a damaged
     member fails here. ``np.load`` keeps ``allow_pickle=False``: object arrays are refused,
-    never unpickled. Call it inside ``reading``, which names the file in the error."""
+    never unpickled. Call it inside ``reading``, which names the file in the error.
+    ``ValueError`` when the file is a single ``.npy`` array or lacks one of ``keys``."""
     data = np.load(path)
     if isinstance(data, np.ndarray):
         raise ValueError("it holds a single .npy array, not an .npz archive")

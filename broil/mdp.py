@@ -51,7 +51,8 @@ def solve_discounted(A: sp.csc_matrix, b: np.ndarray, x0=None) -> np.ndarray:
 
 @dataclass(frozen=True)
 class PolicyIterationResult:
-    """Optimal deterministic policy for one reward."""
+    """Optimal deterministic policy for one reward: ``actions`` (S,), ``policy`` (S, A)
+    one-hot, ``values`` V* (S,), ``q_values`` (S, A), ``value`` = p0 . V*."""
 
     actions: np.ndarray  # (S,) int: the chosen action per state
     policy: np.ndarray  # (S, A) one-hot
@@ -65,8 +66,8 @@ class PolicyIterationResult:
 class BellmanBracket:
     """A near-optimal deterministic policy for one reward, with bounds on the optimum.
 
-    ``lower <= p0 . V* <= upper`` from the Bellman residual of ``values`` (see
-    ``TabularMDP.modified_policy_iteration``).
+    ``lower <= p0 . V* <= upper`` from the Bellman residual of ``values`` (S,), with
+    ``actions`` (S,) greedy for them (see ``TabularMDP.modified_policy_iteration``).
     """
 
     actions: np.ndarray  # (S,) int: greedy with respect to ``values``
@@ -90,6 +91,13 @@ class TabularMDP:
         ``phi(s, a)``; state-only features are broadcast over actions.
     n_actions : int, optional
         Needed only when ``transitions`` is sparse and ``features`` is state-only.
+
+    Raises
+    ------
+    ValueError
+        Naming the argument: shapes that do not fit (S, A, S) / (S*A, S), (S,) and
+        (S, A, k) / (S, k); negative, non-finite or not row-stochastic transitions;
+        ``initial`` not a probability vector; ``gamma`` outside [0, 1); no feature.
     """
 
     def __init__(self, transitions, initial, gamma, features, n_actions=None):
@@ -154,6 +162,7 @@ class TabularMDP:
     # ----------------------------------------------------------------- basic views
     @property
     def k(self) -> int:
+        """The number of features (``features`` has shape (S, A, k))."""
         return self.features.shape[-1]
 
     @property
@@ -166,7 +175,8 @@ class TabularMDP:
         return self.features.reshape(self.n_states * self.n_actions, self.k)
 
     def reward(self, weights) -> np.ndarray:
-        """``r(s, a) = phi(s, a) . w`` for one weight vector, shape (S, A)."""
+        """``r(s, a) = phi(s, a) . w`` for one weight vector w (k,); returns shape (S, A).
+        ``ValueError`` unless ``weights`` is a finite (k,) array."""
         w = as_finite_array(weights, "weights", ndim=1)
         if w.shape != (self.k,):
             raise ValueError(f"weights must have shape ({self.k},), got {w.shape}")
@@ -185,7 +195,10 @@ class TabularMDP:
 
     # ----------------------------------------------------------------- policies
     def check_policy(self, policy, name: str = "policy") -> np.ndarray:
-        """Return ``policy`` as an (S, A) stochastic matrix (an (S,) int array is one-hot)."""
+        """Return ``policy`` as an (S, A) stochastic matrix (an (S,) int array is one-hot).
+
+        ``ValueError`` (naming ``name``) when it has another shape, an action out of range,
+        a negative or non-finite entry, or a row that does not sum to 1."""
         S, A = self.n_states, self.n_actions
         arr = np.asarray(policy)
         if arr.ndim == 1 and arr.shape == (S,) and np.issubdtype(arr.dtype, np.integer):
@@ -207,7 +220,10 @@ class TabularMDP:
         return arr / sums[:, None]
 
     def policy_from_occupancy(self, occupancy, tol: float = 1e-12) -> np.ndarray:
-        """``pi(a|s) = u(s, a) / sum_a u(s, a)`` (Eq. 5), uniform where a state has no occupancy."""
+        """``pi(a|s) = u(s, a) / sum_a u(s, a)`` (Eq. 5), uniform where a state has no occupancy.
+
+        ``occupancy`` (S, A) or (S*A,); returns (S, A). ``ValueError`` when it has another
+        shape or is not finite."""
         u = as_finite_array(occupancy, "occupancy")
         if u.shape not in ((self.n_states, self.n_actions), (self.n_states * self.n_actions,)):
             raise ValueError(
@@ -223,7 +239,8 @@ class TabularMDP:
         return policy
 
     def policy_transitions(self, policy) -> sp.csr_matrix:
-        """State transition matrix ``P_pi`` (S, S) of a stochastic policy."""
+        """State transition matrix ``P_pi`` (S, S) of a policy (S, A) or (S,) actions;
+        ``ValueError`` as ``check_policy``."""
         pi = self.check_policy(policy)
         S, A = self.n_states, self.n_actions
         Pi = sp.csr_matrix(
@@ -235,17 +252,21 @@ class TabularMDP:
         return (sp.identity(self.n_states, format="csc") - self.gamma * P_pi).tocsc()
 
     def state_occupancy(self, policy) -> np.ndarray:
-        """``d(s) = E[sum_t gamma^t 1{s_t = s}]``, shape (S,), sums to 1/(1-gamma)."""
+        """``d(s) = E[sum_t gamma^t 1{s_t = s}]``, shape (S,), sums to 1/(1-gamma), for a
+        policy (S, A) or (S,) actions; ``ValueError`` as ``check_policy``."""
         P_pi = self.policy_transitions(policy)
         return solve_discounted(self._system(P_pi).T.tocsc(), self.initial)
 
     def occupancy(self, policy) -> np.ndarray:
-        """``u(s, a) = d(s) pi(a|s)``, shape (S, A), sums to 1/(1-gamma)."""
+        """``u(s, a) = d(s) pi(a|s)``, shape (S, A), sums to 1/(1-gamma), for a policy
+        (S, A) or (S,) actions; ``ValueError`` as ``check_policy``."""
         pi = self.check_policy(policy)
         return self.state_occupancy(pi)[:, None] * pi
 
     def feature_expectations(self, policy=None, occupancy=None) -> np.ndarray:
-        """``mu = sum_{s,a} u(s, a) phi(s, a)``, shape (k,); give a policy or an occupancy."""
+        """``mu = sum_{s,a} u(s, a) phi(s, a)``, shape (k,); give a policy (S, A) or an
+        occupancy (S, A). ``ValueError`` unless exactly one is given (and the policy is
+        valid, ``check_policy``)."""
         if (policy is None) == (occupancy is None):
             raise ValueError("give exactly one of policy and occupancy")
         u = self.occupancy(policy) if occupancy is None else np.asarray(occupancy, float)
@@ -263,12 +284,14 @@ class TabularMDP:
         return posterior
 
     def returns(self, policy, posterior: RewardPosterior) -> np.ndarray:
-        """Discounted return of ``policy`` under every hypothesis: psi_i = mu . w_i, (m,)."""
+        """Discounted return of ``policy`` (S, A) under every hypothesis: psi_i = mu . w_i,
+        shape (m,). ``ValueError`` as ``check_policy`` and ``check_posterior``."""
         return self.check_posterior(posterior).returns(self.feature_expectations(policy))
 
     def deterministic_state_occupancy(self, actions) -> np.ndarray:
         """``d(s)`` (S,) of the deterministic policy ``s -> actions[s]``: one sparse solve,
-        without building an (S, A) policy (what column generation needs at 10^6 states)."""
+        without building an (S, A) policy (what column generation needs at 10^6 states).
+        ``ValueError`` unless ``actions`` is S integers in [0, A)."""
         actions = self._check_actions(actions, "actions")
         P_pi = self.transition_matrix[np.arange(self.n_states) * self.n_actions + actions]
         return solve_discounted(self._system(P_pi).T.tocsc(), self.initial)
@@ -282,14 +305,16 @@ class TabularMDP:
         return arr.astype(np.int64, copy=False)
 
     def evaluate(self, policy, reward) -> np.ndarray:
-        """State values V_pi (S,) for a reward of shape (S, A)."""
+        """State values V_pi (S,) of a policy (S, A) for a reward of shape (S, A);
+        ``ValueError`` when either has the wrong shape or is invalid."""
         pi = self.check_policy(policy)
         r = self._check_reward(reward)
         r_pi = np.sum(pi * r, axis=1)
         return solve_discounted(self._system(self.policy_transitions(pi)), r_pi)
 
     def advantage(self, policy, reward) -> np.ndarray:
-        """``A_pi(s, a) = r(s, a) + gamma E[V_pi(s')] - V_pi(s)`` (S, A) for a reward (S, A)."""
+        """``A_pi(s, a) = r(s, a) + gamma E[V_pi(s')] - V_pi(s)`` (S, A) for a policy (S, A)
+        and a reward (S, A); ``ValueError`` as ``evaluate``."""
         values = self.evaluate(policy, reward)
         return (self._check_reward(reward) + self.gamma * (self.transition_matrix @ values)
                 .reshape(self.n_states, self.n_actions) - values[:, None])
@@ -311,6 +336,8 @@ class TabularMDP:
         Each iteration is one sparse linear solve and one sparse matrix-vector product;
         the number of iterations is typically small and independent of S. It starts from
         ``initial_actions`` (S,) when given (a warm start), else from the greedy policy.
+        Returns a ``PolicyIterationResult``; ``ValueError`` when ``reward`` is not a finite
+        (S, A) array or ``initial_actions`` not S actions in [0, A).
         """
         r = self._check_reward(reward)
         S, A = self.n_states, self.n_actions
@@ -351,6 +378,8 @@ class TabularMDP:
         ``V + e_lo / (1 - gamma) <= V* <= V + e_hi / (1 - gamma)`` (T is a monotone
         gamma-contraction), so it stops once that bracket on ``p0 . V*`` is at most
         ``accuracy`` wide (``accuracy=inf``: after the first greedy step).
+        ``ValueError`` when ``reward`` is not a finite (S, A) array, ``values`` not (S,) or
+        ``accuracy`` not positive.
         """
         r = self._check_reward(reward)
         if not accuracy > 0:

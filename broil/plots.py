@@ -259,12 +259,16 @@ def draw_distribution(ax, posterior, feature_names=None) -> None:
 
 
 def plot_trace(result, path, feature_names=None) -> Path:
+    """``draw_trace`` of a ``BrexResult`` (its chains (n_chains, n_draws, k)) on a figure of
+    its own, written to ``path``; returns the path."""
     fig, ax = subplots(figsize=(7, 4))
     draw_trace(ax, result, feature_names)
     return save_figure(fig, path)
 
 
 def plot_distribution(posterior, path, feature_names=None) -> Path:
+    """``draw_distribution`` of a ``RewardPosterior`` (weights (m, k)) on a figure of its
+    own, written to ``path``; returns the path."""
     fig, ax = subplots(figsize=(6, 5))
     draw_distribution(ax, posterior, feature_names)
     return save_figure(fig, path)

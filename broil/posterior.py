@@ -17,6 +17,12 @@ class RewardPosterior:
         One weight vector per hypothesis (a 1-D array is one hypothesis).
     probs : array (m,), optional
         Probabilities, non-negative and summing to 1; uniform when omitted.
+
+    Raises
+    ------
+    ValueError
+        When ``weights`` is empty, not finite or not 1-D / 2-D, or ``probs`` is not a
+        probability vector of length m.
     """
 
     def __init__(self, weights, probs=None):
@@ -34,7 +40,8 @@ class RewardPosterior:
 
     @classmethod
     def from_samples(cls, samples) -> RewardPosterior:
-        """Equal-weight posterior over MCMC samples (shape (n, k))."""
+        """Equal-weight posterior over MCMC samples (shape (n, k)); ``ValueError`` as the
+        constructor."""
         return cls(samples)
 
     def save(self, path):
@@ -51,10 +58,12 @@ class RewardPosterior:
 
     @property
     def m(self) -> int:
+        """The number of hypotheses (``weights`` has shape (m, k))."""
         return self.weights.shape[0]
 
     @property
     def k(self) -> int:
+        """The number of features (``weights`` has shape (m, k))."""
         return self.weights.shape[1]
 
     @property
@@ -69,10 +78,12 @@ class RewardPosterior:
 
     @property
     def map_weights(self) -> np.ndarray:
+        """The weights (k,) of the most probable hypothesis (``map_index``)."""
         return self.weights[self.map_index]
 
     def returns(self, feature_expectations) -> np.ndarray:
-        """psi_i = mu . w_i for feature expectations mu (shape (k,) or (..., k))."""
+        """psi_i = mu . w_i for feature expectations mu (shape (k,) or (..., k)); returns
+        shape (m,) or (..., m). ``ValueError`` unless mu is finite and ends in k."""
         mu = as_finite_array(feature_expectations, "feature_expectations")
         if mu.shape[-1:] != (self.k,):
             raise ValueError(f"feature_expectations must end in k={self.k}, got shape {mu.shape}")

@@ -67,20 +67,32 @@ def _scalar(x):
 
 
 def var(values, probs=None, alpha=0.95):
-    """Value at risk: the (1 - alpha) lower quantile, shape ``values.shape[:-1]``."""
+    """Value at risk: the (1 - alpha) lower quantile, shape ``values.shape[:-1]``.
+
+    ``values`` (..., m) are the returns of m atoms (any leading batch axes), ``probs`` (m,)
+    their probabilities (uniform when None). A float for 1-D ``values``.
+    ``ValueError`` when ``values`` is empty or not finite, ``probs`` is not a probability
+    vector of length m, or ``alpha`` is not in [0, 1).
+    """
     values, probs, alpha = _prepare(values, probs, alpha)
     return _scalar(_sorted_tail(values, probs, alpha)[3])
 
 
 def cvar(values, probs=None, alpha=0.95):
-    """Conditional value at risk: mean of the worst (1 - alpha) of the probability mass."""
+    """Conditional value at risk: mean of the worst (1 - alpha) of the probability mass.
+
+    ``values`` (..., m), ``probs`` (m,) (uniform when None); returns shape
+    ``values.shape[:-1]`` (a float for 1-D ``values``). ``alpha = 0`` gives the mean.
+    ``ValueError`` as ``var``.
+    """
     values, probs, alpha = _prepare(values, probs, alpha)
     _, sorted_values, weights, _ = _sorted_tail(values, probs, alpha)
     return _scalar(np.sum(weights * sorted_values, axis=-1))
 
 
 def tail_weights(values, probs=None, alpha=0.95):
-    """The CVaR weights q (shape of ``values``): ``cvar == sum(q * values, axis=-1)``."""
+    """The CVaR weights q (shape of ``values``, (..., m)): ``cvar == sum(q * values,
+    axis=-1)``; ``probs`` (m,). ``ValueError`` as ``var``."""
     values, probs, alpha = _prepare(values, probs, alpha)
     order, _, weights, _ = _sorted_tail(values, probs, alpha)
     q = np.empty_like(weights)
@@ -90,7 +102,7 @@ def tail_weights(values, probs=None, alpha=0.95):
 
 def broil_mixture(mean_part, cvar_part, lam):
     """``lam * mean_part + (1 - lam) * cvar_part``: the one place BROIL's lam mixes the
-    risk-neutral and the CVaR term (numbers, or weight vectors such as p and q).
+    risk-neutral and the CVaR term (numbers, or weight vectors such as p and q, shape (m,)).
     lam = 1 is risk-neutral, lam = 0 pure CVaR; lam is not validated here (callers do)."""
     return lam * mean_part + (1.0 - lam) * cvar_part
 
@@ -99,7 +111,9 @@ def broil_weights(values, probs=None, alpha=0.95, lam=0.5):
     """Weights c with ``broil_objective == sum(c * values)``; a supergradient in values.
 
     ``c = lam * p + (1 - lam) * q`` with q the exact CVaR tail weights (the boundary atom
-    gets only its share of the tail, unlike Eq. 9 of the paper).
+    gets only its share of the tail, unlike Eq. 9 of the paper). ``values`` (..., m),
+    ``probs`` (m,); c has the shape of ``values``. ``ValueError`` as ``var``, or when
+    ``lam`` is not in [0, 1].
     """
     lam = check_lam(lam)
     values, probs, alpha = _prepare(values, probs, alpha)
@@ -110,7 +124,11 @@ def broil_weights(values, probs=None, alpha=0.95, lam=0.5):
 
 
 def broil_objective(values, probs=None, alpha=0.95, lam=0.5):
-    """``lam * E[values] + (1 - lam) * CVaR_alpha[values]``; lam = 1 is risk-neutral."""
+    """``lam * E[values] + (1 - lam) * CVaR_alpha[values]``; lam = 1 is risk-neutral.
+
+    ``values`` (..., m), ``probs`` (m,); returns shape ``values.shape[:-1]`` (a float for
+    1-D ``values``). ``ValueError`` as ``broil_weights``.
+    """
     lam = check_lam(lam)
     values, probs, alpha = _prepare(values, probs, alpha)
     _, sorted_values, weights, _ = _sorted_tail(values, probs, alpha)
@@ -121,7 +139,8 @@ def broil_objective(values, probs=None, alpha=0.95, lam=0.5):
 def summary(values, probs=None, alpha=0.95, lam=0.5) -> dict:
     """``{"expected_return", "cvar", "var", "objective"}`` of the returns ``values``
     (shape ``(m,)``, or ``(..., m)`` for arrays of summaries), from one sort: what every
-    report of a policy's risk (exact, per training batch, per evaluation) shows."""
+    report of a policy's risk (exact, per training batch, per evaluation) shows.
+    ``probs`` (m,); ``ValueError`` as ``broil_weights``."""
     lam = check_lam(lam)
     values, probs, alpha = _prepare(values, probs, alpha)
     _, sorted_values, weights, value_at_risk = _sorted_tail(values, probs, alpha)
@@ -137,7 +156,10 @@ def project_to_envelope(y, probs, alpha):
     ``{q : 0 <= q_i <= p_i / (1 - alpha), sum(q) = 1}``.
 
     CVaR is the minimum of ``q . values`` over this set (the tail weights attain it); a
-    saddle-point method moves q by a gradient step and projects it back here.
+    saddle-point method moves q by a gradient step and projects it back here. ``y`` and
+    ``probs`` have shape (m,), and so does the result. ``ValueError`` when ``y`` is not a
+    finite 1-D array, ``probs`` not a probability vector of its length, or ``alpha`` not
+    in [0, 1).
     """
     y = as_finite_array(y, "y", ndim=1)
     probs = check_probabilities(probs, "probs", size=y.size)

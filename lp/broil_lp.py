@@ -75,7 +75,9 @@ class BroilLP:
     """Eq. 7 compiled once for an (mdp, posterior, alpha); ``solve(lam)`` re-solves it.
 
     lam is a cvxpy Parameter (the problem is DPP), so a sweep over lam reuses the
-    canonicalisation and only re-runs the solver.
+    canonicalisation and only re-runs the solver. ``ValueError`` when ``mdp`` is not a
+    ``TabularMDP``, ``posterior`` does not fit its k features, ``alpha`` is not in [0, 1) or
+    ``solver`` is not one of ``SOLVERS``.
     """
 
     def __init__(self, mdp: TabularMDP, posterior: RewardPosterior, alpha: float,
@@ -104,6 +106,10 @@ class BroilLP:
         return cp.Problem(objective, constraints), u
 
     def solve(self, lam: float, **solver_options) -> BroilSolution:
+        """Re-solve Eq. 7 at ``lam`` (``solver_options`` go to cvxpy's ``solve``). The
+        policy (S, A) comes from the occupancy (Eq. 5) and is evaluated exactly.
+        ``ValueError`` when ``lam`` is not in [0, 1]; ``SolverError`` when the solver fails
+        or reports the LP infeasible or unbounded."""
         lam = check_lam(lam)
         self.lam.value = lam
         start = time.perf_counter()
@@ -131,6 +137,9 @@ COLGEN_MIN_STATE_ACTIONS = 10_000
 
 
 def choose_method(mdp: TabularMDP, method: str) -> str:
+    """``"lp"`` or ``"colgen"`` for ``method`` (``"auto"``: column generation from
+    ``COLGEN_MIN_STATE_ACTIONS`` state-action pairs). ``ValueError`` when ``mdp`` is not a
+    ``TabularMDP`` or ``method`` not one of ``METHODS``."""
     check_mdp(mdp)
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -150,6 +159,12 @@ def solve_broil(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95
     ``"colgen"`` runs column generation over deterministic policies (``lp.colgen``) and
     stops at a certified relative gap ``tol`` (``solution.certified_gap``); ``"auto"``
     picks column generation for large MDPs (``COLGEN_MIN_STATE_ACTIONS``).
+
+    Returns a ``BroilSolution``: ``policy`` and ``occupancy`` (S, A), ``returns`` (m,),
+    and ``objective``, ``cvar``, ``var``, ``expected_return`` computed exactly from the
+    policy. ``ValueError`` for bad input (naming the argument: the MDP, a posterior that
+    does not fit its k features, alpha, lam, solver, method, tol); ``SolverError`` when the
+    solver fails or reports the problem infeasible or unbounded.
     """
     if choose_method(mdp, method) == "colgen":
         return BroilColumnGeneration(mdp, posterior, alpha, tol=tol).solve(lam)
@@ -161,6 +176,7 @@ def solve_maxmin(mdp: TabularMDP, posterior: RewardPosterior, solver: str = "cla
     """Worst-case robust policy: maximise min_i psi_i over the posterior's support.
 
     Returns the (S, A) policy; the probabilities of the posterior play no role.
+    ``ValueError`` as ``BroilLP``; ``SolverError`` when the solver fails.
     """
     check_problem(mdp, posterior)
     solver = _check_solver(solver)

@@ -51,6 +51,9 @@ class Column:
 class BroilColumnGeneration:
     """Column generation for one (mdp, posterior, alpha); ``solve(lam)`` may be called for
     many lams and keeps its columns (a frontier sweep warm-starts from the previous lam's).
+
+    ``ValueError`` when ``mdp`` is not a ``TabularMDP``, ``posterior`` does not fit its k
+    features, ``alpha`` is not in [0, 1), ``tol`` not in (0, 1) or ``max_iterations`` < 1.
     """
 
     SWEEPS = 20  # evaluation sweeps between greedy steps of the pricing
@@ -144,6 +147,11 @@ class BroilColumnGeneration:
 
     # ------------------------------------------------------------- the loop
     def solve(self, lam: float) -> BroilSolution:
+        """The BROIL optimum at ``lam``: a ``BroilSolution`` whose policy (S, A) is the
+        mixture's, evaluated exactly, with ``certified_gap``, ``upper_bound``,
+        ``iterations`` and ``columns``. ``ValueError`` when ``lam`` is not in [0, 1];
+        ``SolverError`` when the master LP fails or the gap does not reach ``tol`` within
+        ``max_iterations``."""
         lam = check_lam(lam)
         start = time.perf_counter()
         p = self.posterior.probs

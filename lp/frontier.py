@@ -20,7 +20,8 @@ DENSE_LAMS = tuple(np.round(np.linspace(0.0, 1.0, 101), 4))
 
 @dataclass(frozen=True)
 class Frontier:
-    """One exact BROIL solution per lam, at a fixed alpha."""
+    """One exact BROIL solution per lam, at a fixed alpha: ``lams`` (n,) and
+    ``solutions``, n ``BroilSolution``s in the same order."""
 
     alpha: float
     lams: np.ndarray  # (n,)
@@ -30,17 +31,21 @@ class Frontier:
 
     @property
     def expected_returns(self) -> np.ndarray:
+        """The solutions' posterior expected returns, shape (n,)."""
         return np.array([s.expected_return for s in self.solutions])
 
     @property
     def cvars(self) -> np.ndarray:
+        """The solutions' CVaR_alpha, shape (n,)."""
         return np.array([s.cvar for s in self.solutions])
 
     @property
     def objectives(self) -> np.ndarray:
+        """The solutions' BROIL objectives, shape (n,)."""
         return np.array([s.objective for s in self.solutions])
 
     def rows(self) -> list[dict]:
+        """One dict per lam: ``PolicyEvaluation.summary()`` and the solve time."""
         return [s.summary() | {"solve_time": s.solve_time} for s in self.solutions]
 
 
@@ -51,6 +56,8 @@ def frontier(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
     lam; with column generation, each lam starts from the columns of the previous ones.
 
     ``progress``, if given, is called as ``progress(i, n, solution)`` after each solve.
+    ``lams`` has shape (n,). ``ValueError`` when ``lams`` is empty or a lam is not in
+    [0, 1] (or as ``solve_broil``); ``SolverError`` as ``solve_broil``.
     """
     lams = as_finite_array(lams, "lams", ndim=1)
     if lams.size == 0:
@@ -76,6 +83,9 @@ def baselines(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
     * ``mean``: optimal for the posterior-mean reward (lam = 1), by policy iteration;
     * ``map``: optimal for the most probable hypothesis alone, by policy iteration;
     * ``maxmin``: the worst-case robust policy, max over pi of min_i psi_i (an LP).
+
+    Each is a ``PolicyEvaluation`` (policy (S, A), returns (m,)). ``ValueError`` and
+    ``SolverError`` as ``solve_broil``.
     """
     mean = mdp.policy_iteration(mdp.reward(posterior.mean_weights)).policy
     map_ = mdp.policy_iteration(mdp.reward(posterior.map_weights)).policy
@@ -106,7 +116,9 @@ def exact_frontier(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0
     neighbouring points A and B, at the lam whose objective is constant along the chord AB:
     an optimum above the chord is a vertex the grid missed and splits the chord; otherwise
     no policy lies more than ``tol`` (relative to the returns' scale) above it. Returns a
-    ``Frontier`` sorted by lam whose ``note`` says which lams it was drawn from.
+    ``Frontier`` sorted by lam whose ``note`` says which lams it was drawn from. ``lams``
+    has shape (n,). ``ValueError`` when a lam is not in [0, 1], ``solved`` is at another
+    alpha, or as ``solve_broil``; ``SolverError`` as ``solve_broil``.
     """
     lams = as_finite_array(lams, "lams", ndim=1)
     for lam in lams:

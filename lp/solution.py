@@ -18,7 +18,11 @@ class SolverError(RuntimeError):
 
 @dataclass(frozen=True)
 class BroilSolution(PolicyEvaluation):
-    """The optimal BROIL policy with its exact evaluation and the solver's report."""
+    """The optimal BROIL policy with its exact evaluation and the solver's report.
+
+    The fields of ``PolicyEvaluation`` (``policy`` and ``occupancy`` (S, A),
+    ``feature_expectations`` (k,), ``returns`` (m,), the risk summary), then the solver's.
+    """
 
     lp_objective: float = float("nan")  # the solver's optimal value
     status: str = ""

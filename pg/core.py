@@ -23,6 +23,9 @@ from broil.risk import broil_weights, summary
 
 # ----------------------------------------------------------------- networks
 def mlp(sizes, activation=nn.Tanh, output_activation=nn.Identity) -> nn.Sequential:
+    """A multilayer perceptron with layer widths ``sizes`` (input, hidden..., output):
+    maps (..., sizes[0]) to (..., sizes[-1]); ``activation`` after every hidden layer,
+    ``output_activation`` after the last."""
     layers = []
     for i in range(len(sizes) - 1):
         act = activation if i < len(sizes) - 2 else output_activation
@@ -43,6 +46,7 @@ class ObservationNormalizer(nn.Module):
         self.clip = clip
 
     def update(self, obs) -> None:
+        """Merge a batch of observations (..., obs_dim) into the running statistics."""
         x = torch.as_tensor(np.asarray(obs, dtype=float).reshape(-1, self.mean.numel()))
         n, batch_mean, batch_var = len(x), x.mean(0), x.var(0, unbiased=False)
         total = self.count + n
@@ -53,20 +57,26 @@ class ObservationNormalizer(nn.Module):
         self.count.copy_(total)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """Standardised, clipped observations, the shape of ``obs`` (..., obs_dim)."""
         z = (obs - self.mean.to(obs.dtype)) / torch.sqrt(self.var.to(obs.dtype) + 1e-8)
         return torch.clamp(z, -self.clip, self.clip)
 
 
 class CategoricalActor(nn.Module):
+    """A softmax policy over ``n_actions`` discrete actions: an MLP from observations
+    (..., obs_dim) to logits (..., n_actions), after the optional observation normaliser."""
+
     def __init__(self, obs_dim: int, n_actions: int, hidden=(64, 64), obs_norm=None):
         super().__init__()
         self.logits = mlp([obs_dim, *hidden, n_actions])
         self.obs_norm = obs_norm if obs_norm is not None else nn.Identity()
 
     def distribution(self, obs: torch.Tensor):
+        """The action distribution at observations (..., obs_dim): batch shape (...)."""
         return Categorical(logits=self.logits(self.obs_norm(obs)), validate_args=False)
 
     def log_prob(self, dist, act: torch.Tensor) -> torch.Tensor:
+        """log pi(act | obs) of integer actions (...,), shape (...)."""
         return dist.log_prob(act)
 
 
@@ -80,10 +90,13 @@ class GaussianActor(nn.Module):
         self.obs_norm = obs_norm if obs_norm is not None else nn.Identity()
 
     def distribution(self, obs: torch.Tensor):
+        """The action distribution at observations (..., obs_dim): a Normal of shape
+        (..., act_dim)."""
         return Normal(self.mu(self.obs_norm(obs)), torch.exp(self.log_std),
                       validate_args=False)
 
     def log_prob(self, dist, act: torch.Tensor) -> torch.Tensor:
+        """log pi(act | obs) of actions (..., act_dim), summed over dimensions: (...)."""
         return dist.log_prob(act).sum(axis=-1)
 
 
@@ -96,6 +109,7 @@ class SuccessorCritic(nn.Module):
         self.obs_norm = obs_norm if obs_norm is not None else nn.Identity()
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """psi at observations (..., obs_dim): shape (..., k)."""
         return self.net(self.obs_norm(obs))
 
 
@@ -143,6 +157,8 @@ def feature_advantages(batch: dict, gamma: float, gae_lambda: float = 0.97,
     ``feature_gae`` takes them. ``"gae"``: the feature GAE(``gae_lambda``) with the
     successor-feature critic; ``"rtg"``: the discounted feature reward-to-go (no critic).
     Returns ``(feature advantages (T, E, k), targets (T, E, k) or None for rtg)``.
+    ``ValueError`` for an unknown ``estimator`` or a batch array that is missing or of the
+    wrong shape.
     """
     if estimator not in ESTIMATORS:
         raise ValueError(f"estimator must be one of {ESTIMATORS}, got {estimator!r}")
@@ -168,6 +184,7 @@ def broil_advantage(batch: dict, w_bar, gamma: float, gae_lambda: float = 0.97,
 
     Returns ``(advantages (T, E), targets)``: advantages standardised over the batch when
     ``normalize``; targets (T, E, k) are the critic's regression targets (None for rtg).
+    ``ValueError`` when ``w_bar`` is not (k,), or as ``feature_advantages``.
     """
     w_bar = np.asarray(w_bar, dtype=float)
     k = _batch_array(batch, "features", ndim=3).shape[-1]
@@ -208,7 +225,10 @@ def broil_step_weights(episode_features, posterior: RewardPosterior, alpha: floa
 
 
 def ppo_policy_loss(logp, logp_old, advantages, clip_ratio: float):
-    """The clipped surrogate (to minimise) and the approximate KL, as in Spinning Up."""
+    """The clipped surrogate (to minimise) and the approximate KL, as in Spinning Up.
+
+    ``logp``, ``logp_old`` and ``advantages`` are tensors of one shape (N,), one entry per
+    step; both results are scalars."""
     ratio = torch.exp(logp - logp_old)
     clipped = torch.clamp(ratio, 1 - clip_ratio, 1 + clip_ratio) * advantages
     loss = -torch.min(ratio * advantages, clipped).mean()

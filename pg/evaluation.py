@@ -28,7 +28,9 @@ from pg.threads import DEFAULT_THREADS, check_threads, torch_threads
 
 
 class TabularPolicy:
-    """An (S, A) table of action probabilities as a policy on one-hot observations."""
+    """An (S, A) table of action probabilities as a policy on one-hot observations.
+
+    ``ValueError`` unless ``table`` is 2-D with non-negative rows that sum to 1."""
 
     def __init__(self, table):
         table = np.asarray(table, dtype=float)
@@ -38,6 +40,8 @@ class TabularPolicy:
         self.probs = torch.as_tensor(table, dtype=torch.float64)
 
     def distribution(self, obs: torch.Tensor) -> Categorical:
+        """The action distribution at one-hot observations (..., S): probabilities
+        (..., A)."""
         return Categorical(probs=obs.to(torch.float64) @ self.probs, validate_args=False)
 
 
@@ -61,6 +65,7 @@ def run_episodes(actor, env: gym.Env, episodes: int, seed: int = 12345, gamma: f
     undiscounted and ``discounted_features`` (k,) the ``gamma``-discounted feature sums,
     ``length``; ``observations`` (T, obs_dim) with ``record_obs``; for each key of
     ``record_info``, the values of ``info[key]`` at the reset and after every step (T + 1).
+    ``ValueError`` when ``episodes`` < 1.
     """
     if int(episodes) < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
@@ -122,7 +127,9 @@ def run_policy(path, episodes: int = 20, seed: int = 12345, spec: PosteriorSpec 
     """``(episodes, config, spec)``: ``run_episodes`` of the policy saved in ``path`` (a run
     directory or a ``policy.pt``) in its own environment (``env_id`` or ``env_fn``
     instead, if given) with its own posterior (``spec`` instead, if given), on ``threads``
-    torch threads (``pg.threads``)."""
+    torch threads (``pg.threads``). ``ValueError`` when ``threads`` is not a positive
+    integer or None, or the run cannot be loaded (``load_run``: missing, damaged, or its
+    feature function not registered)."""
     check_threads(threads)
     actor, config, spec = load_run(path, spec)
     env_config = config if env_id is None else dataclasses.replace(config, env=env_id)

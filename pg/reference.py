@@ -17,7 +17,10 @@ from pg.core import feature_gae
 
 
 def paper_weights(psi, probs, alpha: float, lam: float) -> np.ndarray:
-    """Eq. 9's weights: every atom at or below VaR gets the full tail weight."""
+    """Eq. 9's weights: every atom at or below VaR gets the full tail weight.
+
+    ``psi`` and ``probs`` have shape (m,), and so do the weights; they sum to more than 1
+    where the tail boundary splits an atom (``broil.risk.broil_weights`` does not)."""
     sigma = var(psi, probs, alpha)
     return probs * (lam + (sigma >= psi) * (1 - lam) / (1 - alpha))
 

@@ -55,6 +55,9 @@ def load_torch(path, what: str = "broil checkpoint",
 
 
 def write_metrics(path, history: list[dict]) -> Path:
+    """Write the per-epoch rows ``history`` to the CSV file ``path`` (a run's
+    ``metrics.csv``; atomically, columns from the first row); nothing when it is empty.
+    Returns the path."""
     if not history:
         return Path(path)
     buffer = io.StringIO()
@@ -66,11 +69,13 @@ def write_metrics(path, history: list[dict]) -> Path:
 
 
 def read_metrics(path) -> list[dict]:
+    """The rows of a ``metrics.csv``, every value a float."""
     with open(path, newline="") as fh:
         return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(fh)]
 
 
 def write_config(run_dir: Path, config: dict) -> Path:
+    """Write ``config`` as the run's ``config.json`` (atomically); returns its path."""
     return write_json(Path(run_dir) / "config.json", config)
 
 

@@ -46,7 +46,9 @@ class SweepSpec:
     ``config`` holds the ``pg.Config`` fields of every run except the ones the sweep sets
     itself (``SET_BY_SWEEP``); the fields it leaves out take ``pg.Config``'s defaults. A
     ``config`` given replaces the default one (the paper's MuJoCo settings), it is not
-    merged into it."""
+    merged into it. ``alphas`` and ``lams`` are tuples (n_alpha,), (n_lam,). ``ValueError``
+    when they are empty or out of range, or when a run's ``pg.Config``, the environment id
+    or the posterior's name is bad (checked here, not in a worker)."""
 
     SET_BY_SWEEP: ClassVar[tuple[str, ...]] = ("env", "posterior", "algo", "alpha", "lam",
                                                "seed")
@@ -99,14 +101,17 @@ class SweepSpec:
         return json.loads(json.dumps(dataclasses.asdict(self) | {"config": training}))
 
     def runs(self) -> list[tuple[float, float, int]]:
+        """Every (alpha, lam, seed) of the grid, alpha slowest."""
         return [(a, lam, s) for a in self.alphas for lam in self.lams for s in range(self.seeds)]
 
     def config_for(self, alpha: float, lam: float, seed: int) -> Config:
+        """The ``pg.Config`` of one run; ``ValueError`` as ``pg.Config``."""
         return Config(env=self.env, posterior=self.posterior, algo=self.algo, alpha=alpha,
                       lam=lam, seed=seed, **self.config)
 
 
 def run_name(alpha: float, lam: float, seed: int) -> str:
+    """A run's folder name under the sweep's root: ``a0.9-l0.2-s1``."""
     return f"a{alpha:g}-l{lam:g}-s{seed}"
 
 
@@ -135,7 +140,8 @@ def _run_task(args) -> dict:
 def sweep(spec: SweepSpec, root, backend: str = "local", workers: int | None = None,
           address: str | None = None, log=print) -> list[dict]:
     """Run every (alpha, lam, seed) not finished yet; returns all result rows. ``root``
-    is held exclusively (a second sweep on it raises ``broil.io.DirectoryBusy``)."""
+    is held exclusively (a second sweep on it raises ``broil.io.DirectoryBusy``, a
+    ``ValueError``). ``ValueError`` also for an unknown ``backend``."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     with exclusive_directory(root):

@@ -17,7 +17,8 @@ DEFAULT_THREADS = 1
 
 
 def check_threads(threads) -> int | None:
-    """``threads``: a positive int, or None to leave torch's setting as it is."""
+    """``threads``: a positive int, or None to leave torch's setting as it is;
+    ``ValueError`` for anything else."""
     if threads is None:
         return None
     if isinstance(threads, bool) or not float(threads).is_integer() or int(threads) < 1:
@@ -27,7 +28,8 @@ def check_threads(threads) -> int | None:
 
 @contextmanager
 def torch_threads(threads: int | None = DEFAULT_THREADS):
-    """Run the block with ``threads`` intra-op torch threads (None: unchanged)."""
+    """Run the block with ``threads`` intra-op torch threads (None: unchanged), restoring
+    the caller's count afterwards; ``ValueError`` as ``check_threads``."""
     threads = check_threads(threads)
     before = torch.get_num_threads()
     if threads is not None:

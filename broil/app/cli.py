@@ -309,6 +309,8 @@ def _shown(values: list) -> list:
 
 
 def print_table(rows: list[dict], columns: list[str], file=None) -> None:
+    """Print ``columns`` of ``rows`` as a right-aligned text table (stdout by default);
+    values within display tolerance of each other in a column print equal."""
     file = sys.stdout if file is None else file
     shown = {c: _shown([r[c] for r in rows]) for c in columns}
     cells = [[_fmt(shown[c][i]) for c in columns] for i in range(len(rows))]
@@ -333,6 +335,8 @@ def _row(env, sol) -> dict:
 
 
 def cmd_lp(args) -> int:
+    """``broil lp``: exact BROIL on a tabular environment; prints its row, writes the
+    policy plot. Returns the exit status."""
     env = make_tabular(args.env)
     out = args.out or Path("results") / f"lp-{args.env}"
     sol = solve_broil(env.mdp, env.posterior, alpha=args.alpha, lam=args.lam,
@@ -348,6 +352,8 @@ def cmd_lp(args) -> int:
 
 
 def cmd_frontier(args) -> int:
+    """``broil frontier``: the exact frontier over lam with the baselines; prints the
+    rows, writes the plot. Returns the exit status."""
     env = make_tabular(args.env)
     out = args.out or Path("results") / f"frontier-{args.env}"
     lams = DEFAULT_LAMS if args.lams is None else _parse_floats(args.lams, "--lams")
@@ -381,7 +387,8 @@ def cmd_frontier(args) -> int:
 
 
 def load_demo_features(path: Path):
-    """Trajectory feature counts from .npy, .npz (key 'features') or .csv/.txt."""
+    """Trajectory feature counts (n_demos, k) from .npy, .npz (key 'features') or
+    .csv/.txt; ``ValueError`` naming the file when it is missing or unreadable."""
     if not path.exists():
         raise ValueError(f"--demos file {path} does not exist")
     with reading(path, "feature file (--demos)", "pass a .npy, an .npz with an array "
@@ -394,8 +401,8 @@ def load_demo_features(path: Path):
 
 
 def load_preferences(path: Path):
-    """Pairs (i, j) from a JSON list or from lines 'i,j'."""
-
+    """Pairs (i, j), shape (n_pairs, 2), from a JSON list or from lines 'i,j';
+    ``ValueError`` naming the file when it is missing or unreadable."""
     if not path.exists():
         raise ValueError(f"--prefs file {path} does not exist")
     with reading(path, "preference file (--prefs)", "pass a JSON list of [i, j] pairs or "
@@ -406,6 +413,9 @@ def load_preferences(path: Path):
 
 
 def cmd_brex(args) -> int:
+    """``broil brex``: a B-REX posterior from the PointBot or the given demonstrations;
+    every option is checked first. Returns the exit status.
+    ``ValueError`` for a bad option (``main`` prints it)."""
     # every option is checked before any demonstration is made or the chain runs
     check_sampler_settings(beta=args.beta, n_steps=args.steps, step_size=args.step_size,
                            burn_in=args.burn_in, thin=args.thin, chains=args.chains,
@@ -452,6 +462,9 @@ def cmd_brex(args) -> int:
 
 
 def cmd_pg(args) -> int:
+    """``broil pg``: train policy-gradient BROIL (``pg.train``) into a run directory.
+    Returns the exit status.
+    ``ValueError`` for a bad option (``main`` prints it)."""
     config = Config(**values(args, PG_FIELDS))
     out = args.out or Path("results/pg") / (
         f"{args.env}-{args.posterior}-{args.algo}-a{args.alpha:g}-l{args.lam:g}-s{args.seed}")
@@ -471,6 +484,8 @@ def cmd_pg(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
+    """``broil evaluate RUN``: seeded evaluation of any run directory (``pg.evaluate``).
+    Returns the exit status."""
     ev = evaluate(args.run_dir, episodes=args.episodes, seed=args.seed,
                   deterministic=args.deterministic, threads=args.threads)
     print_table([ev], ["episodes", "alpha", "lam", "true_return", "true_return_std",
@@ -481,6 +496,9 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_validate(args) -> int:
+    """``broil validate``: LP versus policy gradient on one environment and method,
+    ``--all`` for the whole table, ``--gradient`` for the gradient check. Returns the exit
+    status."""
     if args.gradient:
         return cmd_gradient(args)
     if args.all:
@@ -516,6 +534,9 @@ def cmd_validate(args) -> int:
 
 
 def cmd_table(args) -> int:
+    """``broil validate --all``: the agreement table over every environment and
+    method. Returns the exit status.
+    ``ValueError`` for a bad option (``main`` prints it)."""
     if args.pi_lr is not None:
         raise ValueError("--all runs pg.tabular.train's defaults; --pi-lr goes with one "
                          "--env and --method")
@@ -539,6 +560,9 @@ def cmd_table(args) -> int:
 
 
 def cmd_gradient(args) -> int:
+    """``broil validate --gradient``: the sampled against the exact gradient.
+    Returns the exit status.
+    ``ValueError`` for a bad option (``main`` prints it)."""
     out = args.out or Path("results") / f"validate-gradient-{args.env}"
     episodes = [int(n) for n in _parse_floats(args.episodes, "--episodes")]
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
@@ -584,6 +608,8 @@ def sweep_spec(args) -> SweepSpec:
 
 
 def cmd_sweep(args) -> int:
+    """``broil sweep``: a resumable alpha x lam x seed sweep (``pg.sweep``). Returns
+    the exit status."""
     spec = sweep_spec(args)
     out = args.out or Path("results/sweeps") / f"{args.env}-{args.posterior}-{args.algo}"
     rows = sweep(spec, out, backend=args.backend, workers=args.workers, address=args.address)
@@ -599,6 +625,8 @@ QUICK_PIPELINE = {"brex_steps": 2_000, "brex_chains": 2, "lp_lams": 3, "pg_epoch
 
 
 def cmd_pipeline(args) -> int:
+    """``broil pipeline``: the PointBot pipeline (``run_pipeline``), ``--quick`` with
+    ``QUICK_PIPELINE``'s budgets unless given explicitly. Returns the exit status."""
     settings = {k: v for k, v in values(args, PIPELINE_FIELDS).items() if v is not _UNSET}
     if args.quick:  # an option given explicitly beats --quick's budget
         settings = QUICK_PIPELINE | settings
@@ -621,6 +649,8 @@ def _parse_floats(text: str, name: str) -> list[float]:
 
 
 def main(argv=None) -> int:
+    """The ``broil`` command: parse ``argv`` (default ``sys.argv[1:]``) and run the
+    subcommand. A ``ValueError`` becomes one line on stderr and exit status 2."""
     parser = _parser()
     args = parser.parse_args(argv)
     try:

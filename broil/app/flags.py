@@ -39,7 +39,8 @@ def field_docs(cls) -> dict[str, str]:
 
 
 def field_names(cls, exclude: Iterable[str] = ()) -> list[str]:
-    """The names of a dataclass's fields, in order, less ``exclude``."""
+    """The names of a dataclass's fields, in order, less ``exclude``; ``ValueError`` when
+    ``exclude`` names a field the class does not have."""
     exclude = set(exclude)
     unknown = exclude - {f.name for f in dataclasses.fields(cls)}
     if unknown:
@@ -48,6 +49,8 @@ def field_names(cls, exclude: Iterable[str] = ()) -> list[str]:
 
 
 def field_default(f: dataclasses.Field):
+    """A dataclass field's default (calling its ``default_factory``); ``ValueError`` when
+    it has none."""
     if f.default is not _MISSING:
         return f.default
     if f.default_factory is not _MISSING:
@@ -56,6 +59,7 @@ def field_default(f: dataclasses.Field):
 
 
 def flag_name(name: str) -> str:
+    """``pg_epochs`` -> ``--pg-epochs``."""
     return "--" + name.replace("_", "-")
 
 
@@ -109,6 +113,7 @@ def add_dataclass_flags(parser, cls, names: Iterable[str] | None = None, *,
     ``names``: the fields to add (default: all); ``defaults``: defaults to use instead of the
     fields' own; ``helps``: help texts to use instead of the attribute docstrings. Returns
     the field names added: ``values(args, names)`` gives the keyword arguments of ``cls``.
+    ``ValueError`` as ``field_names`` and ``field_default``.
     """
     fields = {f.name: f for f in dataclasses.fields(cls)}
     names = list(fields) if names is None else list(names)

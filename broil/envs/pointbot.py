@@ -30,7 +30,11 @@ _OBS_LIMIT = np.array([1e3, 50.0, 1e3, 50.0], dtype=np.float32)
 
 
 class PointBotEnv(gym.Env):
-    """The continuous PointBot; see the module docstring."""
+    """The continuous PointBot; see the module docstring.
+
+    Observations (4,) float32 = (x, vx, y, vy); actions (2,) forces, clipped to
+    [-1, 1]. ``ValueError`` when ``collision_cost`` is not finite or a noise is negative.
+    """
 
     metadata = {"render_modes": []}
 
@@ -52,6 +56,8 @@ class PointBotEnv(gym.Env):
         self.state = np.zeros(4)
 
     def reset(self, *, seed=None, options=None):
+        """gymnasium's reset: the start (-100, 50) with noise, at rest; ``info["position"]``
+        is (x, y), shape (2,)."""
         super().reset(seed=seed)
         start = np.array([geo.START[0], 0.0, geo.START[1], 0.0])
         jitter = self.np_random.normal(0.0, self.start_noise, 4) * np.array([1, 0, 1, 0])
@@ -59,6 +65,9 @@ class PointBotEnv(gym.Env):
         return self._obs(), {"position": self.position}
 
     def step(self, action):
+        """gymnasium's step for a force (2,): the reward of Eq. 20, ``info["phi"]`` the
+        features (3,) = (distance, inside, outside), terminated within 5 of the goal.
+        ``ValueError`` when ``action`` is not finite."""
         action = np.asarray(action, dtype=float).reshape(2)
         if not np.all(np.isfinite(action)):
             raise ValueError(f"action must be finite, got {action}")
@@ -72,6 +81,7 @@ class PointBotEnv(gym.Env):
 
     @property
     def position(self) -> np.ndarray:
+        """The current (x, y), shape (2,)."""
         return np.array([self.state[0], self.state[2]])
 
     def _obs(self) -> np.ndarray:
@@ -79,6 +89,8 @@ class PointBotEnv(gym.Env):
 
 
 def register() -> None:
+    """Register ``PointBot-v0`` and ``PointBotTwoObstacles-v0`` with gymnasium (done by
+    ``import broil.envs``; calling it again does nothing)."""
     if "PointBot-v0" not in gym.registry:
         gym.register("PointBot-v0", entry_point=PointBotEnv,
                      max_episode_steps=geo.HORIZON)

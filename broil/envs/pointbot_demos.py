@@ -82,7 +82,9 @@ def scripted_demo(route: str, rng: np.random.Generator, obstacles=(geo.OBSTACLE,
 def demo_set(n_through: int, n_around: int, seed=0, obstacles=(geo.OBSTACLE,),
              **kwargs) -> list[Demo]:
     """``n_through`` demonstrations through the obstacle, then ``n_around`` around it
-    (alternating above and below)."""
+    (alternating above and below), from the generator seeded with ``seed``. Each
+    ``Demo`` has ``positions`` (T, 2) and ``features`` (2,). ``ValueError`` when a count is
+    negative or there are fewer than two demonstrations."""
     if n_through < 0 or n_around < 0 or n_through + n_around < 2:
         raise ValueError("need n_through, n_around >= 0 and at least 2 demonstrations")
     rng = np.random.default_rng(seed)

@@ -39,7 +39,8 @@ COLLISION_PROBS = (0.4, 0.3, 0.2, 0.05, 0.05)
 
 @dataclass(frozen=True)
 class Box:
-    """An axis-aligned rectangle, closed on every side."""
+    """An axis-aligned rectangle, closed on every side; ``ValueError`` unless
+    ``x_min < x_max`` and ``y_min < y_max``."""
 
     x_min: float
     x_max: float
@@ -53,6 +54,8 @@ class Box:
                                                              "y_max")))
 
     def contains(self, x, y) -> np.ndarray:
+        """Whether each point (x, y) lies in the box: a boolean array of the broadcast shape
+        of ``x`` and ``y`` (scalars or arrays)."""
         x, y = np.asarray(x, float), np.asarray(y, float)
         return (x >= self.x_min) & (x <= self.x_max) & (y >= self.y_min) & (y <= self.y_max)
 
@@ -84,7 +87,8 @@ def collision_weights(collision_cost: float, outside_cost: float = 0.0) -> np.nd
 
 
 def reward(x, y, collision_cost: float, obstacles=(OBSTACLE,)) -> np.ndarray:
-    """The environment reward of Eq. 20."""
+    """The environment reward of Eq. 20 at positions (x, y): ``-distance to the goal +
+    collision_cost * inside``, an array of the broadcast shape of ``x`` and ``y``."""
     return features(x, y, obstacles) @ collision_weights(collision_cost)
 
 

@@ -49,7 +49,8 @@ def grid_transitions(n_rows: int, n_cols: int, moves, slip: float = 0.0,
 
     The intended move happens with probability ``1 - slip``, each other move with
     ``slip / (A - 1)``. A move off the grid leaves the agent in place. States in
-    ``absorbing`` stay where they are under every action.
+    ``absorbing`` stay where they are under every action. ``moves`` is (A, 2) (d_row,
+    d_col) pairs. ``ValueError`` when ``slip`` is not in [0, 1].
     """
     if not 0.0 <= slip <= 1.0:
         raise ValueError(f"slip must be in [0, 1], got {slip}")
@@ -93,6 +94,9 @@ def gridworld(cell_types, n_features: int | None = None, slip: float = 0.0, star
     ``cell_types`` is an (n_rows, n_cols) integer array of types in ``[0, n_features)``.
     The goal cell (row, col), if given, is absorbing and has all-zero features, so that
     reaching it ends the episode. The default posterior is a standard normal sample.
+    ``ValueError`` when ``cell_types`` is not a non-empty 2-D integer array of types in
+    range, or ``start`` or ``goal`` is not a cell of the grid (a ``posterior`` is checked
+    against the MDP where it is used, ``TabularMDP.check_posterior``).
     """
     types = np.asarray(cell_types)
     if types.ndim != 2 or types.size == 0 or not np.issubdtype(types.dtype, np.integer):
@@ -125,7 +129,8 @@ def gridworld(cell_types, n_features: int | None = None, slip: float = 0.0, star
 def random_gridworld(n: int = 10, n_features: int = 8, m: int = 50, slip: float = 0.1,
                      gamma: float = 0.95, seed: int = 0) -> TabularEnv:
     """An n x n gridworld of random cell types, start top-left, absorbing goal bottom-right,
-    and a posterior of m standard-normal weight vectors."""
+    and a posterior of m standard-normal weight vectors (m, n_features).
+    ``ValueError`` when n < 2 (or as ``gridworld``)."""
     if n < 2:
         raise ValueError(f"n must be at least 2, got {n}")
     rng = np.random.default_rng(seed)
@@ -161,6 +166,7 @@ def pointbot_grid(cell_size: float = 5.0, obstacles=(geo.OBSTACLE,), gamma: floa
     posterior over the collision cost gives the paper's reward for every hypothesis.
     One grid move (``cell_size`` = 5) matches the continuous PointBot's top speed
     (a force of 1 against velocity decay 0.8 gives speed 1 / 0.2 = 5 per step).
+    ``positions`` is (S, 2). ``ValueError`` when ``cell_size`` is not positive.
     """
     if cell_size <= 0:
         raise ValueError(f"cell_size must be positive, got {cell_size}")
@@ -193,7 +199,9 @@ def pointbot_grid(cell_size: float = 5.0, obstacles=(geo.OBSTACLE,), gamma: floa
 
 def pointbot_posterior(costs=geo.COLLISION_COSTS, probs=geo.COLLISION_PROBS) -> RewardPosterior:
     """The hand-crafted posterior over the collision cost (section 6.3.3), as weights on
-    the PointBot features: ``[-1, cost, 0]`` for each cost."""
+    the PointBot features: ``[-1, cost, 0]`` for each cost. ``costs`` and ``probs`` have
+    shape (m,); weights (m, 3). ``ValueError`` when ``costs`` is not a finite 1-D array or
+    ``probs`` not a probability vector of its length."""
     costs = as_finite_array(costs, "costs", ndim=1)
     return RewardPosterior(np.stack([geo.collision_weights(c) for c in costs]), probs)
 
@@ -207,6 +215,7 @@ def random_mdp(n_states: int = 6, n_actions: int = 3, k: int = 3, m: int = 10, s
     N(0, 1) of shape (S, A, k) (or (S, k) with ``state_features``), m weight vectors ~
     N(0, 1) and their probabilities ~ Dirichlet(1). The agreement grid's ``random-mdp`` is
     the default (6 states, 3 actions, 3 features, 10 hypotheses, gamma 0.9).
+    ``ValueError`` when a size is below 1 or ``concentration`` is not positive.
     """
     for name, value in (("n_states", n_states), ("n_actions", n_actions), ("k", k), ("m", m)):
         if int(value) < 1:
@@ -241,7 +250,8 @@ TABULAR_ENVS = {
 
 
 def make_tabular(name: str, **kwargs) -> TabularEnv:
-    """Build a registered tabular environment by name (see ``TABULAR_ENVS``)."""
+    """Build a registered tabular environment by name (see ``TABULAR_ENVS``), passing
+    ``kwargs`` to its factory. ``ValueError`` for an unknown name."""
     if name not in TABULAR_ENVS:
         raise ValueError(f"env must be one of {sorted(TABULAR_ENVS)}, got {name!r}")
     return TABULAR_ENVS[name](**kwargs)

@@ -27,6 +27,12 @@ def terminal_states(mdp: TabularMDP) -> np.ndarray:
 
 
 class TabularGymEnv(gym.Env):
+    """One ``TabularMDP`` as a gymnasium environment: observations (S,) one-hot float32,
+    ``Discrete(A)`` actions, reward 0 (the posterior's reward comes from ``info["phi"]``,
+    the step's features (k,), through ``FeatureReward``); an episode ends on entering a
+    terminal state (``terminal_states``) and is truncated after ``horizon`` steps.
+    ``ValueError`` when ``horizon`` < 1."""
+
     metadata = {"render_modes": []}
 
     def __init__(self, mdp: TabularMDP, horizon: int = 1000):
@@ -112,7 +118,8 @@ class TabularVectorEnv(gym.vector.VectorEnv):
     ``info["true_reward"]`` zeros, as the wrapper puts them, and an environment that ended
     reports its last observation in ``info["final_obs"]`` and its step in
     ``info["final_info"]``. ``reset(seed=...)`` seeds one generator for all copies (a list
-    of seeds, as ``pg.train`` passes, is one seed sequence).
+    of seeds, as ``pg.train`` passes, is one seed sequence). Observations are (E, S), actions
+    (E,). ``ValueError`` when ``num_envs`` or ``horizon`` is below 1.
     """
 
     metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}

@@ -34,7 +34,10 @@ FEATURES: dict[str, FeatureFn] = {}
 
 
 def register_features(name: str, feature_fn: FeatureFn) -> FeatureFn:
-    """Register ``feature_fn`` under ``name``, so that runs trained with it can be reopened."""
+    """Register ``feature_fn`` under ``name``, so that runs trained with it can be reopened.
+
+    ``ValueError`` when ``name`` is not a non-empty string, ``feature_fn`` is not callable,
+    or another function is already registered under ``name``."""
     if not isinstance(name, str) or not name:
         raise ValueError(f"name must be a non-empty string, got {name!r}")
     if not callable(feature_fn):
@@ -91,7 +94,8 @@ class FeatureReward(gym.Wrapper):
     """Expose per-step features ``phi(s, a)`` in ``info["features"]``.
 
     ``info["true_reward"]`` is the wrapped environment's reward; the returned reward is
-    ``phi . mean_weights`` of the posterior (or 0 when no posterior is given).
+    ``phi . mean_weights`` of the posterior (or 0 when no posterior is given). ``phi`` is
+    ``feature_fn(obs, action, next_obs, reward, info)``, a finite (k,) vector.
     """
 
     def __init__(self, env: gym.Env, feature_fn: FeatureFn,
@@ -113,11 +117,17 @@ class FeatureReward(gym.Wrapper):
         return spec.id if spec is not None else type(self.env.unwrapped).__name__
 
     def reset(self, **kwargs):
+        """The wrapped environment's reset (the observation is kept for the next step's
+        features)."""
         obs, info = self.env.reset(**kwargs)
         self._obs = obs
         return obs, info
 
     def step(self, action):
+        """The wrapped environment's step, with ``info["features"]`` (k,) and
+        ``info["true_reward"]`` added. ``ValueError`` (naming the posterior, its feature
+        function and the environment) when the feature function does not fit the
+        environment or returns anything but a finite 1-D vector of the posterior's k."""
         obs, reward, terminated, truncated, info = self.env.step(action)
         try:
             phi = np.asarray(self.feature_fn(self._obs, action, obs, reward, info),
@@ -145,7 +155,8 @@ class FeatureReward(gym.Wrapper):
 
 # ----------------------------------------------------------------- CartPole (section 6.2)
 def cartpole_features(obs, action, next_obs, reward, info) -> np.ndarray:
-    """[1{cart x < 0}, 1{cart x >= 0}] at the state the step leads to."""
+    """[1{cart x < 0}, 1{cart x >= 0}] at the state the step leads to: shape (2,) from
+    CartPole's observation ``next_obs`` (4,); ``reward`` (a float) is not used."""
     left = float(next_obs[0] < 0.0)
     return np.array([left, 1.0 - left])
 
@@ -167,7 +178,8 @@ CARTPOLE = PosteriorSpec(
 
 
 def env_reward_features(obs, action, next_obs, reward, info) -> np.ndarray:
-    """The environment's own reward as a single feature."""
+    """The environment's own reward (a float) as a single feature, shape (1,); ``obs`` is
+    not used."""
     return np.array([float(reward)])
 
 
@@ -183,7 +195,10 @@ pointbot_features = info_phi_features
 
 
 def pointbot_collision_spec(costs=None, probs=None, name: str = "pointbot") -> PosteriorSpec:
-    """A posterior over the collision cost c: reward ``-distance + c * inside`` (Eq. 20)."""
+    """A posterior over the collision cost c: reward ``-distance + c * inside`` (Eq. 20).
+
+    ``costs`` and ``probs`` have shape (m,) (default: the paper's hand-crafted five); the
+    posterior's weights are (m, 3) on the PointBot features (distance, inside, outside)."""
     costs = geo.COLLISION_COSTS if costs is None else costs
     probs = geo.COLLISION_PROBS if probs is None else probs
     weights = np.stack([geo.collision_weights(c) for c in costs])
@@ -204,7 +219,9 @@ BREX_COST_SCALE = 100.0
 def pointbot_brex_spec(brex_posterior: RewardPosterior, cost_scale: float = BREX_COST_SCALE,
                        name: str = "pointbot-brex") -> PosteriorSpec:
     """Eq. 21 from a B-REX posterior over (inside, outside) weights:
-    ``-distance + cost_scale * (w_in * inside + w_out * outside)``."""
+    ``-distance + cost_scale * (w_in * inside + w_out * outside)``: weights (m, 2) become
+    (m, 3). ``ValueError`` when the posterior is not over 2 features or ``cost_scale`` is not
+    positive."""
     if brex_posterior.k != 2:
         raise ValueError(f"brex_posterior must be over 2 features (inside, outside), "
                          f"got k={brex_posterior.k}")
@@ -250,6 +267,8 @@ LOCOMOTION_PROBS = (0.6, 0.3, 0.1)
 
 
 def locomotion_spec(name: str, env_label: str) -> PosteriorSpec:
+    """The HalfCheetah / Ant posterior (``LOCOMOTION_WEIGHTS``: weights (3, 3) on
+    ``locomotion_features``) under ``name``, described for ``env_label``."""
     weights = [[fw, bw, 1.0] for fw, bw in LOCOMOTION_WEIGHTS]
     return PosteriorSpec(
         name=name, feature_fn=locomotion_features,
@@ -271,6 +290,8 @@ POSTERIORS = {spec.name: spec for spec in (CARTPOLE, ENV_REWARD, POINTBOT, CHEET
 
 
 def get_posterior(name: str) -> PosteriorSpec:
+    """The registered posterior ``name`` (``POSTERIORS``: cartpole, pointbot, cheetah, ...);
+    ``ValueError`` for an unknown name."""
     if name not in POSTERIORS:
         raise ValueError(f"posterior must be one of {sorted(POSTERIORS)}, got {name!r}")
     return POSTERIORS[name]
