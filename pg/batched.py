@@ -23,8 +23,8 @@ environments from its own seeds, and nothing of one agent (its losses, its episo
 it stops) reaches another's numbers: each slice of a stacked tensor is computed from that
 agent's slice only, and every call has the same shape whatever the other agents do.
 
-Not yet (issue 15): checkpoints and resume (``checkpoint_every`` is ignored; a killed
-batch starts again), ``env_fn`` / ``vector_env_fn``, epoch callbacks.
+Checkpoints are ``pg.train``'s, one per agent (``train_batch(..., resume=True)``).
+Not yet (issue 15): ``env_fn`` / ``vector_env_fn``, epoch callbacks.
 """
 
 from __future__ import annotations
@@ -42,16 +42,22 @@ from torch.distributions import Categorical, Normal
 
 from broil._validation import check_env_id
 from broil.envs.wrappers import PosteriorSpec, get_posterior
-from broil.io import exclusive_directory
+from broil.io import exclusive_directory, reading
 from pg import runs
 from pg.core import CategoricalActor, SuccessorCritic, broil_step_weights, feature_advantages
 from pg.policy_gradient import (
+    CHECKPOINT,
+    CHECKPOINT_FIX,
     Config,
     TrainResult,
     _tensorboard,
+    checkpoint_due,
+    entropy_coefficient,
     epoch_row,
     make_actor,
     make_env,
+    read_checkpoint,
+    save_checkpoint,
     save_policy,
     step_features,
 )
@@ -134,6 +140,18 @@ class StackedMLP:
 
     def parameters(self) -> list[torch.Tensor]:
         return [*self.weights, *self.biases]
+
+    def slots(self, net: nn.Sequential, offset: int = 0) -> dict[int, tuple[int, str]]:
+        """Where each parameter of one agent's ``net`` lives: ``id(param)`` -> (index in
+        ``parameters()`` + ``offset``, "weight" | "bias"), to move optimiser state
+        between an agent's module and the stacks."""
+        linears = [m for m in net if isinstance(m, nn.Linear)]
+        n = len(linears)
+        out = {}
+        for layer, lin in enumerate(linears):
+            out[id(lin.weight)] = (offset + layer, "weight")
+            out[id(lin.bias)] = (offset + n + layer, "bias")
+        return out
 
     def write_to(self, nets: list[nn.Sequential]) -> None:
         """Copy agent i's weights into ``nets[i]``."""
@@ -226,6 +244,19 @@ class StackedAgents:
         T, K, E = batch["done"].shape
         batch["logp"] = logp.numpy().reshape(K, T, E).transpose(1, 0, 2)
 
+    def pi_layout(self, i: int) -> list[tuple[int, str]]:
+        """(index in ``pi_parameters()``, kind) of each of ``actors[i].parameters()``."""
+        actor = self.actors[i]
+        slots = self.pi.slots(actor.logits if self.discrete else actor.mu)
+        if self.log_std is not None:
+            slots[id(actor.log_std)] = (len(self.pi.parameters()), "vector")
+        return [slots[id(p)] for p in actor.parameters()]
+
+    def vf_layout(self, i: int) -> list[tuple[int, str]]:
+        """(index in ``vf.parameters()``, kind) of each of ``critics[i].parameters()``."""
+        slots = self.vf.slots(self.critics[i].net)
+        return [slots[id(p)] for p in self.critics[i].parameters()]
+
     def write_back(self) -> None:
         """Copy the stacked weights into the per-agent modules (the normalisers are
         theirs already)."""
@@ -280,6 +311,58 @@ class StackedAdam:
 
     def set_lr(self, lr: float) -> None:
         self.lr = lr
+
+    def agent_state(self, i: int, module_params: list[torch.Tensor],
+                    layout: list[tuple[int, str]]) -> dict:
+        """Agent i's optimiser state as the ``state_dict()`` of a ``torch.optim.Adam`` over
+        its module's parameters (``layout``: where each lives in the stacks), so that a
+        checkpoint of a batch is one of ``pg.train``."""
+        state = torch.optim.Adam(module_params, lr=self.lr, betas=self.betas,
+                                 eps=self.eps).state_dict()
+        if self.steps[i]:  # torch keeps no state for a parameter that never stepped
+            state["state"] = {
+                index: {"step": torch.tensor(float(self.steps[i])),
+                        "exp_avg": to_module(self.exp_avg[j][i], kind),
+                        "exp_avg_sq": to_module(self.exp_avg_sq[j][i], kind)}
+                for index, (j, kind) in enumerate(layout)}
+        return state
+
+    @torch.no_grad()
+    def load_agent_state(self, i: int, state: dict, layout: list[tuple[int, str]]) -> None:
+        """Agent i's moments and step count from ``agent_state``'s format (a checkpoint of
+        ``pg.train`` or of a batch); ``ValueError`` if it does not fit the stacks."""
+        try:
+            per_param = state["state"]
+            if not per_param:
+                self.steps[i] = 0
+                for j in range(len(self.params)):
+                    self.exp_avg[j][i].zero_()
+                    self.exp_avg_sq[j][i].zero_()
+                return
+            steps = {float(per_param[index]["step"]) for index in range(len(layout))}
+            if len(steps) != 1:
+                raise ValueError(f"the parameters' step counts differ: {sorted(steps)}")
+            for index, (j, kind) in enumerate(layout):
+                self.exp_avg[j][i].copy_(from_module(per_param[index]["exp_avg"], kind))
+                self.exp_avg_sq[j][i].copy_(from_module(per_param[index]["exp_avg_sq"], kind))
+            self.steps[i] = int(steps.pop())
+        except (KeyError, TypeError, RuntimeError, IndexError) as exc:
+            raise ValueError(f"optimiser state does not fit the batch's networks: "
+                             f"{exc!r}") from exc
+
+
+def to_module(x: torch.Tensor, kind: str) -> torch.Tensor:
+    """One agent's slice of a stacked tensor in its ``nn.Linear`` layout."""
+    if kind == "weight":
+        return x.T.clone()  # stacked (in, out), nn.Linear (out, in)
+    return (x[0] if kind == "bias" else x).clone()
+
+
+def from_module(y: torch.Tensor, kind: str) -> torch.Tensor:
+    """``to_module``'s inverse."""
+    if kind == "weight":
+        return y.T
+    return y[None] if kind == "bias" else y
 
 
 def agent_major(x: np.ndarray) -> np.ndarray:
@@ -407,11 +490,13 @@ def update_batch(agents: StackedAgents, pi_opt: StackedAdam, vf_opt: StackedAdam
 
     ppo = config.algo == "ppo"
     pi_iters = config.train_pi_iters if ppo else 1
+    ent_coef = entropy_coefficient(config, epoch)
     active = np.ones(K, dtype=bool)  # the agents whose policy updates go on this epoch
     n_updates = np.zeros(K, dtype=int)
     pi_loss = np.full(K, np.nan)
     for _ in range(pi_iters):
-        logp = agents.log_prob(agents.distribution(obs), act)
+        dist_now = agents.distribution(obs)
+        logp = agents.log_prob(dist_now, act)
         if ppo:  # pg.core.ppo_policy_loss of each agent (a row)
             ratio = torch.exp(logp - logp_old)
             clipped = torch.clamp(ratio, 1 - config.clip_ratio, 1 + config.clip_ratio) * adv_t
@@ -419,6 +504,8 @@ def update_batch(agents: StackedAgents, pi_opt: StackedAdam, vf_opt: StackedAdam
             kl = (logp_old - logp).mean(1).detach().numpy()
         else:
             loss = -(logp * adv_t).mean(1)
+        if ent_coef:
+            loss = loss - ent_coef * agents.entropy(dist_now)
         # pg.train reports the loss of the last iteration it computed, the stopping one too
         pi_loss[active] = loss.detach().numpy()[active]
         if ppo:
@@ -461,8 +548,8 @@ def _check_finite(losses: np.ndarray, active: np.ndarray, what: str, epoch: int)
 
 # ----------------------------------------------------------------- the training loop
 def train_batch(configs: list[Config], run_dirs=None, spec: PosteriorSpec | None = None,
-                progress: bool = False, threads: int | None = DEFAULT_THREADS
-                ) -> list[TrainResult]:
+                progress: bool = False, threads: int | None = DEFAULT_THREADS,
+                resume: bool = False) -> list[TrainResult]:
     """Train K BROIL agents as one batch; returns their ``TrainResult``s in order.
 
     ``configs`` (K) may differ only in alpha, lam and seed (``check_batch``); agent i's
@@ -472,9 +559,14 @@ def train_batch(configs: list[Config], run_dirs=None, spec: PosteriorSpec | None
     amplify the round-off into other trajectories of the same policy.
 
     ``run_dirs``: None, or one directory per agent, each written as ``pg.train`` writes
-    one (config.json, metrics.csv, policy.pt; no checkpoint yet) and held exclusively
-    while training. ``spec`` overrides the configs' posterior; torch uses ``threads``
-    threads."""
+    one (config.json, metrics.csv, checkpoint.pt every ``checkpoint_every`` epochs,
+    policy.pt) and held exclusively while training. A checkpoint of a batch is one of
+    ``pg.train``: either can resume the other's. ``resume=True``: each agent whose run
+    directory holds a checkpoint goes on from it, as if it had not stopped, the others
+    start afresh; agents that stopped at different epochs (a kill between two agents'
+    checkpoints) are trained as one batch per epoch they resume from. ``ValueError`` for a
+    checkpoint written for another config, or a damaged one. ``spec`` overrides the
+    configs' posterior; torch uses ``threads`` threads."""
     configs = check_batch(configs)
     run_dirs = check_run_dirs(run_dirs, len(configs))
     check_threads(threads)
@@ -486,10 +578,24 @@ def train_batch(configs: list[Config], run_dirs=None, spec: PosteriorSpec | None
         for run_dir in run_dirs:
             if run_dir is not None:
                 held.enter_context(exclusive_directory(run_dir))
-        return _train_batch(configs, run_dirs, spec, progress)
+        states = [None] * len(configs)
+        if resume:
+            for i, (c, run_dir) in enumerate(zip(configs, run_dirs, strict=True)):
+                path = None if run_dir is None else run_dir / "checkpoint.pt"
+                if path is not None and path.exists():
+                    states[i] = (path, read_checkpoint(path, c))
+        results = [None] * len(configs)
+        starts = [0 if st is None else int(st[1]["epoch"]) for st in states]
+        for start in sorted(set(starts)):  # one batch per epoch the agents resume from
+            group = [i for i, s in enumerate(starts) if s == start]
+            trained = _train_batch([configs[i] for i in group], [run_dirs[i] for i in group],
+                                   spec, progress, [states[i] for i in group], start)
+            for i, result in zip(group, trained, strict=True):
+                results[i] = result
+        return results
 
 
-def _train_batch(configs, run_dirs, spec, progress):
+def _train_batch(configs, run_dirs, spec, progress, states, start_epoch):
     config = configs[0]  # every field but alpha, lam and seed is the same for all agents
     K, posterior, k = len(configs), spec.posterior, spec.posterior.k
     envs = make_batch_env(config, spec, K)
@@ -504,10 +610,24 @@ def _train_batch(configs, run_dirs, spec, progress):
                 obs_dim, k, c.hidden, actor.obs_norm if c.normalize_obs else None))
             # pg.train samples its actions from the global stream from here on
             generators.append(torch.Generator().set_state(torch.get_rng_state()))
+    histories = [[] for _ in range(K)]
+    for i, state in enumerate(states):  # the modules first: the stacks copy them
+        if state is not None:
+            with reading(state[0], CHECKPOINT, CHECKPOINT_FIX):
+                actors[i].load_state_dict(state[1]["actor"])
+                if critics[i] is not None:
+                    critics[i].load_state_dict(state[1]["critic"])
+                generators[i].set_state(state[1]["torch_rng"])
+                histories[i] = list(state[1]["history"])
     agents = StackedAgents(actors, None if config.algo == "rtg" else critics)
     pi_opt = StackedAdam(agents.pi_parameters(), lr=config.pi_lr)
     vf_opt = None if agents.vf is None else StackedAdam(agents.vf.parameters(), lr=config.vf_lr)
-    histories = [[] for _ in range(K)]
+    for i, state in enumerate(states):
+        if state is not None:
+            with reading(state[0], CHECKPOINT, CHECKPOINT_FIX):
+                pi_opt.load_agent_state(i, state[1]["pi_opt"], agents.pi_layout(i))
+                if vf_opt is not None:
+                    vf_opt.load_agent_state(i, state[1]["vf_opt"], agents.vf_layout(i))
     for c, run_dir in zip(configs, run_dirs, strict=True):
         if run_dir is not None:
             runs.write_config(run_dir, dataclasses.asdict(c) | {"posterior_spec":
@@ -518,9 +638,9 @@ def _train_batch(configs, run_dirs, spec, progress):
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=config.epochs, unit="epoch",
+        bar = tqdm(total=config.epochs, initial=start_epoch, unit="epoch",
                    desc=f"BROIL-{config.algo.upper()} x {K} agents")
-    for epoch in range(config.epochs):
+    for epoch in range(start_epoch, config.epochs):
         t0 = time.perf_counter()
         if config.anneal_lr:
             fraction = 1.0 - epoch / config.epochs
@@ -549,6 +669,18 @@ def _train_batch(configs, run_dirs, spec, progress):
                     writers[i].add_scalar(key, value, row["steps"])
             if run_dir is not None:
                 runs.write_metrics(run_dir / "metrics.csv", histories[i])
+        if checkpoint_due(config, epoch) and any(d is not None for d in run_dirs):
+            agents.write_back()
+            for i, (c, run_dir) in enumerate(zip(configs, run_dirs, strict=True)):
+                if run_dir is not None:
+                    save_checkpoint(
+                        run_dir / "checkpoint.pt", c, epoch + 1, actors[i],
+                        pi_opt.agent_state(i, list(actors[i].parameters()),
+                                           agents.pi_layout(i)),
+                        critics[i] if vf_opt is not None else None,
+                        None if vf_opt is None else vf_opt.agent_state(
+                            i, list(critics[i].parameters()), agents.vf_layout(i)),
+                        generators[i].get_state(), histories[i])
         if bar is not None:
             bar.update(1)
             bar.set_postfix(true_return=" / ".join(f"{h[-1]['true_return']:.0f}"

@@ -95,6 +95,10 @@ class Config:
     anneal_lr: bool = False
     """decay both learning rates linearly to 0 over the epochs (CleanRL's PPO default):
     constant Adam steps keep circling a kink of the CVaR objective"""
+    ent_coef: float = 0.0
+    """weight of an entropy bonus on the policy loss (of standardised advantages), decayed
+    linearly to 0 over the epochs so the last policies optimise BROIL itself: it keeps
+    early updates from committing to one action before the others were tried"""
     train_pi_iters: int = 80
     """PPO: most policy gradient steps per epoch (RTG and VPG take one)"""
     train_v_iters: int = 80
@@ -104,7 +108,8 @@ class Config:
     target_kl: float = 0.01
     """PPO: an epoch's policy updates stop once the KL to the old policy exceeds 1.5 x this"""
     hidden: tuple = (64, 64)
-    """hidden layer sizes of the policy and the critic networks"""
+    """hidden layer sizes of the policy and the critic networks; () is a linear map (on
+    one-hot observations: a tabular softmax policy and a tabular critic)"""
     seed: int = 0
     """seeds torch (networks, action sampling) and the environments"""
     checkpoint_every: int = 10
@@ -145,13 +150,14 @@ class Config:
             setattr(self, name, value)
         for name in ("pi_lr", "vf_lr", "clip_ratio", "target_kl"):
             setattr(self, name, check_positive(getattr(self, name), name))
+        self.ent_coef = _as_scalar(self.ent_coef, "ent_coef")
+        if not self.ent_coef >= 0:
+            raise ValueError(f"ent_coef must be at least 0, got {self.ent_coef}")
         if isinstance(self.hidden, str) or not hasattr(self.hidden, "__iter__"):
             raise ValueError(f"hidden must be a sequence of layer widths, got "
                              f"{plain(self.hidden)!r}")
         self.hidden = tuple(check_int(h, f"hidden[{i}] (a layer width)", minimum=1)
                             for i, h in enumerate(self.hidden))
-        if not self.hidden:
-            raise ValueError("hidden must list at least one layer width, got ()")
 
 
 def make_env(config: Config, spec: PosteriorSpec, env_fn: Callable[[], gym.Env] | None):
@@ -277,6 +283,7 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
     adv_t = torch.as_tensor(adv, dtype=torch.float32)
 
     pi_iters = 1 if config.algo in ("rtg", "vpg") else config.train_pi_iters
+    ent_coef = entropy_coefficient(config, epoch)
     n_updates = 0
     for _ in range(pi_iters):
         dist = actor.distribution(obs)
@@ -287,6 +294,8 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
                 break  # early stop: the policy moved far enough
         else:
             pi_loss = -(logp * adv_t).mean()
+        if ent_coef:
+            pi_loss = pi_loss - ent_coef * mean_entropy(actor, dist)
         _check_finite(pi_loss, "policy loss", epoch)
         pi_opt.zero_grad()
         pi_loss.backward()
@@ -294,8 +303,7 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
         n_updates += 1
     with torch.no_grad():
         dist = actor.distribution(obs)
-        entropy = dist.entropy()
-        entropy = (entropy.sum(-1) if isinstance(actor, GaussianActor) else entropy).mean()
+        entropy = mean_entropy(actor, dist)
         kl = (logp_old - actor.log_prob(dist, act)).mean()
 
     v_loss = torch.tensor(float("nan"))
@@ -309,6 +317,17 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
             vf_opt.step()
     return {"pi_loss": float(pi_loss.item()), "v_loss": float(v_loss.item()),
             "kl": float(kl.item()), "entropy": float(entropy), "pi_iters": n_updates}
+
+
+def entropy_coefficient(config: Config, epoch: int) -> float:
+    """``config.ent_coef`` decayed linearly to 0: its value at ``epoch`` (0-based)."""
+    return config.ent_coef * (1.0 - epoch / config.epochs)
+
+
+def mean_entropy(actor, dist) -> torch.Tensor:
+    """The mean entropy of the policy over a batch (of a Gaussian: its dimensions' sum)."""
+    entropy = dist.entropy()
+    return (entropy.sum(-1) if isinstance(actor, GaussianActor) else entropy).mean()
 
 
 def refresh_normalizer(actor, batch) -> None:
@@ -385,9 +404,7 @@ def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vect
     if resume:
         if checkpoint is None or not checkpoint.exists():
             raise ValueError(f"cannot resume: no checkpoint in {run_dir}")
-        state = runs.load_torch(checkpoint, CHECKPOINT, CHECKPOINT_FIX)
-        if not isinstance(state, dict) or state.get("config") != dataclasses.asdict(config):
-            raise ValueError("cannot resume: the config differs from the checkpoint's")
+        state = read_checkpoint(checkpoint, config)
         with reading(checkpoint, CHECKPOINT, CHECKPOINT_FIX):  # a plain file, not ours
             actor.load_state_dict(state["actor"])
             pi_opt.load_state_dict(state["pi_opt"])
@@ -433,14 +450,10 @@ def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vect
                 writer.add_scalar(key, value, row["steps"])
         if run_dir is not None:
             runs.write_metrics(run_dir / "metrics.csv", history)
-            if (epoch + 1) % config.checkpoint_every == 0 or epoch + 1 == config.epochs:
-                runs.save_torch(checkpoint, {
-                    "config": dataclasses.asdict(config), "epoch": epoch + 1,
-                    "actor": actor.state_dict(), "pi_opt": pi_opt.state_dict(),
-                    "critic": None if critic is None else critic.state_dict(),
-                    "vf_opt": None if vf_opt is None else vf_opt.state_dict(),
-                    "torch_rng": torch.get_rng_state(), "history": history,
-                })
+            if checkpoint_due(config, epoch):
+                save_checkpoint(checkpoint, config, epoch + 1, actor, pi_opt.state_dict(),
+                                critic, None if vf_opt is None else vf_opt.state_dict(),
+                                torch.get_rng_state(), history)
         if bar is not None:
             bar.update(1)
             bar.set_postfix(true_return=f"{row['true_return']:.1f}",
@@ -483,6 +496,35 @@ def _tensorboard(run_dir):
 
 # ----------------------------------------------------------------- saved policies
 CHECKPOINT, CHECKPOINT_FIX = "broil checkpoint", "delete it and train again"
+
+
+def checkpoint_due(config: Config, epoch: int) -> bool:
+    """Whether a checkpoint is written after ``epoch`` (0-based)."""
+    return (epoch + 1) % config.checkpoint_every == 0 or epoch + 1 == config.epochs
+
+
+def save_checkpoint(path, config: Config, epochs_done: int, actor, pi_opt_state: dict,
+                    critic, vf_opt_state: dict | None, rng_state: torch.Tensor,
+                    history: list) -> None:
+    """``checkpoint.pt`` (atomic, plain data): everything a resumed run needs to go on as
+    if it had not stopped. ``pi_opt_state`` / ``vf_opt_state`` are ``torch.optim.Adam``
+    state dicts; ``rng_state`` the torch generator the run samples its actions from."""
+    runs.save_torch(path, {
+        "config": dataclasses.asdict(config), "epoch": epochs_done,
+        "actor": actor.state_dict(), "pi_opt": pi_opt_state,
+        "critic": None if critic is None else critic.state_dict(), "vf_opt": vf_opt_state,
+        "torch_rng": rng_state, "history": history,
+    })
+
+
+def read_checkpoint(path, config: Config) -> dict:
+    """The state ``save_checkpoint`` wrote; ``ValueError`` for a damaged or foreign file or
+    one written for another config."""
+    state = runs.load_torch(path, CHECKPOINT, CHECKPOINT_FIX)
+    if not isinstance(state, dict) or state.get("config") != dataclasses.asdict(config):
+        raise ValueError(f"cannot resume from {path}: the config differs from the "
+                         "checkpoint's")
+    return state
 POLICY, POLICY_FIX = "broil policy", "retrain, or delete the run directory"
 
 

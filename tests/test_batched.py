@@ -44,8 +44,8 @@ def assert_same_run(single, batched, exact=EXACT, weights_atol=1e-6):
 
 # ----------------------------------------------------------------- K = 1 is pg.train
 @pytest.mark.parametrize("changes", [{}, {"normalize_obs": True}, {"algo": "vpg"},
-                                     {"algo": "rtg"}],
-                         ids=["ppo", "ppo-normalize-obs", "vpg", "rtg"])
+                                     {"algo": "rtg"}, {"ent_coef": 0.05, "hidden": ()}],
+                         ids=["ppo", "ppo-normalize-obs", "vpg", "rtg", "ppo-entropy-linear"])
 def test_one_agent_is_pg_train(changes):
     config = dataclasses.replace(SMALL, **changes)
     single = train(config, progress=False)
@@ -162,3 +162,130 @@ def test_every_agent_writes_a_pg_train_run_directory(tmp_path):
         report = evaluate(run_dir, episodes=2)
         assert (report["alpha"], report["lam"]) == (config.alpha, config.lam)
         assert report["true_return"] > 0
+
+
+# ----------------------------------------------------------------- checkpoints and resume
+RESUMABLE = dataclasses.replace(SMALL, checkpoint_every=1)
+
+
+class Killed(Exception):
+    """Stands for a kill in the middle of an epoch."""
+
+
+def kill_at(monkeypatch, module, epoch):
+    """Make ``module.update*`` raise in ``epoch`` (0-based), after the checkpoints of the
+    epochs before it were written."""
+    name = "update_batch" if module.__name__ == "pg.batched" else "update"
+    original = getattr(module, name)
+
+    def update(*args):
+        if args[-1] == epoch:
+            raise Killed
+        return original(*args)
+
+    monkeypatch.setattr(module, name, update)
+
+
+def assert_same_checkpoint(a, b, atol=1e-6):
+    """Two checkpoint.pt states: the same config, epoch, history counts, weights and Adam
+    moments (float32 round-off, as assert_same_run) and random state."""
+    assert a["config"] == b["config"] and a["epoch"] == b["epoch"]
+    assert [r["episodes"] for r in a["history"]] == [r["episodes"] for r in b["history"]]
+    assert torch.equal(a["torch_rng"], b["torch_rng"])
+    for part in ("actor", "critic"):
+        assert (a[part] is None) == (b[part] is None)
+        for key, value in (a[part] or {}).items():
+            np.testing.assert_allclose(b[part][key].numpy(), value.numpy(), atol=atol,
+                                       err_msg=f"{part} {key}")
+    for part in ("pi_opt", "vf_opt"):
+        assert (a[part] is None) == (b[part] is None)
+        if a[part] is None:
+            continue
+        assert a[part]["state"].keys() == b[part]["state"].keys()
+        assert a[part]["param_groups"][0]["lr"] == pytest.approx(b[part]["param_groups"][0]["lr"])
+        for index, moments in a[part]["state"].items():
+            for name, value in moments.items():
+                np.testing.assert_allclose(b[part]["state"][index][name].numpy(),
+                                           value.numpy(), rtol=1e-5, atol=atol,
+                                           err_msg=f"{part} {index} {name}")
+
+
+def load_checkpoint(run_dir):
+    return torch.load(run_dir / "checkpoint.pt", weights_only=True)
+
+
+@pytest.mark.parametrize("algo", ["ppo", "rtg"])
+def test_a_batch_checkpoint_is_a_pg_train_checkpoint(algo, tmp_path):
+    config = dataclasses.replace(RESUMABLE, algo=algo, epochs=2, anneal_lr=True)
+    train(config, run_dir=tmp_path / "single", progress=False)
+    train_batch([config], [tmp_path / "batched"])
+    assert_same_checkpoint(load_checkpoint(tmp_path / "single"),
+                           load_checkpoint(tmp_path / "batched"))
+
+
+def test_a_killed_batch_resumes_as_if_it_had_not_stopped(tmp_path, monkeypatch):
+    import pg.batched
+
+    configs = [dataclasses.replace(RESUMABLE, alpha=0.5, seed=1),
+               dataclasses.replace(RESUMABLE, alpha=0.95, lam=0.8, seed=2)]
+    whole = train_batch(configs, [tmp_path / "whole-a", tmp_path / "whole-b"])
+    run_dirs = [tmp_path / "a", tmp_path / "b"]
+    with monkeypatch.context() as patch:
+        kill_at(patch, pg.batched, epoch=2)
+        with pytest.raises(Killed):
+            train_batch(configs, run_dirs)
+    assert [load_checkpoint(d)["epoch"] for d in run_dirs] == [2, 2]
+    resumed = train_batch(configs, run_dirs, resume=True)
+    for a, b in zip(whole, resumed, strict=True):
+        assert_same_run(a, b, weights_atol=0)
+        assert [r["epoch"] for r in read_metrics(b.run_dir / "metrics.csv")] == [1, 2, 3]
+
+
+def test_agents_that_stopped_at_different_epochs_resume_each_from_its_own(tmp_path,
+                                                                         monkeypatch):
+    """A kill between two agents' checkpoints: one is an epoch ahead; a third never
+    wrote one. Each goes on from where it stopped, as if it had not."""
+    import pg.batched
+
+    configs = [dataclasses.replace(RESUMABLE, seed=s) for s in (1, 2, 3)]
+    whole = train_batch(configs)
+    run_dirs = [tmp_path / "a", tmp_path / "b", tmp_path / "c"]
+    with monkeypatch.context() as patch:
+        kill_at(patch, pg.batched, epoch=1)
+        with pytest.raises(Killed):
+            train_batch(configs[:2], run_dirs[:2])
+    with monkeypatch.context() as patch:
+        kill_at(patch, pg.batched, epoch=2)
+        with pytest.raises(Killed):
+            train_batch(configs[1:2], [tmp_path / "ahead"])
+    (tmp_path / "ahead" / "checkpoint.pt").replace(run_dirs[1] / "checkpoint.pt")
+    assert [load_checkpoint(d)["epoch"] for d in run_dirs[:2]] == [1, 2]
+    resumed = train_batch(configs, run_dirs, resume=True)
+    for a, b in zip(whole, resumed, strict=True):
+        assert_same_run(a, b)
+
+
+def test_pg_train_resumes_a_batch_and_a_batch_resumes_pg_train(tmp_path, monkeypatch):
+    import pg.batched
+    import pg.policy_gradient
+
+    whole = train(RESUMABLE, progress=False)
+    with monkeypatch.context() as patch:
+        kill_at(patch, pg.batched, epoch=1)
+        with pytest.raises(Killed):
+            train_batch([RESUMABLE], [tmp_path / "from-batch"])
+    assert_same_run(whole, train(RESUMABLE, run_dir=tmp_path / "from-batch", resume=True,
+                                 progress=False))
+    with monkeypatch.context() as patch:
+        kill_at(patch, pg.policy_gradient, epoch=1)
+        with pytest.raises(Killed):
+            train(RESUMABLE, run_dir=tmp_path / "from-single", progress=False)
+    [resumed] = train_batch([RESUMABLE], [tmp_path / "from-single"], resume=True)
+    assert_same_run(whole, resumed)
+
+
+def test_a_checkpoint_of_another_config_is_refused(tmp_path):
+    train_batch([dataclasses.replace(RESUMABLE, epochs=1)], [tmp_path / "a"])
+    with pytest.raises(ValueError, match="config differs from the checkpoint"):
+        train_batch([dataclasses.replace(RESUMABLE, epochs=1, seed=9)], [tmp_path / "a"],
+                    resume=True)
