@@ -30,9 +30,10 @@ from typing import ClassVar
 
 import numpy as np
 
-from broil._validation import check_alpha, check_env_id, check_lam
+from broil._validation import check_alpha, check_env_id, check_int, check_lam
 from broil.envs.wrappers import get_posterior
 from broil.io import exclusive_directory, write_json
+from pg.batched import train_batch
 from pg.evaluation import evaluate
 from pg.policy_gradient import ALGOS, Config, train
 
@@ -133,22 +134,74 @@ RESULT_KEYS = ("true_return", "true_return_std", "episode_expected_return", "epi
                "episode_var", "episode_objective")
 
 
-def _run_task(args) -> dict:
-    return run_one(*args)
+def run_batch(spec: SweepSpec, root: str, keys: list[tuple[float, float, int]]
+              ) -> list[dict]:
+    """Train (or resume) the runs ``keys`` as one batch of agents in this process
+    (``pg.batched.train_batch``: one vector environment and stacked networks for all) and
+    evaluate each; returns their result rows in order. Each run's directory, checkpoints
+    and policy are the ones ``run_one`` would write, so either resumes the other's."""
+    run_dirs = [Path(root) / run_name(*key) for key in keys]
+    start = time.perf_counter()
+    todo = [i for i, run_dir in enumerate(run_dirs) if not (run_dir / "policy.pt").exists()]
+    if todo:
+        train_batch([spec.config_for(*keys[i]) for i in todo], [run_dirs[i] for i in todo],
+                    resume=True, threads=1)
+    seconds = (time.perf_counter() - start) / len(keys)  # the batch's time, shared out
+    rows = []
+    for key, run_dir in zip(keys, run_dirs, strict=True):
+        t0 = time.perf_counter()
+        ev = evaluate(run_dir, episodes=spec.eval_episodes, threads=1)
+        rows.append({"alpha": key[0], "lam": key[1], "seed": key[2], "run_dir": str(run_dir)}
+                    | {k: ev[k] for k in RESULT_KEYS}
+                    | {"seconds": seconds + time.perf_counter() - t0})
+    return rows
+
+
+def batches(todo: list, agents_per_process: int) -> list[list]:
+    """``todo`` in consecutive groups of at most ``agents_per_process``, as even as can be
+    (7 runs, 3 per process: 3, 2, 2; not 3, 3, 1)."""
+    n = -(-len(todo) // agents_per_process)  # ceil
+    size, extra = divmod(len(todo), n) if n else (0, 0)
+    out, i = [], 0
+    for b in range(n):
+        step = size + (b < extra)
+        out.append(todo[i:i + step])
+        i += step
+    return out
+
+
+def run_runs(spec: SweepSpec, root: str, keys: list[tuple[float, float, int]]
+             ) -> list[dict]:
+    """One worker's share: ``run_one`` for a single run, else ``run_batch``."""
+    if len(keys) == 1:  # one agent: pg.train itself
+        return [run_one(spec, root, *keys[0])]
+    return run_batch(spec, root, keys)
+
+
+#: runs trained as one batch per process by default (``pg.batched``): HalfCheetah and
+#: CartPole epochs gain 1.2-1.4x at K = 4-8 (benchmarks/batched_speed.py); 4 keeps a kill
+#: from costing more than 4 runs' last ``checkpoint_every`` epochs
+AGENTS_PER_PROCESS = 4
 
 
 def sweep(spec: SweepSpec, root, backend: str = "local", workers: int | None = None,
-          address: str | None = None, log=print) -> list[dict]:
-    """Run every (alpha, lam, seed) not finished yet; returns all result rows. ``root``
-    is held exclusively (a second sweep on it raises ``broil.io.DirectoryBusy``, a
-    ``ValueError``). ``ValueError`` also for an unknown ``backend``."""
+          address: str | None = None, log=print,
+          agents_per_process: int = AGENTS_PER_PROCESS) -> list[dict]:
+    """Run every (alpha, lam, seed) not finished yet; returns all result rows. The runs
+    left are split into batches of at most ``agents_per_process`` (as even as can be),
+    each trained in one process as one batch of agents (``pg.batched.train_batch``; 1:
+    one ``pg.train`` per run); the results are the same runs either way. ``root`` is held
+    exclusively (a second sweep on it raises ``broil.io.DirectoryBusy``, a
+    ``ValueError``). ``ValueError`` also for an unknown ``backend`` or
+    ``agents_per_process`` < 1."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    agents_per_process = check_int(agents_per_process, "agents_per_process", minimum=1)
     with exclusive_directory(root):
-        return _sweep(spec, Path(root), backend, workers, address, log)
+        return _sweep(spec, Path(root), backend, workers, address, log, agents_per_process)
 
 
-def _sweep(spec, root, backend, workers, address, log):
+def _sweep(spec, root, backend, workers, address, log, agents_per_process):
     settings = spec.resolved()
     marker = root / "sweep.json"
     if marker.exists():
@@ -180,9 +233,13 @@ def _sweep(spec, root, backend, workers, address, log):
         results[key] = row
 
     if backend == "local":
-        _run_local(spec, root, todo, workers, finished, log, total)
+        workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
+        # no more runs per process than keeps every worker busy
+        per_process = min(agents_per_process, -(-len(todo) // workers)) if todo else 1
+        _run_local(spec, root, batches(todo, per_process), workers, finished, log, total)
     else:
-        _run_ray(spec, root, todo, address, finished, log, total)
+        _run_ray(spec, root, batches(todo, agents_per_process), address, finished, log,
+                 total)
     rows = [results[key] for key in spec.runs()]
     write_json(root / "results.json", rows)
     return rows
@@ -196,25 +253,26 @@ def _progress(log, results_done, running, left, row):
         f"({row['seconds']:.0f} s)")
 
 
-def _run_local(spec, root, todo, workers, finished, log, total):
-    if not todo:
+def _run_local(spec, root, groups, workers, finished, log, total):
+    if not groups:
         return
-    workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
-    done = total - len(todo)
-    pending = list(todo)
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    left = sum(len(g) for g in groups)
+    done = total - left
+    pending = list(groups)
+    with ProcessPoolExecutor(max_workers=min(workers, len(groups))) as pool:
         running = {}
         while pending or running:
             while pending and len(running) < workers:
-                key = pending.pop(0)
-                running[pool.submit(_run_task, (spec, str(root), *key))] = key
+                keys = pending.pop(0)
+                running[pool.submit(run_runs, spec, str(root), keys)] = keys
             complete, _ = wait(running, return_when=FIRST_COMPLETED)
             for future in complete:
                 running.pop(future)
-                row = future.result()
-                finished(row)
-                done += 1
-                _progress(log, done, len(running), len(pending), row)
+                for row in future.result():
+                    finished(row)
+                    done += 1
+                    _progress(log, done, sum(map(len, running.values())),
+                              sum(map(len, pending)), row)
 
 
 def _run_ray(spec, root, todo, address, finished, log, total):
@@ -227,16 +285,18 @@ def _run_ray(spec, root, todo, address, finished, log, total):
         ray.init(address=address, include_dashboard=False, log_to_driver=False,
                  ignore_reinit_error=True)
     try:
-        task = ray.remote(num_cpus=1)(run_one)
-        refs = [task.remote(spec, str(Path(root).resolve()), *key) for key in todo]
+        task = ray.remote(num_cpus=1)(run_runs)
+        refs = [task.remote(spec, str(Path(root).resolve()), keys) for keys in todo]
+        size = {ref: len(keys) for ref, keys in zip(refs, todo, strict=True)}
         cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))  # tasks running at once
-        done = total - len(todo)
+        done = total - sum(size.values())
         while refs:
             [ref], refs = ray.wait(refs, num_returns=1)
-            row = ray.get(ref)
-            finished(row)
-            done += 1
-            _progress(log, done, min(len(refs), cpus), max(0, len(refs) - cpus), row)
+            for row in ray.get(ref):
+                finished(row)
+                done += 1
+                queued = sum(size[r] for r in refs)
+                _progress(log, done, min(queued, cpus), max(0, queued - cpus), row)
     finally:
         if started_here:
             ray.shutdown()

@@ -133,3 +133,29 @@ def test_a_sweep_resumes_under_an_equivalent_spec(tmp_path):
     assert len(sweep(stated, tmp_path, log=logs.append)) == 4 and "4 done" in logs[0]
     with pytest.raises(ValueError, match="other settings"):
         sweep(spec(config=dict(TINY, gamma=0.9)), tmp_path)
+
+
+def test_batches_split_the_runs_left_as_evenly_as_can_be():
+    from pg.sweep import batches
+
+    assert batches(list(range(7)), 3) == [[0, 1, 2], [3, 4], [5, 6]]
+    assert batches(list(range(8)), 4) == [[0, 1, 2, 3], [4, 5, 6, 7]]
+    assert batches([0], 4) == [[0]] and batches([], 4) == []
+    with pytest.raises(ValueError, match="agents_per_process must be at least 1"):
+        sweep(spec(), "/tmp/nowhere", agents_per_process=0)
+
+
+def test_a_batched_sweep_gives_the_runs_of_one_run_per_process(tmp_path):
+    """4 CartPole runs as one batch of agents in one process, against one pg.train per
+    run: the same episodes (discrete actions; weights agree to float32 round-off)."""
+    one = sweep(spec(), tmp_path / "one", workers=1, agents_per_process=1,
+                log=lambda *a: None)
+    logs = []
+    batched = sweep(spec(), tmp_path / "batched", workers=1, agents_per_process=4,
+                    log=logs.append)
+    assert "done 4 / running 0 / left 0" in logs[-1]
+    for a, b in zip(one, batched, strict=True):
+        assert (a["alpha"], a["lam"], a["seed"]) == (b["alpha"], b["lam"], b["seed"])
+        for key in ("true_return", "episode_expected_return", "episode_cvar"):
+            assert b[key] == pytest.approx(a[key], rel=1e-6), key
+        assert (Path(b["run_dir"]) / "checkpoint.pt").exists()

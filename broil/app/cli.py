@@ -48,7 +48,7 @@ from broil.plots import (
 )
 from lp import DEFAULT_LAMS, baselines, exact_frontier, frontier, solve_broil
 from pg import Config, evaluate, tabular, train
-from pg.sweep import SweepSpec, aggregate, sweep
+from pg.sweep import AGENTS_PER_PROCESS, SweepSpec, aggregate, sweep
 from pg.threads import DEFAULT_THREADS
 
 ALPHA_HELP = ("CVaR tail level in [0, 1): CVaR averages the worst (1 - alpha) of the posterior; "
@@ -267,6 +267,9 @@ def _parser() -> argparse.ArgumentParser:
                       help="local: a process pool; ray: one Ray task per run (default %(default)s)")
     p_sw.add_argument("--workers", type=int, default=None,
                       help="local processes (default: the machine's cores)")
+    p_sw.add_argument("--agents-per-process", type=int, default=AGENTS_PER_PROCESS,
+                      help="runs trained as one batch of agents in each process "
+                           "(pg.batched; 1: one pg.train per run; default %(default)s)")
     p_sw.add_argument("--address", default=None,
                       help="Ray cluster address (default: start a local Ray)")
     p_sw.add_argument("--out", type=Path, default=None,
@@ -612,7 +615,8 @@ def cmd_sweep(args) -> int:
     the exit status."""
     spec = sweep_spec(args)
     out = args.out or Path("results/sweeps") / f"{args.env}-{args.posterior}-{args.algo}"
-    rows = sweep(spec, out, backend=args.backend, workers=args.workers, address=args.address)
+    rows = sweep(spec, out, backend=args.backend, workers=args.workers, address=args.address,
+                 agents_per_process=args.agents_per_process)
     print_table(aggregate(rows), ["alpha", "lam", "seeds", "true_return", "true_return_std",
                                   "episode_expected_return", "episode_cvar",
                                   "episode_cvar_std"])
