@@ -30,12 +30,13 @@ import pytest
 
 PACKAGES = ("broil", "lp", "pg")
 
-#: argument names that hold arrays: their docstring must give a shape
+#: argument names that hold arrays: their docstring must give a shape (generic names such
+#: as x and y are left out: they are as often scalars or coordinates)
 ARRAY_ARGUMENTS = {
     "values", "probs", "weights", "features", "policy", "logits", "occupancy", "reward",
     "transitions", "initial", "samples", "chains", "preferences", "feature_expectations",
-    "psi", "y", "actions", "cell_types", "step_features", "bounds", "lams", "advantages",
-    "obs", "init", "x", "next_values", "terminated", "done", "mu",
+    "psi", "actions", "cell_types", "step_features", "bounds", "lams", "advantages",
+    "obs", "init", "next_values", "terminated", "done", "mu",
 }
 SHAPE = re.compile(r"shape|\([^()]*,[^()]*\)")
 VALIDATES = re.compile(r"raise ValueError|\bcheck_\w+\(|as_finite_array\(")
@@ -54,7 +55,6 @@ KNOWN_GAPS = {
     "pg.batched.StackedMLP": "ValueError",
     "pg.batched.StackedMLP.parameters": "docstring",
     "pg.batched.check_run_dirs": "ValueError",
-    "pg.batched.train_batch": "ValueError",
     "pg.load_run": "ValueError",
     "pg.policy_gradient.make_actor": "docstring",
     "pg.policy_gradient.make_env": "docstring",
@@ -168,9 +168,9 @@ def test_the_heuristics():
     def shapeless(values):
         """Mean of values."""
 
-    def silent(x):
-        """Checks x (shape (n,))."""
-        raise ValueError(x)
+    def silent(values):
+        """Checks values (shape (n,))."""
+        raise ValueError(values)
 
     assert problems(documented) == []
     assert problems(shapeless) == ["shape of values"]
