@@ -90,7 +90,10 @@ def check_batch(configs) -> list[Config]:
 
 
 def check_run_dirs(run_dirs, n_agents: int) -> list[Path | None]:
-    """One run directory per agent (or None for none at all), all different."""
+    """One run directory per agent (or None for none at all), all different.
+
+    ``ValueError`` when ``run_dirs`` is a single path or not a sequence, when it does not
+    hold ``n_agents`` entries, or when two of the directories given are the same."""
     if run_dirs is None:
         return [None] * n_agents
     if isinstance(run_dirs, (str, Path)) or not hasattr(run_dirs, "__iter__"):
@@ -115,6 +118,10 @@ class StackedMLP:
     computed from agent i's weights and rows only. (``torch.func.stack_module_state`` +
     ``vmap(functional_call)`` computes the same and is slower on CPU: benchmarks/
     batched_speed.py.)
+
+    ``nets`` are the K agents' networks (copied, not shared); ``ValueError`` when one is
+    not such an mlp: its activations are not tanh after every hidden layer and the
+    identity after the last.
     """
 
     def __init__(self, nets: list[nn.Sequential]):
@@ -139,6 +146,8 @@ class StackedMLP:
         return x
 
     def parameters(self) -> list[torch.Tensor]:
+        """The stacked leaf tensors: every layer's weights (K, in, out), then every layer's
+        biases (K, 1, out) (the order ``slots`` indexes)."""
         return [*self.weights, *self.biases]
 
     def slots(self, net: nn.Sequential, offset: int = 0) -> dict[int, tuple[int, str]]:
@@ -187,11 +196,14 @@ class StackedAgents:
             self.clip = self.actors[0].obs_norm.clip
 
     def pi_parameters(self) -> list[torch.Tensor]:
+        """The stacked policy parameters: ``pi.parameters()``, then for Gaussian actors
+        ``log_std`` (K, act_dim)."""
         return self.pi.parameters() + ([] if self.log_std is None else [self.log_std])
 
     def observations(self, obs: torch.Tensor) -> torch.Tensor:
-        """``ObservationNormalizer.forward`` of each agent on its slice (identity when the
-        observations are not normalised)."""
+        """``ObservationNormalizer.forward`` of each agent on its slice of ``obs``
+        (K, N, obs_dim), the same shape back (identity when the observations are not
+        normalised)."""
         if not self.normalize:
             return obs
         mean, var = self.mean.to(obs.dtype)[:, None], self.var.to(obs.dtype)[:, None]
@@ -286,11 +298,14 @@ class StackedAdam:
         self.steps = np.zeros(len(params[0]), dtype=int)  # (K,)
 
     def zero_grad(self) -> None:
+        """Drop every parameter's gradient (``grad = None``), as ``torch.optim.Adam``."""
         for p in self.params:
             p.grad = None
 
     @torch.no_grad()
     def step(self, active: np.ndarray) -> None:
+        """One Adam step, from the parameters' ``grad``, of the agents where ``active``
+        (K,) bool is True; the others keep their weights, moments and step count."""
         beta1, beta2 = self.betas
         self.steps += active
         steps = np.maximum(self.steps, 1)  # an agent that never stepped is masked anyway
@@ -310,6 +325,7 @@ class StackedAdam:
             p.copy_(torch.where(keep, p + (-step_size.view(shape) * m) / denom, p))
 
     def set_lr(self, lr: float) -> None:
+        """The learning rate of the following steps, one for every agent (``anneal_lr``)."""
         self.lr = lr
 
     def agent_state(self, i: int, module_params: list[torch.Tensor],

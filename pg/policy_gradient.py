@@ -161,12 +161,18 @@ class Config:
 
 
 def make_env(config: Config, spec: PosteriorSpec, env_fn: Callable[[], gym.Env] | None):
+    """One training environment: ``env_fn()``, else ``gym.make(config.env,
+    max_episode_steps=config.max_episode_steps)``, wrapped in ``FeatureReward`` with
+    ``spec``'s feature function and posterior (the step's features in ``info``)."""
     env = env_fn() if env_fn is not None else gym.make(
         config.env, max_episode_steps=config.max_episode_steps)
     return FeatureReward(env, spec.feature_fn, spec.posterior, spec.name)
 
 
 def make_vector_env(config, spec, env_fn):
+    """``config.n_envs`` environments of ``make_env`` in a ``gym.vector.SyncVectorEnv``
+    with same-step autoreset (a finished episode's last step and the reset come in one
+    ``step``; ``step_features`` reads the features of such a step)."""
     return gym.vector.SyncVectorEnv(
         [lambda: make_env(config, spec, env_fn) for _ in range(config.n_envs)],
         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
@@ -174,6 +180,11 @@ def make_vector_env(config, spec, env_fn):
 
 def make_actor(space: gym.Space, obs_dim: int, hidden, normalize_obs: bool = False
                ) -> torch.nn.Module:
+    """The policy network for the action space ``space`` on observations of ``obs_dim``
+    numbers: a ``CategoricalActor`` over a ``Discrete`` space's actions, a ``GaussianActor``
+    over a ``Box`` (its flattened size); ``hidden`` are the layer widths (() a linear map),
+    and ``normalize_obs`` gives it an ``ObservationNormalizer``. ``ValueError`` for any
+    other kind of action space."""
     obs_norm = ObservationNormalizer(obs_dim) if normalize_obs else None
     if isinstance(space, gym.spaces.Discrete):
         return CategoricalActor(obs_dim, int(space.n), hidden, obs_norm)
@@ -183,8 +194,9 @@ def make_actor(space: gym.Space, obs_dim: int, hidden, normalize_obs: bool = Fal
 
 
 def step_features(info: dict, done: np.ndarray, key: str = "features") -> np.ndarray:
-    """The per-step array ``info[key]``; for environments that just reset (same-step
-    autoreset) it lives in ``info["final_info"]``."""
+    """The per-step array ``info[key]`` of E environments, (E, ...) (the features (E, k),
+    ``"true_reward"`` (E,)); for the environments that just reset, ``done`` (E,) bool
+    (same-step autoreset), it lives in ``info["final_info"]``."""
     if key in info:
         value = np.array(info[key], dtype=float)
     else:  # every environment reset at this step
@@ -273,6 +285,16 @@ def collect(envs, actor, critic, config: Config, epoch: int, k: int) -> dict:
 
 # ----------------------------------------------------------------- the update
 def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: int) -> dict:
+    """One epoch's update from ``batch`` (``collect``'s (T, E, ...) arrays) and ``stats``
+    (``broil_step_weights``: its ``w_bar``). The advantage is ``pg.core.broil_advantage``
+    (reward-to-go for rtg, GAE otherwise). The policy takes one gradient step (rtg, vpg)
+    or up to ``config.train_pi_iters`` steps of PPO's clipped surrogate, stopping once the
+    KL to the old policy exceeds 1.5 x ``config.target_kl``, with the entropy bonus
+    ``entropy_coefficient(config, epoch)``; the critic (None for rtg) takes
+    ``config.train_v_iters`` steps on the squared error to the feature targets. Returns
+    ``pi_loss``, ``v_loss`` (nan without a critic), ``kl`` and ``entropy`` after the
+    update, and ``pi_iters`` (policy steps taken). ``FloatingPointError`` for a non-finite
+    loss, raised before the step that would apply it."""
     adv, targets = broil_advantage(batch, stats["w_bar"], config.gamma, config.gae_lambda,
                                    estimator="rtg" if config.algo == "rtg" else "gae")
     adv = adv.reshape(-1)
@@ -369,6 +391,14 @@ def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
     ``epoch_callback(actor, epoch)`` is called after every epoch's update. torch uses
     ``threads`` threads (``pg.threads``; None: as set), and ``run_dir`` is held
     exclusively (``broil.io.exclusive_directory``: a second writer gets ``DirectoryBusy``).
+
+    ``ValueError`` when ``threads`` is not a positive integer or None, when
+    ``config.posterior`` is not a registered posterior (and no ``spec`` is given), when
+    ``config.env`` is not a registered gymnasium id (and neither ``env_fn`` nor
+    ``vector_env_fn`` is given), when ``vector_env_fn`` makes other than ``config.n_envs``
+    environments, when ``resume`` finds no checkpoint in ``run_dir`` or one that is damaged
+    or written for another config, or when ``config.tensorboard`` is set without the
+    tensorboard package. ``FloatingPointError`` for non-finite feature sums or losses.
     """
     check_threads(threads)
     # the names in config, looked up before anything is built or written
@@ -541,7 +571,8 @@ def save_policy(path, actor, config: Config, spec: PosteriorSpec, envs) -> Path:
 
 
 def space_record(space: gym.Space) -> dict:
-    """An action space as plain data (a pickled gymnasium Space would need code to load)."""
+    """An action space as plain data (a pickled gymnasium Space would need code to load).
+    ``ValueError`` for a space that is neither ``Discrete`` nor ``Box``."""
     if isinstance(space, gym.spaces.Discrete):
         return {"type": "discrete", "n": int(space.n), "start": int(space.start)}
     if isinstance(space, gym.spaces.Box):
@@ -551,7 +582,8 @@ def space_record(space: gym.Space) -> dict:
 
 
 def space_from_record(record: dict) -> gym.Space:
-    """The action space ``space_record`` describes."""
+    """The action space ``space_record`` describes; ``ValueError`` for a ``type`` other
+    than ``"discrete"`` or ``"box"``."""
     if record["type"] == "discrete":
         return gym.spaces.Discrete(record["n"], start=record["start"])
     if record["type"] == "box":
@@ -565,7 +597,11 @@ def load_run(path, spec: PosteriorSpec | None = None):
     """``(actor, Config, PosteriorSpec)`` from a ``policy.pt`` file or a run directory.
 
     The posterior is ``spec`` when given, else the one stored in the run (runs written
-    before it was stored fall back to ``config.posterior``'s registered name)."""
+    before it was stored fall back to ``config.posterior``'s registered name).
+    ``ValueError`` when there is no ``policy.pt`` at ``path``, when the file is damaged or
+    not a broil policy (not plain data, a config or action space that cannot be rebuilt,
+    weights that do not fit the actor), when the stored posterior cannot be rebuilt (its
+    feature function is not registered), or when the fallback name is not registered."""
     path = Path(path)
     if path.is_dir():
         path = path / "policy.pt"

@@ -99,7 +99,10 @@ class SweepSpec:
         specs whose runs would be the same resolve to the same dict."""
         run = dataclasses.asdict(self.config_for(self.alphas[0], self.lams[0], 0))
         training = {k: v for k, v in run.items() if k not in self.SET_BY_SWEEP}
-        return json.loads(json.dumps(dataclasses.asdict(self) | {"config": training}))
+        # the posterior itself, not only its name: a name whose weights changed between
+        # two versions is another sweep
+        return json.loads(json.dumps(dataclasses.asdict(self) | {
+            "config": training, "posterior_record": get_posterior(self.posterior).to_record()}))
 
     def runs(self) -> list[tuple[float, float, int]]:
         """Every (alpha, lam, seed) of the grid, alpha slowest."""
@@ -206,11 +209,14 @@ def _sweep(spec, root, backend, workers, address, log, agents_per_process):
     marker = root / "sweep.json"
     if marker.exists():
         try:
-            saved = SweepSpec(**json.loads(marker.read_text())).resolved()
-        except (TypeError, ValueError):
+            saved = json.loads(marker.read_text())
+            record = saved.pop("posterior_record", None)  # absent: written before it was kept
+            saved = SweepSpec(**saved).resolved() | {"posterior_record": record}
+        except (TypeError, ValueError, AttributeError):
             saved = None
         if saved != settings:
-            raise ValueError(f"{root} holds a sweep with other settings; use another root")
+            raise ValueError(f"{root} holds a sweep with other settings (or another "
+                             "definition of its posterior); use another root")
     else:
         write_json(marker, settings)
 

@@ -70,7 +70,9 @@ def _check_logits(mdp: TabularMDP, logits) -> np.ndarray:
 
 def successor_features(mdp: TabularMDP, policy) -> np.ndarray:
     """``psi_pi(s) = E[sum_t gamma^t phi(s_t, a_t) | s_0 = s]``, (S, k): the exact critic of
-    ``pg.core.SuccessorCritic``, one sparse solve per feature."""
+    ``pg.core.SuccessorCritic``, one sparse solve per feature. ``policy`` is (S, A) (or (S,)
+    integer actions); ``ValueError`` as ``mdp.check_policy``: another shape, an action out
+    of range, a negative or non-finite entry, or a row that does not sum to 1."""
     pi = mdp.check_policy(policy)
     phi_pi = np.einsum("sa,sak->sk", pi, mdp.features)
     return np.column_stack([mdp.evaluate(pi, np.repeat(phi_pi[:, j:j + 1], mdp.n_actions,
@@ -87,6 +89,10 @@ def exact_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: float, la
     (``broil.risk.broil_weights``); by the policy gradient theorem for a softmax policy,
     ``d psi / d logits[s, a] = d(s) pi(a|s) A(s, a)`` with d the discounted state occupancy
     and A the advantage of the reward ``phi . W^T c``.
+
+    ``ValueError`` when alpha is not in [0, 1) or lam not in [0, 1], when ``posterior`` is
+    not a ``RewardPosterior`` over the MDP's k features, or when ``logits`` is not a finite
+    (S, A) array.
     """
     alpha, lam = check_alpha(alpha), check_lam(lam)
     mdp.check_posterior(posterior)
@@ -106,7 +112,9 @@ def sample_episodes(mdp: TabularMDP, policy, episodes: int, rng: np.random.Gener
     together as numpy arrays (``TransitionSampler``). An episode ends on entering a
     terminal state (``terminal_states``) or after ``horizon`` steps (default
     ``default_horizon(gamma)``); the arrays are (T, N) with T the longest episode, and
-    ``alive`` (T, N) marks the steps that belong to an episode."""
+    ``alive`` (T, N) marks the steps that belong to an episode. ``ValueError`` as
+    ``mdp.check_policy`` when ``policy`` is not an (S, A) stochastic matrix (or (S,)
+    integer actions in range)."""
     policy = mdp.check_policy(policy)
     horizon = default_horizon(mdp.gamma) if horizon is None else int(horizon)
     sampler, terminal = TransitionSampler(mdp), terminal_states(mdp)
@@ -157,7 +165,11 @@ def estimate_gradients(mdp: TabularMDP, posterior: RewardPosterior, alpha: float
                        gae_lambda: float = 0.97, horizon: int | None = None,
                        chunk_steps: int = 2_000_000) -> dict:
     """``estimate_gradient`` for several ``(estimator, discount_states)`` variants from the
-    same sampled episodes: ``{variant: (S, A)}`` (what the gradient check compares)."""
+    same sampled episodes: ``{variant: (S, A)}`` (what the gradient check compares).
+    ``ValueError`` when alpha is not in [0, 1) or lam not in [0, 1], when ``posterior`` is
+    not a ``RewardPosterior`` over the MDP's k features, when an estimator is not one of
+    ``GRADIENT_ESTIMATORS``, when ``episodes`` is below 1, or when ``logits`` is not a
+    finite (S, A) array."""
     alpha, lam = check_alpha(alpha), check_lam(lam)
     mdp.check_posterior(posterior)
     variants = [(str(e), bool(d)) for e, d in variants]
@@ -297,7 +309,9 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
     adversary_step, else each pair of ``EXACT_STEPS`` is run and the best kept) or to
     ``pg.policy_gradient.Config`` (pi_lr, n_envs, ...). ``history``, a list, receives the
     exact objective after every iteration (exact) or epoch (sampled methods). The
-    sampled methods run on ``threads`` torch threads (``pg.threads``).
+    sampled methods run on ``threads`` torch threads (``pg.threads``). ``ValueError`` for
+    an unknown ``method``, alpha or lam out of range, a posterior whose features do not
+    fit the MDP, or a bad ``pg.Config`` option.
     """
     alpha, lam = check_alpha(alpha), check_lam(lam)
     if method not in METHODS:

@@ -41,35 +41,9 @@ ARRAY_ARGUMENTS = {
 SHAPE = re.compile(r"shape|\([^()]*,[^()]*\)")
 VALIDATES = re.compile(r"raise ValueError|\bcheck_\w+\(|as_finite_array\(")
 
-#: failing today in pg/tabular.py, pg/policy_gradient.py, pg/batched.py and
-#: broil/app/agreement.py, which another change is rewriting: name -> what is missing
-KNOWN_GAPS = {
-    "broil.app.agreement.gradient_policy": "ValueError",
-    "broil.app.agreement.make_env": "ValueError",
-    "broil.app.agreement.table_folder": "docstring",
-    "pg.batched.StackedAdam.set_lr": "docstring",
-    "pg.batched.StackedAdam.step": "docstring",
-    "pg.batched.StackedAdam.zero_grad": "docstring",
-    "pg.batched.StackedAgents.observations": "shape of obs",
-    "pg.batched.StackedAgents.pi_parameters": "docstring",
-    "pg.batched.StackedMLP": "ValueError",
-    "pg.batched.StackedMLP.parameters": "docstring",
-    "pg.batched.check_run_dirs": "ValueError",
-    "pg.load_run": "ValueError",
-    "pg.policy_gradient.make_actor": "docstring",
-    "pg.policy_gradient.make_env": "docstring",
-    "pg.policy_gradient.make_vector_env": "docstring",
-    "pg.policy_gradient.space_from_record": "ValueError",
-    "pg.policy_gradient.space_record": "ValueError",
-    "pg.policy_gradient.step_features": "shape of done",
-    "pg.policy_gradient.update": "docstring",
-    "pg.tabular.estimate_gradients": "ValueError",
-    "pg.tabular.exact_gradient": "ValueError",
-    "pg.tabular.sample_episodes": "ValueError",
-    "pg.tabular.successor_features": "ValueError",
-    "pg.tabular.train": "ValueError",
-    "pg.train": "ValueError",
-}
+#: names that fail today in files another change owns: name -> what is missing (none
+#: now; a name listed here only warns once it is documented)
+KNOWN_GAPS: dict[str, str] = {}
 
 
 def _modules():

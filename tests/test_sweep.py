@@ -159,3 +159,40 @@ def test_a_batched_sweep_gives_the_runs_of_one_run_per_process(tmp_path):
         for key in ("true_return", "episode_expected_return", "episode_cvar"):
             assert b[key] == pytest.approx(a[key], rel=1e-6), key
         assert (Path(b["run_dir"]) / "checkpoint.pt").exists()
+
+
+def test_every_alpha_of_the_mujoco_grid_is_a_different_objective():
+    """The locomotion posterior: forward is safe by construction (every hypothesis weighs
+    forward speed 1), and running backward has a different CVaR at each alpha of Figures
+    12-13 (three atoms made alpha >= 0.9 one objective), hand-checked against the normal
+    N(3, 2^2) the atoms discretise: CVaR_alpha = 3 - 2 pdf(z) / (1 - alpha) at the
+    (1 - alpha) quantile z, to the discretisation's error (at alpha 0.99 the tail is one
+    atom: its value)."""
+    from statistics import NormalDist
+
+    ALPHAS_OF_THE_GRID = SweepSpec.__dataclass_fields__["alphas"].default  # Figures 12-13
+    assert ALPHAS_OF_THE_GRID == (0.0, 0.3, 0.5, 0.8, 0.9, 0.95, 0.99)
+    for spec in (CHEETAH, ANT):
+        W, p = spec.posterior.weights, spec.posterior.probs
+        assert np.all(W[:, 0] == 1.0) and np.all(W[:, 2] == 1.0)
+        backward = W @ [0, -1.0, 0]  # the return of unit speed backwards, per hypothesis
+        values = [cvar(backward, p, a) for a in ALPHAS_OF_THE_GRID]
+        assert np.all(np.diff(values) < -0.05)  # each alpha strictly more pessimistic
+        normal = NormalDist()
+        for alpha, value in zip(ALPHAS_OF_THE_GRID, values, strict=True):
+            z = normal.inv_cdf(1 - alpha) if alpha > 0 else None
+            expected = 3.0 if z is None else 3.0 - 2.0 * normal.pdf(z) / (1 - alpha)
+            if alpha == 0.99:  # the tail is the worst atom alone, at the 0.005 quantile
+                expected = 3.0 + 2.0 * normal.inv_cdf(0.005)
+            assert value == pytest.approx(expected, abs=0.06), alpha
+
+
+def test_a_sweep_made_under_another_definition_of_its_posterior_is_refused(tmp_path):
+    """The three-atom locomotion posterior of before and today's 100 atoms share a name:
+    a sweep folder remembers the weights, so runs of both never mix in one table."""
+    sweep(spec(), tmp_path, workers=1, log=lambda *a: None)
+    marker = json.loads((tmp_path / "sweep.json").read_text())
+    marker["posterior_record"]["weights"][0][0] += 1.0
+    (tmp_path / "sweep.json").write_text(json.dumps(marker))
+    with pytest.raises(ValueError, match="another definition of its posterior"):
+        sweep(spec(), tmp_path, log=lambda *a: None)

@@ -7,7 +7,7 @@ The relative gap of a policy pi is
 so 0 is optimal and 1 is no better than acting at random. Part of the front end
 (``broil.app``): it composes ``lp`` (the optimum) and ``pg`` (the estimators).
 
-    python -m broil.app.agreement results/validate    # the README's table from saved runs
+    python -m broil.app.agreement results/validate    # docs/lp-vs-pg.md's table, saved runs
 """
 
 from __future__ import annotations
@@ -35,7 +35,9 @@ ENVS = ("lava", "gridworld", "pointbot-grid", "random-mdp")
 
 def make_env(name: str, seed: int = 0):
     """(mdp, posterior) for the agreement grid; ``random-mdp`` is ``broil.envs.random_mdp``
-    (6 states, 3 actions, 3 features, 10 hypotheses)."""
+    (6 states, 3 actions, 3 features, 10 hypotheses) drawn with ``seed``, the others
+    ``broil.envs.make_tabular(name)`` (``seed`` unused). ``ValueError`` for a name not in
+    ``ENVS``."""
     if name not in ENVS:
         raise ValueError(f"env must be one of {ENVS}, got {name!r}")
     if name == "random-mdp":
@@ -119,6 +121,8 @@ def _setting_job(job) -> dict:
 
 
 def table_folder(root, env_name: str, method: str, seed: int) -> Path:
+    """``ROOT/ENV-METHOD-sSEED``: the folder of one (env, method, seed) of the agreement
+    table (its per-setting rows and ``agreement.json``)."""
     return Path(root) / f"{env_name}-{method}-s{seed}"
 
 
@@ -177,7 +181,8 @@ GRADIENT_EPISODES = (10, 100, 1_000, 10_000, 100_000)
 def gradient_policy(name: str, mdp, posterior, alpha: float, lam: float, seed: int = 0):
     """Logits (S, A) of a policy the gradient is checked at: ``uniform``; ``random``
     (standard normal logits); ``near-optimum``: 0.9 x the LP's optimal policy + 0.1 x
-    uniform (interior, so the gradient is not zero)."""
+    uniform (interior, so the gradient is not zero). ``ValueError`` for a name not in
+    ``GRADIENT_POLICIES``."""
     S, A = mdp.n_states, mdp.n_actions
     if name == "uniform":
         return np.zeros((S, A))

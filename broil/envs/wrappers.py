@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from statistics import NormalDist
 
 import gymnasium as gym
 import numpy as np
@@ -256,26 +257,37 @@ def locomotion_features(obs, action, next_obs, reward, info) -> np.ndarray:
 
 #: The posterior over (forward_weight, backward_weight) for HalfCheetah and Ant (the
 #: paper's tables are lost). Demonstrations ran forward, so every hypothesis rewards
-#: forward speed with weight 1; what running backwards is worth was never shown:
-#: probably even better (weights -3, -2: backward speed s earns 3s or 2s), or, with
-#: probability 0.1, heavily penalised (weight +5: -5s). Running forward at speed s:
-#: E = s, CVaR_alpha = s for every alpha. Running backward at speed s: E = 1.9 s, but
-#: CVaR_0.9 = -5 s (CVaR_0.5 = 0.8 s, CVaR_0.3 = 1.43 s). So the mean prefers backwards,
-#: CVaR at alpha >= 0.5 prefers forwards (docs/mujoco.md).
-LOCOMOTION_WEIGHTS = ((1.0, -3.0), (1.0, -2.0), (1.0, 5.0))
-LOCOMOTION_PROBS = (0.6, 0.3, 0.1)
+#: forward speed with weight 1; what running backwards is worth was never shown. The
+#: return of running backward at unit speed, -backward_weight, is spread as a normal
+#: N(3, 2^2), in ``LOCOMOTION_ATOMS`` equally likely atoms at its (j + 0.5) / 100
+#: quantiles: mostly better than forwards, in its worst percent heavily penalised (-2.15).
+#: With 100 atoms of 0.01 each, every alpha of the Figure 12-13 grid (0, .3, .5, .8, .9,
+#: .95, .99) cuts the tail at a different atom, so each is a different objective (three
+#: atoms made alpha >= 0.9 one objective). Running forward at speed s: E = CVaR_alpha = s
+#: for every alpha; backward: E = 3 s, CVaR_0.3 = 2.01 s, CVaR_0.5 = 1.41 s, CVaR_0.8 =
+#: 0.21 s, CVaR_0.9 = -0.49 s, CVaR_0.95 = -1.09 s, CVaR_0.99 = -2.15 s. So the mean and
+#: CVaR at alpha <= 0.5 prefer backwards, CVaR at alpha >= 0.8 forwards (docs/mujoco.md).
+LOCOMOTION_ATOMS = 100
+LOCOMOTION_BACKWARD_RETURN = (3.0, 2.0)  # mean and standard deviation, per unit of speed
+LOCOMOTION_WEIGHTS = tuple(
+    (1.0, -(LOCOMOTION_BACKWARD_RETURN[0] + LOCOMOTION_BACKWARD_RETURN[1]
+            * NormalDist().inv_cdf((j + 0.5) / LOCOMOTION_ATOMS)))
+    for j in range(LOCOMOTION_ATOMS))
+LOCOMOTION_PROBS = (1.0 / LOCOMOTION_ATOMS,) * LOCOMOTION_ATOMS
 
 
 def locomotion_spec(name: str, env_label: str) -> PosteriorSpec:
-    """The HalfCheetah / Ant posterior (``LOCOMOTION_WEIGHTS``: weights (3, 3) on
+    """The HalfCheetah / Ant posterior (``LOCOMOTION_WEIGHTS``: weights (100, 3) on
     ``locomotion_features``) under ``name``, described for ``env_label``."""
     weights = [[fw, bw, 1.0] for fw, bw in LOCOMOTION_WEIGHTS]
     return PosteriorSpec(
         name=name, feature_fn=locomotion_features,
         posterior=RewardPosterior(weights, LOCOMOTION_PROBS),
         feature_names=("forward_speed", "backward_speed", "costs"),
-        description=f"{env_label}: forward weight 1; backward weight -3 / -2 / +5 with "
-                    "probabilities 0.6 / 0.3 / 0.1 (mean prefers backwards, CVaR forwards)")
+        description=f"{env_label}: forward weight 1; the return of running backward, "
+                    f"-backward_weight per unit of speed, spread N(3, 2^2) over "
+                    f"{LOCOMOTION_ATOMS} equally likely atoms (mean and CVaR at alpha <= "
+                    "0.5 prefer backwards, CVaR at alpha >= 0.8 forwards)")
 
 
 CHEETAH = locomotion_spec("cheetah", "HalfCheetah")
