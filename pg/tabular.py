@@ -298,6 +298,35 @@ def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
     return best
 
 
+#: what ``train`` sets for the sampled methods unless given (``pg.Config`` fields; no
+#: per-setting tuning). Measured on 19 settings of the four agreement environments
+#: (50 epochs, seed 0), against the (64, 64) tanh networks and rates of before (PPO
+#: 3e-4 annealed, VPG / RTG 1e-2), settings within target:
+#:
+#: * ``hidden=()``: a linear policy and critic on one-hot observations, i.e. the
+#:   tabular softmax that ``exact_gradient`` differentiates and a tabular critic. The
+#:   MLP couples the states through shared hidden units and saturated: on the random MDP
+#:   at lam = 1 it committed to the wrong action in state 1 (probability of the right
+#:   one below 1e-3), gap 0.026 at every risk-neutral setting; linear: 4e-4. Epochs ~2x
+#:   faster.
+#: * its rates: a one-hot linear policy moves only its own state's logits, so it takes
+#:   larger steps (PPO 1e-2: 12 / 19 settings, 3e-2: 13 / 19; VPG 3e-2: 3, 1e-1: 12;
+#:   RTG 1e-1: 16 of 19 against 13 before).
+#: * PPO's ``anneal_lr``: its 80 Adam steps per epoch keep circling where the batch's CVaR
+#:   weights jump; decaying the step to 0 settles it (with the MLP: 6 of 8 failing
+#:   settings smaller, e.g. 0.127 -> 0.023). VPG's single steps gained nothing from it.
+#: * PPO's ``ent_coef=0.01`` (decayed to 0 with the epochs) keeps early updates from
+#:   committing before the other actions were tried: 13 of 19 with or without it, but
+#:   smaller gaps where it failed (random MDP (0.5, 0.5) 0.14 -> 0.029, (0.99, 0.25) 0.14
+#:   -> 0.083; gridworld (0.5, 0.5) 0.016 -> 0.011; PointBot grid (0.95, 0) 0.017 ->
+#:   0.020); for VPG it lost as much as it won (10 of 17 against 12 of 19): none there.
+SAMPLED_DEFAULTS = {
+    "ppo": {"hidden": (), "pi_lr": 3e-2, "vf_lr": 3e-2, "anneal_lr": True, "ent_coef": 0.01},
+    "vpg": {"hidden": (), "pi_lr": 1e-1, "vf_lr": 1e-2},
+    "rtg": {"hidden": (), "pi_lr": 1e-1},
+}
+
+
 def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
           lam: float = 0.5, method: str = "exact", seed: int = 0,
           epochs: int = DEFAULT_EPOCHS,
@@ -307,7 +336,8 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
 
     ``options`` go to ``exact_natural_gradient`` (iterations; step_size and
     adversary_step, else each pair of ``EXACT_STEPS`` is run and the best kept) or to
-    ``pg.policy_gradient.Config`` (pi_lr, n_envs, ...). ``history``, a list, receives the
+    ``pg.policy_gradient.Config`` (pi_lr, n_envs, ...; unless given, the sampled methods
+    take ``SAMPLED_DEFAULTS``). ``history``, a list, receives the
     exact objective after every iteration (exact) or epoch (sampled methods). The
     sampled methods run on ``threads`` torch threads (``pg.threads``). ``ValueError`` for
     an unknown ``method``, alpha or lam out of range, a posterior whose features do not
@@ -323,16 +353,8 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
                                           **options)
         return _best_of_step_sizes(mdp, posterior, alpha, lam, history, options)
 
-    if method in ("vpg", "rtg"):
-        # one policy step per epoch: Spinning Up's 3e-4 barely moves a one-hot softmax in
-        # tens of epochs (lava: gap 0.96 after 20 epochs at 3e-4, below 1e-6 after 40 at 1e-2)
-        options.setdefault("pi_lr", 1e-2)
-    if method == "ppo":
-        # PPO's 80 Adam steps per epoch keep circling where the batch's CVaR weights jump;
-        # decaying the step to 0 settles it (50 epochs, 8 failing settings of the random MDP
-        # and the gridworld: 6 gaps smaller, e.g. 0.127 -> 0.023, 0.235 -> 0.093, 2 equal;
-        # VPG's single steps gained nothing: 4 better, 4 worse)
-        options.setdefault("anneal_lr", True)
+    for name, value in SAMPLED_DEFAULTS[method].items():
+        options.setdefault(name, value)
     horizon = horizon or default_horizon(mdp.gamma)
     config = Config(env="tabular", posterior="tabular", algo=method, alpha=alpha, lam=lam,
                     epochs=epochs, steps_per_epoch=steps_per_epoch, gamma=mdp.gamma,
