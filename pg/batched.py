@@ -55,7 +55,7 @@ from pg.policy_gradient import (
     entropy_coefficient,
     epoch_row,
     make_actor,
-    make_env,
+    make_vector_env,
     read_checkpoint,
     save_checkpoint,
     save_policy,
@@ -390,10 +390,9 @@ def agent_major(x: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------- one epoch of experience
 def make_batch_env(config: Config, spec: PosteriorSpec, n_agents: int):
     """K x E copies of ``pg.policy_gradient.make_env`` as one vector environment with
-    same-step autoreset (``make_vector_env``'s, K times as many)."""
-    return gym.vector.SyncVectorEnv(
-        [lambda: make_env(config, spec, None) for _ in range(n_agents * config.n_envs)],
-        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    same-step autoreset (``make_vector_env``'s, K times as many; ``config.env_backend``
+    picks how they are stepped)."""
+    return make_vector_env(config, spec, None, n_agents * config.n_envs)
 
 
 def collect_batch(envs, agents: StackedAgents, generators, configs: list[Config],

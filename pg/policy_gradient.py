@@ -42,6 +42,7 @@ from broil._validation import (
     check_positive,
     plain,
 )
+from broil.envs.direct_mujoco import HalfCheetahVectorEnv
 from broil.envs.wrappers import FeatureReward, PosteriorSpec, get_posterior
 from broil.io import exclusive_directory, reading
 from pg import runs
@@ -57,6 +58,9 @@ from pg.core import (
 from pg.threads import DEFAULT_THREADS, check_threads, torch_threads
 
 ALGOS = ("rtg", "vpg", "ppo")
+BACKENDS = ("gymnasium", "direct-mujoco")
+#: the environments ``env_backend="direct-mujoco"`` steps
+DIRECT_MUJOCO_ENVS = ("HalfCheetah-v5",)
 
 
 @dataclass
@@ -116,6 +120,10 @@ class Config:
     """epochs between checkpoints"""
     max_episode_steps: int | None = None
     """cut episodes after this many steps (None: the environment's own limit)"""
+    env_backend: str = dataclasses.field(default="gymnasium", metadata={"choices": BACKENDS})
+    """how the environments are stepped: gymnasium (a SyncVectorEnv of gym.make) or
+    direct-mujoco (HalfCheetah-v5 only: broil.envs.direct_mujoco, the same steps to the
+    last bit without gymnasium's per-copy Python work)"""
     normalize_obs: bool = False
     """standardise observations by running mean and standard deviation (use it for
     PointBot and MuJoCo, whose raw states are large)"""
@@ -150,6 +158,12 @@ class Config:
             setattr(self, name, value)
         for name in ("pi_lr", "vf_lr", "clip_ratio", "target_kl"):
             setattr(self, name, check_positive(getattr(self, name), name))
+        if self.env_backend not in BACKENDS:
+            raise ValueError(f"env_backend must be one of {BACKENDS}, got "
+                             f"{plain(self.env_backend)!r}")
+        if self.env_backend == "direct-mujoco" and self.env not in DIRECT_MUJOCO_ENVS:
+            raise ValueError(f"env_backend 'direct-mujoco' steps {DIRECT_MUJOCO_ENVS} only, "
+                             f"not {self.env!r}")
         self.ent_coef = _as_scalar(self.ent_coef, "ent_coef")
         if not self.ent_coef >= 0:
             raise ValueError(f"ent_coef must be at least 0, got {self.ent_coef}")
@@ -169,12 +183,18 @@ def make_env(config: Config, spec: PosteriorSpec, env_fn: Callable[[], gym.Env] 
     return FeatureReward(env, spec.feature_fn, spec.posterior, spec.name)
 
 
-def make_vector_env(config, spec, env_fn):
-    """``config.n_envs`` environments of ``make_env`` in a ``gym.vector.SyncVectorEnv``
-    with same-step autoreset (a finished episode's last step and the reset come in one
-    ``step``; ``step_features`` reads the features of such a step)."""
+def make_vector_env(config, spec, env_fn, n_envs: int | None = None):
+    """``n_envs`` (default ``config.n_envs``) environments of ``make_env`` in a
+    ``gym.vector.SyncVectorEnv`` with same-step autoreset (a finished episode's last step
+    and the reset come in one ``step``; ``step_features`` reads the features of such a
+    step); with ``config.env_backend == "direct-mujoco"`` the same steps from
+    ``broil.envs.direct_mujoco.HalfCheetahVectorEnv``."""
+    n = n_envs or config.n_envs
+    if config.env_backend == "direct-mujoco" and env_fn is None:
+        return HalfCheetahVectorEnv(n, spec.feature_fn, spec.posterior,
+                                    config.max_episode_steps)
     return gym.vector.SyncVectorEnv(
-        [lambda: make_env(config, spec, env_fn) for _ in range(config.n_envs)],
+        [lambda: make_env(config, spec, env_fn) for _ in range(n)],
         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
 
 

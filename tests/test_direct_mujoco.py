@@ -4,11 +4,13 @@ HalfCheetah-v5, observation for observation, reward for reward, to the last bit.
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 from broil.envs.direct_mujoco import HalfCheetahBatch
 
 
-def test_the_direct_path_is_gymnasiums_halfcheetah_for_1000_steps():
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])  # pg's actions are float32
+def test_the_direct_path_is_gymnasiums_halfcheetah_for_1000_steps(dtype):
     seeds = [0, 1, 7]
     envs = [gym.make("HalfCheetah-v5") for _ in seeds]
     batch = HalfCheetahBatch(len(seeds))
@@ -16,7 +18,7 @@ def test_the_direct_path_is_gymnasiums_halfcheetah_for_1000_steps():
     np.testing.assert_array_equal(batch.reset(seeds), expected)
     rng = np.random.default_rng(0)
     for t in range(1000):
-        actions = rng.uniform(-1, 1, size=(len(seeds), 6))
+        actions = rng.uniform(-1, 1, size=(len(seeds), 6)).astype(dtype)
         obs, reward, terminated, truncated, info = batch.step(actions)
         for i, env in enumerate(envs):
             o, r, term, trunc, inf = env.step(actions[i])
@@ -45,3 +47,81 @@ def test_bad_arguments_are_refused():
         batch.reset([1])
     with pytest.raises(ValueError, match=r"actions must have shape \(2, 6\)"):
         batch.step(np.zeros(6))
+
+
+def test_the_vector_env_is_a_sync_vector_env_of_feature_reward_across_resets():
+    """What pg reads of a step (observations, features, true rewards, the last
+    observation of a finished episode) is the same as gymnasium's, over two time limits."""
+    from broil.envs.direct_mujoco import HalfCheetahVectorEnv
+    from broil.envs.wrappers import CHEETAH, FeatureReward
+
+    n, limit = 3, 30
+    reference = gym.vector.SyncVectorEnv(
+        [lambda: FeatureReward(gym.make("HalfCheetah-v5", max_episode_steps=limit),
+                               CHEETAH.feature_fn, CHEETAH.posterior, CHEETAH.name)] * n,
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    direct = HalfCheetahVectorEnv(n, CHEETAH.feature_fn, CHEETAH.posterior, limit)
+    assert direct.single_action_space == reference.single_action_space
+    np.testing.assert_array_equal(direct.reset(seed=[4, 5, 6])[0],
+                                  reference.reset(seed=[4, 5, 6])[0])
+    rng = np.random.default_rng(1)
+    for t in range(2 * limit + 5):
+        actions = rng.uniform(-1, 1, size=(n, 6)).astype(np.float32)
+        ours, theirs = direct.step(actions), reference.step(actions)
+        for a, b in zip(ours[:4], theirs[:4], strict=True):
+            np.testing.assert_array_equal(a, b, err_msg=f"step {t}")
+        done = ours[2] | ours[3]
+        for key in ("features", "true_reward"):
+            mine = np.array(ours[4][key], dtype=float)
+            want = np.array(theirs[4][key], dtype=float) if key in theirs[4] else 0 * mine
+            if done.any():
+                mine[done] = np.asarray(ours[4]["final_info"][key], dtype=float)[done]
+                want[done] = np.asarray(theirs[4]["final_info"][key], dtype=float)[done]
+            np.testing.assert_array_equal(mine, want, err_msg=f"{key}, step {t}")
+        for i in np.flatnonzero(done):
+            np.testing.assert_array_equal(ours[4]["final_obs"][i], theirs[4]["final_obs"][i])
+    assert t > 2 * limit
+
+
+TINY = dict(env="HalfCheetah-v5", posterior="cheetah", epochs=2, steps_per_epoch=200,
+            n_envs=2, train_pi_iters=3, train_v_iters=3, normalize_obs=True,
+            max_episode_steps=60)
+
+
+def assert_identical_runs(a, b):
+    for x, y in zip(a.history, b.history, strict=True):
+        assert {k: v for k, v in x.items() if k not in ("seconds", "steps_per_second")} == {
+            k: v for k, v in y.items() if k not in ("seconds", "steps_per_second")}
+    for key, value in a.actor.state_dict().items():
+        assert torch.equal(b.actor.state_dict()[key], value), key
+
+
+def test_pg_train_on_the_direct_path_is_the_same_run_to_the_last_bit():
+    from pg import Config, train
+
+    gym_run = train(Config(**TINY), progress=False)
+    direct_run = train(Config(**TINY, env_backend="direct-mujoco"), progress=False)
+    assert_identical_runs(gym_run, direct_run)
+
+
+def test_a_batch_on_the_direct_path_is_the_same_batch():
+    import dataclasses
+
+    from pg import Config
+    from pg.batched import train_batch
+
+    configs = [Config(**TINY, alpha=0.5, seed=1), Config(**TINY, alpha=0.95, lam=0.2, seed=2)]
+    gym_runs = train_batch(configs)
+    direct = train_batch([dataclasses.replace(c, env_backend="direct-mujoco")
+                          for c in configs])
+    for a, b in zip(gym_runs, direct, strict=True):
+        assert_identical_runs(a, b)
+
+
+def test_the_direct_path_refuses_other_environments():
+    from pg import Config
+
+    with pytest.raises(ValueError, match="direct-mujoco' steps"):
+        Config(env="CartPole-v1", posterior="cartpole", env_backend="direct-mujoco")
+    with pytest.raises(ValueError, match="env_backend must be one of"):
+        Config(env_backend="envpool")

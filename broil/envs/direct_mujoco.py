@@ -17,6 +17,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import gymnasium
+import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium.utils import seeding
@@ -78,7 +79,7 @@ class HalfCheetahBatch:
 
     def step(self, actions):
         """One step of every copy; see the class docstring for what it returns."""
-        actions = np.asarray(actions, dtype=float)
+        actions = np.asarray(actions)  # its dtype kept: the control cost is in it, as gym's
         if actions.shape != (self.n, self.nu):
             raise ValueError(f"actions must have shape ({self.n}, {self.nu}), got "
                              f"{actions.shape}")
@@ -89,10 +90,77 @@ class HalfCheetahBatch:
         x_after = np.array([d.qpos[0] for d in self.data])
         x_velocity = (x_after - x_before) / self.dt
         reward_forward = FORWARD_REWARD_WEIGHT * x_velocity
-        reward_ctrl = -CTRL_COST_WEIGHT * np.sum(np.square(actions), axis=1)
+        # gymnasium's arithmetic, copy by copy: a float32 action's cost stays float32
+        ctrl_cost = [CTRL_COST_WEIGHT * np.sum(np.square(a)) for a in actions]
+        reward = np.array([f - c for f, c in zip(reward_forward, ctrl_cost, strict=True)])
         self.steps += 1
         obs = np.stack([self._observation(d) for d in self.data])
         info = {"x_position": x_after, "x_velocity": x_velocity,
-                "reward_forward": reward_forward, "reward_ctrl": reward_ctrl}
-        return (obs, reward_forward + reward_ctrl, np.zeros(self.n, dtype=bool),
+                "reward_forward": reward_forward,
+                "reward_ctrl": np.array([-c for c in ctrl_cost], dtype=float)}
+        return (obs, reward, np.zeros(self.n, dtype=bool),
                 self.steps >= self.max_episode_steps, info)
+
+
+class HalfCheetahVectorEnv(gym.vector.VectorEnv):
+    """``HalfCheetahBatch`` as the vector environment pg trains on: what a
+    ``SyncVectorEnv`` (same-step autoreset) of ``FeatureReward(gym.make("HalfCheetah-v5"),
+    feature_fn, posterior)`` returns, step for step (tested), for n copies:
+    ``info["features"]`` (n, k), ``info["true_reward"]`` (n,), and for the copies whose
+    episode ended at this step their last observation in ``info["final_obs"]`` and their
+    step's terms in ``info["final_info"]``, the observation returned being the reset's.
+    ``reset(seed=...)`` takes a list of n seeds, one int (copy i gets seed + i, as
+    gymnasium's) or None. ``ValueError`` as ``HalfCheetahBatch`` and for a feature function
+    that does not return a finite vector of the posterior's length."""
+
+    metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+
+    def __init__(self, n: int, feature_fn, posterior=None,
+                 max_episode_steps: int | None = None):
+        self.batch = HalfCheetahBatch(n, max_episode_steps or MAX_EPISODE_STEPS)
+        template = gymnasium.make("HalfCheetah-v5")
+        self.single_observation_space = template.observation_space
+        self.single_action_space = template.action_space
+        template.close()
+        self.num_envs = self.batch.n
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, n)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, n)
+        self.feature_fn = feature_fn
+        self.mean_weights = None if posterior is None else posterior.mean_weights
+        self.k = None if posterior is None else posterior.k
+        self._obs = None
+
+    def reset(self, *, seed=None, options=None):
+        if isinstance(seed, int | np.integer):
+            seed = [int(seed) + i for i in range(self.num_envs)]
+        self._obs = self.batch.reset(seed)
+        return self._obs.copy(), {}
+
+    def step(self, actions):
+        obs, reward, terminated, truncated, terms = self.batch.step(actions)
+        features = []
+        for i in range(self.num_envs):  # the feature function of FeatureReward, per copy
+            info_i = {key: value[i] for key, value in terms.items()}
+            phi = np.asarray(self.feature_fn(self._obs[i], actions[i], obs[i], reward[i],
+                                             info_i), dtype=float)
+            if phi.ndim != 1 or (self.k is not None and phi.size != self.k) or not np.all(
+                    np.isfinite(phi)):
+                raise ValueError(f"the feature function must return a finite vector of "
+                                 f"{self.k} numbers, got {phi!r}")
+            features.append(phi)
+        features = np.stack(features)
+        info = dict(terms, features=features, true_reward=reward)
+        shaped = (features @ self.mean_weights if self.mean_weights is not None
+                  else np.zeros(self.num_envs))
+        done = terminated | truncated
+        if done.any():
+            info["final_obs"] = np.empty(self.num_envs, dtype=object)
+            for i in np.flatnonzero(done):
+                info["final_obs"][i] = obs[i].copy()
+            info["final_info"] = dict(info)
+            obs = self.batch.reset(only=np.flatnonzero(done))  # rng continues, as gym's
+        self._obs = obs
+        return obs.copy(), shaped, terminated, truncated, info
+
+    def close(self, **kwargs):
+        self.batch = None
