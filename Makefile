@@ -37,8 +37,10 @@ bench: $(STAMP)  ## benchmarks (tens of minutes; pg_speed needs the [bench] extr
 	$(PY) benchmarks/threads_under_load.py --epochs 6
 	$(PY) benchmarks/threads_under_load.py --env CartPole-v1 --epochs 6
 	$(PY) benchmarks/batched_speed.py
+	$(PY) benchmarks/env_step_speed.py
 	$(PY) -m pip install --quiet -e ".[bench]"
 	$(PY) benchmarks/pg_speed.py
+	$(PY) benchmarks/sweep_speed.py
 
 figures: $(STAMP)  ## regenerate every figure, quick versions, into results/figures-quick
 	for f in paper_figures/fig_*.py; do $(PY) $$f --quick --out results/figures-quick || exit 1; done
