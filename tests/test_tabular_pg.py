@@ -26,21 +26,26 @@ def test_exact_method_matches_the_lp_on_random_mdps(seed, alpha, lam):
     assert relative_gap(mdp, post, policy, alpha, lam) < 1e-3
 
 
-# The settings where the sampled methods reach the LP's optimum today (the agreement
-# table, docs/lp-vs-pg.md): every setting of the lava corridor, and the gridworld's risk-neutral
-# ones (alpha = 0 makes CVaR the expectation). Its risk-averse settings, the random MDP's
-# and the discretised PointBot's miss the targets; the table says by how much and why.
-CONVERGING = [("lava", 0.9, 0.0), ("lava", 0.95, 0.5), ("gridworld", 0.0, 0.0),
-              ("gridworld", 0.9, 1.0)]
+# Two settings of each agreement environment where the sampled methods reach the LP's
+# optimum at pg.tabular.train's defaults (docs/lp-vs-pg.md, docs/agreement/linear/): the
+# lava corridor and the gridworld get there in 20 epochs; the discretised PointBot
+# (horizon 917) and the random MDP need the default 50. The random MDP's settings are a
+# risk-averse one without the ties of its other risk-averse optima, and a risk-neutral one
+# (lam = 1), where the (64, 64) networks of before stopped at 0.026.
+CONVERGING = [("lava", 0.9, 0.0, 20), ("lava", 0.95, 0.5, 20), ("gridworld", 0.0, 0.0, 20),
+              ("gridworld", 0.9, 1.0, 20), ("pointbot-grid", 0.5, 0.75, None),
+              ("pointbot-grid", 0.95, 0.5, None), ("random-mdp", 0.5, 0.75, None),
+              ("random-mdp", 0.9, 1.0, None)]
 TARGET = {"ppo": 0.02, "vpg": 0.02, "rtg": 0.05}
 
 
-@pytest.mark.parametrize("env_name, alpha, lam, method", [
+@pytest.mark.parametrize("env_name, alpha, lam, epochs, method", [
     (*setting, method) for setting in CONVERGING for method in TARGET
-    if method != "rtg" or setting[0] == "lava"])  # reward-to-go: on the lava corridor
-def test_sampled_methods_reach_the_lp_optimum(env_name, alpha, lam, method):
+    if method != "rtg" or setting[0] in ("lava", "random-mdp")])
+def test_sampled_methods_reach_the_lp_optimum(env_name, alpha, lam, epochs, method):
     mdp, post = make_env(env_name)
-    policy = tabular.train(mdp, post, alpha, lam, method=method, epochs=20, seed=0)
+    policy = tabular.train(mdp, post, alpha, lam, method=method, seed=0,
+                           epochs=epochs or tabular.DEFAULT_EPOCHS)
     assert relative_gap(mdp, post, policy, alpha, lam) < TARGET[method]
 
 
