@@ -58,7 +58,8 @@ class HalfCheetahBatch:
 
     def reset(self, seeds=None, only=None) -> np.ndarray:
         """Reset every copy (or the indices ``only``), copy i from ``seeds[i]`` when given
-        (as ``env.reset(seed=...)``); returns every copy's observation (n, 17)."""
+        (as ``env.reset(seed=...)``); returns every copy's observation (n, 17).
+        ``ValueError`` unless ``seeds`` holds one seed per copy reset."""
         indices = range(self.n) if only is None else [int(i) for i in only]
         if seeds is not None:
             seeds = list(seeds)
@@ -78,7 +79,9 @@ class HalfCheetahBatch:
         return np.stack([self._observation(d) for d in self.data])
 
     def step(self, actions):
-        """One step of every copy; see the class docstring for what it returns."""
+        """One step of every copy with ``actions`` of shape (n, 6) (their dtype kept, as
+        gymnasium's control cost keeps it); see the class docstring for what it returns.
+        ``ValueError`` for actions of another shape."""
         actions = np.asarray(actions)  # its dtype kept: the control cost is in it, as gym's
         if actions.shape != (self.n, self.nu):
             raise ValueError(f"actions must have shape ({self.n}, {self.nu}), got "
@@ -131,12 +134,19 @@ class HalfCheetahVectorEnv(gym.vector.VectorEnv):
         self._obs = None
 
     def reset(self, *, seed=None, options=None):
+        """Reset every copy: ``seed`` a list of n seeds, an int (copy i: seed + i) or None;
+        returns (observations (n, 17), {})."""
         if isinstance(seed, int | np.integer):
             seed = [int(seed) + i for i in range(self.num_envs)]
         self._obs = self.batch.reset(seed)
         return self._obs.copy(), {}
 
     def step(self, actions):
+        """One step of the n copies, actions (n, 6): observations (n, 17), the posterior
+        mean's reward (n,), terminated and truncated (n,) and the info above; the copies
+        whose episode ended are reset (their random streams go on, as gymnasium's).
+        ``ValueError`` for actions of another shape or a feature function that does not
+        fit."""
         obs, reward, terminated, truncated, terms = self.batch.step(actions)
         features = []
         for i in range(self.num_envs):  # the feature function of FeatureReward, per copy
@@ -163,4 +173,5 @@ class HalfCheetahVectorEnv(gym.vector.VectorEnv):
         return obs.copy(), shaped, terminated, truncated, info
 
     def close(self, **kwargs):
+        """Let the copies go."""
         self.batch = None
