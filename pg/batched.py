@@ -24,7 +24,7 @@ it stops) reaches another's numbers: each slice of a stacked tensor is computed 
 agent's slice only, and every call has the same shape whatever the other agents do.
 
 Checkpoints are ``pg.train``'s, one per agent (``train_batch(..., resume=True)``).
-Not yet (issue 15): ``env_fn`` / ``vector_env_fn``, epoch callbacks.
+Not yet (issue 15): ``env_fn`` / ``vector_env_fn``, epoch callbacks, ``average_last``.
 """
 
 from __future__ import annotations
@@ -589,6 +589,10 @@ def train_batch(configs: list[Config], run_dirs=None, spec: PosteriorSpec | None
     check_env_id(configs[0].env)
     if configs[0].tensorboard and None in run_dirs:
         raise ValueError("tensorboard=True needs run_dirs: one directory per agent")
+    if configs[0].average_last:
+        raise ValueError("average_last must be 0 for a batch (not yet: the batched trainer "
+                         "returns the last epoch's policies); train those agents with "
+                         "pg.train")
     with torch_threads(threads), ExitStack() as held:
         for run_dir in run_dirs:
             if run_dir is not None:

@@ -104,6 +104,11 @@ class Config:
     """weight of an entropy bonus on the policy loss (of standardised advantages), decayed
     linearly to 0 over the epochs so the last policies optimise BROIL itself: it keeps
     early updates from committing to one action before the others were tried"""
+    average_last: float = 0.0
+    """fraction in [0, 1) of the epochs, the last ones, whose policy weights are averaged
+    into the returned policy (Polyak-Ruppert averaging: a constant-step sampled gradient
+    keeps bouncing around the optimum, and the mean of its iterates sits nearer it); 0
+    returns the last epoch's policy"""
     train_pi_iters: int = 80
     """PPO: most policy gradient steps per epoch (RTG and VPG take one)"""
     train_v_iters: int = 80
@@ -165,6 +170,9 @@ class Config:
         if self.env_backend == "direct-mujoco" and self.env not in DIRECT_MUJOCO_ENVS:
             raise ValueError(f"env_backend 'direct-mujoco' steps {DIRECT_MUJOCO_ENVS} only, "
                              f"not {self.env!r}")
+        self.average_last = _as_scalar(self.average_last, "average_last")
+        if not 0.0 <= self.average_last < 1.0:
+            raise ValueError(f"average_last must be in [0, 1), got {self.average_last}")
         self.ent_coef = _as_scalar(self.ent_coef, "ent_coef")
         if not self.ent_coef >= 0:
             raise ValueError(f"ent_coef must be at least 0, got {self.ent_coef}")
@@ -390,6 +398,46 @@ def _check_finite(loss, what: str, epoch: int) -> None:
             "(the run directory keeps the last checkpoint; try a lower learning rate)")
 
 
+class PolicyAverage:
+    """The running mean of the actor's weights (its parameters; the observation
+    normaliser's statistics are the last epoch's) over the last ``config.average_last`` of
+    the epochs, at least one epoch when it is above 0 (``Config.average_last``)."""
+
+    def __init__(self, config: Config):
+        window = max(1, round(config.average_last * config.epochs)) if config.average_last else 0
+        self.first_epoch = config.epochs - window  # 0-based epochs from here on are averaged
+        self.sums: dict | None = None
+        self.count = 0
+
+    def add(self, actor, epoch: int) -> None:
+        """Fold the actor's weights after ``epoch``'s (0-based) update in, if it is in the
+        window."""
+        if epoch < self.first_epoch:
+            return
+        weights = {name: p.detach().clone() for name, p in actor.named_parameters()}
+        if self.sums is None:
+            self.sums = weights
+        else:
+            for name, value in weights.items():
+                self.sums[name] += value
+        self.count += 1
+
+    def apply(self, actor) -> None:
+        """Give ``actor`` the averaged weights (nothing when no epoch was averaged)."""
+        if not self.count:
+            return
+        with torch.no_grad():
+            for name, p in actor.named_parameters():
+                p.copy_(self.sums[name] / self.count)
+
+    def state(self) -> dict:
+        return {"sums": self.sums, "count": self.count}
+
+    def load(self, state: dict | None) -> None:
+        if state is not None:
+            self.sums, self.count = state["sums"], int(state["count"])
+
+
 # ----------------------------------------------------------------- the training loop
 @dataclass
 class TrainResult:
@@ -450,6 +498,7 @@ def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vect
     pi_opt = torch.optim.Adam(actor.parameters(), lr=config.pi_lr)
     vf_opt = torch.optim.Adam(critic.parameters(), lr=config.vf_lr) if critic else None
     history, start_epoch = [], 0
+    average = PolicyAverage(config)
 
     checkpoint = None if run_dir is None else run_dir / "checkpoint.pt"
     if resume:
@@ -464,6 +513,7 @@ def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vect
                 vf_opt.load_state_dict(state["vf_opt"])
             torch.set_rng_state(state["torch_rng"])
             history, start_epoch = state["history"], state["epoch"]
+            average.load(state.get("average"))
     if run_dir is not None:
         runs.write_config(run_dir, dataclasses.asdict(config) | {"posterior_spec":
                                                                  spec.to_record()})
@@ -491,6 +541,7 @@ def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vect
         if config.normalize_obs:
             refresh_normalizer(actor, batch)
         losses = update(actor, critic, pi_opt, vf_opt, batch, stats, config, epoch)
+        average.add(actor, epoch)
         seconds = time.perf_counter() - t0
         row = epoch_row(config, epoch, batch["episodes"], stats, losses, seconds)
         history.append(row)
@@ -504,7 +555,7 @@ def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vect
             if checkpoint_due(config, epoch):
                 save_checkpoint(checkpoint, config, epoch + 1, actor, pi_opt.state_dict(),
                                 critic, None if vf_opt is None else vf_opt.state_dict(),
-                                torch.get_rng_state(), history)
+                                torch.get_rng_state(), history, average.state())
         if bar is not None:
             bar.update(1)
             bar.set_postfix(true_return=f"{row['true_return']:.1f}",
@@ -512,6 +563,7 @@ def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vect
     if bar is not None:
         bar.close()
     envs.close()
+    average.apply(actor)
     if run_dir is not None:
         save_policy(run_dir / "policy.pt", actor, config, spec, envs)
     return TrainResult(actor, critic, history, run_dir, config)
@@ -556,15 +608,16 @@ def checkpoint_due(config: Config, epoch: int) -> bool:
 
 def save_checkpoint(path, config: Config, epochs_done: int, actor, pi_opt_state: dict,
                     critic, vf_opt_state: dict | None, rng_state: torch.Tensor,
-                    history: list) -> None:
+                    history: list, average: dict | None = None) -> None:
     """``checkpoint.pt`` (atomic, plain data): everything a resumed run needs to go on as
     if it had not stopped. ``pi_opt_state`` / ``vf_opt_state`` are ``torch.optim.Adam``
-    state dicts; ``rng_state`` the torch generator the run samples its actions from."""
+    state dicts; ``rng_state`` the torch generator the run samples its actions from;
+    ``average`` the ``PolicyAverage.state`` so far."""
     runs.save_torch(path, {
         "config": dataclasses.asdict(config), "epoch": epochs_done,
         "actor": actor.state_dict(), "pi_opt": pi_opt_state,
         "critic": None if critic is None else critic.state_dict(), "vf_opt": vf_opt_state,
-        "torch_rng": rng_state, "history": history,
+        "torch_rng": rng_state, "history": history, "average": average,
     })
 
 

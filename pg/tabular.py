@@ -44,7 +44,7 @@ from pg.policy_gradient import train as pg_train
 from pg.reference import paper_weights
 
 METHODS = ("exact", "ppo", "vpg", "rtg")
-DEFAULT_EPOCHS = 50  # of the sampled methods; ``broil validate`` uses it too
+DEFAULT_EPOCHS = 100  # of the sampled methods; ``broil validate`` uses it too
 
 
 def softmax(logits: np.ndarray) -> np.ndarray:
@@ -321,9 +321,10 @@ def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
 #:   -> 0.083; gridworld (0.5, 0.5) 0.016 -> 0.011; PointBot grid (0.95, 0) 0.017 ->
 #:   0.020); for VPG it lost as much as it won (10 of 17 against 12 of 19): none there.
 SAMPLED_DEFAULTS = {
-    "ppo": {"hidden": (), "pi_lr": 3e-2, "vf_lr": 3e-2, "anneal_lr": True, "ent_coef": 0.01},
-    "vpg": {"hidden": (), "pi_lr": 1e-1, "vf_lr": 1e-2},
-    "rtg": {"hidden": (), "pi_lr": 1e-1},
+    "ppo": {"hidden": (), "pi_lr": 3e-2, "vf_lr": 3e-2, "anneal_lr": True, "ent_coef": 0.01,
+            "n_envs": 16},
+    "vpg": {"hidden": (), "pi_lr": 1e-1, "vf_lr": 1e-2, "n_envs": 16, "average_last": 0.2},
+    "rtg": {"hidden": (), "pi_lr": 1e-1, "n_envs": 16, "average_last": 0.2},
 }
 
 

@@ -128,9 +128,10 @@ TINY = dict(epochs=4, steps_per_epoch=400, n_envs=2, train_pi_iters=5, train_v_i
             checkpoint_every=2, hidden=(16, 16))
 
 
-@pytest.mark.parametrize("normalize_obs", [False, True])
-def test_resume_after_a_kill_continues_identically(tmp_path, monkeypatch, normalize_obs):
-    config = Config(**TINY, seed=3, normalize_obs=normalize_obs)
+@pytest.mark.parametrize("options", [{}, {"normalize_obs": True}, {"average_last": 0.75}])
+def test_resume_after_a_kill_continues_identically(tmp_path, monkeypatch, options):
+    # average_last=0.75 averages epochs 2-4: the epoch-2 checkpoint holds a partial sum
+    config = Config(**TINY, seed=3, **options)
     full = train(config, run_dir=tmp_path / "full", progress=False)
 
     real_update, calls = train_module.update, {"n": 0}
@@ -157,6 +158,26 @@ def test_resume_after_a_kill_continues_identically(tmp_path, monkeypatch, normal
     assert len(read_metrics(tmp_path / "killed" / "metrics.csv")) == 4
 
 
+@pytest.mark.parametrize("algo", ["vpg", "ppo"])
+def test_average_last_returns_the_mean_of_the_last_iterates(algo):
+    """average_last=0.5 of 4 epochs: the returned weights are the mean of the weights after
+    epochs 3 and 4, as the epoch callback saw them; without it, those of epoch 4."""
+    seen = []
+
+    def record(actor, epoch):
+        seen.append({name: p.detach().clone() for name, p in actor.named_parameters()})
+
+    averaged = train(Config(**TINY, algo=algo, average_last=0.5), progress=False,
+                     epoch_callback=record)
+    for name, p in averaged.actor.named_parameters():
+        torch.testing.assert_close(p.detach(), (seen[2][name] + seen[3][name]) / 2)
+    seen.clear()
+    last = train(Config(**TINY, algo=algo), progress=False, epoch_callback=record)
+    for name, p in last.actor.named_parameters():
+        torch.testing.assert_close(p.detach(), seen[3][name], rtol=0, atol=0)
+        assert not torch.equal(p.detach(), dict(averaged.actor.named_parameters())[name])
+
+
 def test_resume_needs_a_checkpoint(tmp_path):
     with pytest.raises(ValueError, match="no checkpoint"):
         train(Config(**TINY), run_dir=tmp_path, progress=False, resume=True)
@@ -181,6 +202,7 @@ def test_non_finite_loss_stops_the_run(tmp_path):
 @pytest.mark.parametrize("kwargs, match", [
     (dict(alpha=1.0), "alpha"), (dict(lam=2.0), "lam"), (dict(algo="sac"), "algo"),
     (dict(epochs=0), "epochs"), (dict(steps_per_epoch=1, n_envs=4), "steps_per_epoch"),
+    (dict(average_last=1.0), "average_last"), (dict(average_last=-0.1), "average_last"),
 ])
 def test_bad_config(kwargs, match):
     with pytest.raises(ValueError, match=match):

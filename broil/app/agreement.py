@@ -115,9 +115,22 @@ def _setting_job(job) -> dict:
     path, env_name, method, alpha, lam, seed, epochs = job
     mdp, post = _instance(env_name)
     row = measure_setting(mdp, post, env_name, method, alpha, lam, seed, epochs)
-    row["epochs"] = epochs
+    row["epochs"], row["defaults"] = epochs, _defaults_record(method)
     write_json(path, row)
     return row
+
+
+def _defaults_record(method: str) -> dict:
+    """``pg.tabular.SAMPLED_DEFAULTS[method]`` as JSON reads it back (tuples as lists)."""
+    return json.loads(json.dumps(tabular.SAMPLED_DEFAULTS.get(method, {})))
+
+
+def _row_is_current(path: Path, method: str, epochs: int) -> bool:
+    """Whether ``path`` holds a row measured with this budget and these defaults."""
+    if not path.exists():
+        return False
+    row = json.loads(path.read_text())
+    return row.get("epochs") == epochs and row.get("defaults") == _defaults_record(method)
 
 
 def table_folder(root, env_name: str, method: str, seed: int) -> Path:
@@ -131,7 +144,8 @@ def agreement_table(root, envs=ENVS, methods=SAMPLED_METHODS, alphas=ALPHAS, lam
                     log=print) -> list[Path]:
     """Every (env, method, alpha, lam, seed) of the agreement table, on ``workers``
     processes, resumable: each setting's row is written to
-    ``ROOT/ENV-METHOD-sSEED/a{alpha}-l{lam}.json`` when it finishes and skipped by a rerun;
+    ``ROOT/ENV-METHOD-sSEED/a{alpha}-l{lam}.json`` when it finishes and skipped by a rerun
+    (unless it was measured with other epochs or other ``pg.tabular.SAMPLED_DEFAULTS``);
     each folder then gets its ``agreement.json`` (``markdown_summary`` reads them). The MDP
     is the same for every seed (the random MDP is ``broil.envs.random_mdp(seed=0)``); the
     seed is the training seed."""
@@ -144,8 +158,8 @@ def agreement_table(root, envs=ENVS, methods=SAMPLED_METHODS, alphas=ALPHAS, lam
                 for alpha in alphas:
                     for lam in lams:
                         path = folder / f"a{alpha:g}-l{lam:g}.json"
-                        if not path.exists() or json.loads(path.read_text()).get(
-                                "epochs") != epochs:  # a row of another budget is redone
+                        if not _row_is_current(path, method, epochs):
+                            # a row of another budget or other defaults is redone
                             jobs.append((path, env_name, method, alpha, lam, seed, epochs))
     total = len(folders) * len(alphas) * len(lams)
     log(f"agreement table: {total} settings, {total - len(jobs)} done, {len(jobs)} to run "

@@ -226,8 +226,9 @@ def _parser() -> argparse.ArgumentParser:
                       help="epochs per run (sampled methods; default %(default)s, that of "
                       "pg.tabular.train)")
     p_va.add_argument("--pi-lr", type=float, default=None,
-                      help="policy learning rate of the sampled methods (default: 3e-4 for "
-                           "PPO, 1e-2 for VPG and RTG, which take one step per epoch)")
+                      help="policy learning rate of the sampled methods (default: "
+                           "pg.tabular.SAMPLED_DEFAULTS, 3e-2 for PPO, 1e-1 for VPG and RTG, "
+                           "which take one step per epoch)")
     p_va.add_argument("--seed", type=int, default=0,
                       help="training seed; for random-mdp also the seed of the MDP "
                            "(default %(default)s)")
