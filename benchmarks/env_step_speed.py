@@ -1,19 +1,23 @@
-"""Where a HalfCheetah epoch's environment time goes (issue 15: pick the step by measurement).
+"""Where a HalfCheetah / Ant epoch's environment time goes (issue 15: pick the step by
+measurement).
 
-n copies of HalfCheetah-v5 (n = K agents x E environments of a batch), random actions in
-[-1, 1], env steps per second of all copies together, each way timed in turn in one run:
+n copies of HalfCheetah-v5 or Ant-v5 (n = K agents x E environments of a batch), random
+actions in [-1, 1], env steps per second of all copies together, each way timed in turn in
+one run:
 
 * ``gym sync``: what pg trains on today: ``SyncVectorEnv`` (same-step autoreset) of
-  ``gym.make("HalfCheetah-v5")`` wrapped in ``FeatureReward`` (the locomotion features);
+  ``gym.make(ENV)`` wrapped in ``FeatureReward`` (the locomotion features);
 * ``gym sync, no features``: the same without ``FeatureReward``;
 * ``gym async``: ``AsyncVectorEnv`` (one process per copy, shared memory);
-* ``direct``: ``broil.envs.direct_mujoco.HalfCheetahBatch`` (the same model, reward terms
-  and seeding, tested equal to gymnasium's step by step), plus the features as arrays;
-* ``mujoco.rollout``: all copies' 5 physics steps in one C call (``mujoco.rollout``, one
-  thread), observations and rewards read from the returned states (speed only);
+* ``direct``: ``broil.envs.direct_mujoco.BATCHES[ENV]`` (the same model, reward terms,
+  termination and seeding, tested equal to gymnasium's step by step), plus the features as
+  arrays;
+* ``mujoco.rollout`` (HalfCheetah only): all copies' 5 physics steps in one C call
+  (``mujoco.rollout``, one thread), observations and rewards read from the returned states
+  (speed only);
 * ``mj_step only``: the physics of the copies and nothing else (the floor).
 
-    python benchmarks/env_step_speed.py [--copies 4,16] [--steps 2000]
+    python benchmarks/env_step_speed.py [--env Ant-v5] [--copies 4,16] [--steps 2000]
 
 Run it on an otherwise idle machine; say so, and the load, with the numbers.
 """
@@ -28,7 +32,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from broil.envs.direct_mujoco import FRAME_SKIP, HalfCheetahBatch
+from broil.envs.direct_mujoco import BATCHES, FRAME_SKIP
 from broil.envs.wrappers import FeatureReward, locomotion_features
 
 
@@ -42,9 +46,9 @@ def timed(step, n: int, steps: int) -> float:
     return n * steps / (time.perf_counter() - start)
 
 
-def gym_vector(n: int, features: bool, asynchronous: bool = False):
+def gym_vector(env_id: str, n: int, features: bool, asynchronous: bool = False):
     def make():
-        env = gym.make("HalfCheetah-v5")
+        env = gym.make(env_id)
         return FeatureReward(env, locomotion_features) if features else env
 
     cls = gym.vector.AsyncVectorEnv if asynchronous else gym.vector.SyncVectorEnv
@@ -53,33 +57,38 @@ def gym_vector(n: int, features: bool, asynchronous: bool = False):
     return envs
 
 
-def measure(n: int, steps: int) -> dict:
+def measure(env_id: str, n: int, steps: int) -> dict:
+    batch = BATCHES[env_id](n)
+    batch.reset(list(range(n)))
     rng = np.random.default_rng(0)
-    actions = rng.uniform(-1, 1, size=(steps + 50, n, 6))
+    actions = rng.uniform(-1, 1, size=(steps + 50, n, batch.nu))
     out = {}
 
     for name, kwargs in (("gym sync", {"features": True}),
                          ("gym sync, no features", {"features": False}),
                          ("gym async", {"features": True, "asynchronous": True})):
-        envs = gym_vector(n, **kwargs)
+        envs = gym_vector(env_id, n, **kwargs)
         steps_of = iter(range(10 ** 9))
         out[name] = timed(lambda envs=envs, steps_of=steps_of:
                           envs.step(actions[next(steps_of) % len(actions)]), n, steps)
         envs.close()
 
-    batch = HalfCheetahBatch(n)
-    batch.reset(list(range(n)))
-
     def direct():
         obs, reward, terminated, truncated, info = batch.step(
             actions[next(counter) % len(actions)])
         v = info["x_velocity"]  # locomotion_features, as arrays
-        np.stack([np.maximum(v, 0), np.minimum(v, 0), info["reward_ctrl"]], axis=1)
-        if truncated.any():
-            batch.reset(only=np.flatnonzero(truncated))
+        costs = info["reward_ctrl"] + info.get("reward_contact", 0.0) + info.get(
+            "reward_survive", 0.0)
+        np.stack([np.maximum(v, 0), np.minimum(v, 0), costs], axis=1)
+        done = terminated | truncated
+        if done.any():
+            batch.reset(only=np.flatnonzero(done))
 
     counter = iter(range(10 ** 9))
     out["direct"] = timed(direct, n, steps)
+    if env_id != "HalfCheetah-v5":
+        out["mj_step only"] = physics_only(batch, n, steps)
+        return out
 
     model = batch.model
     data = mujoco.MjData(model)
@@ -102,20 +111,26 @@ def measure(n: int, steps: int) -> dict:
     counter = iter(range(10 ** 9))
     out["mujoco.rollout"] = timed(rolled, n, steps)
 
+    out["mj_step only"] = physics_only(batch, n, steps)
+    return out
+
+
+def physics_only(batch, n: int, steps: int) -> float:
     def physics():
         for d in batch.data:
-            mujoco.mj_step(model, d, nstep=FRAME_SKIP)
+            mujoco.mj_step(batch.model, d, nstep=FRAME_SKIP)
 
-    out["mj_step only"] = timed(physics, n, steps)
-    return out
+    return timed(physics, n, steps)
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--env", default="HalfCheetah-v5", choices=tuple(BATCHES),
+                        help="environment (default %(default)s)")
     parser.add_argument("--copies", default="4,16", help="numbers of copies (default 4,16)")
     parser.add_argument("--steps", type=int, default=2000, help="vector steps timed")
     args = parser.parse_args(argv)
-    rows = {int(n): measure(int(n), args.steps) for n in args.copies.split(",")}
+    rows = {int(n): measure(args.env, int(n), args.steps) for n in args.copies.split(",")}
     names = list(next(iter(rows.values())))
     print("| way | " + " | ".join(f"{n} copies: steps/s (x gym sync)" for n in rows) + " |")
     print("|---|" + "---:|" * len(rows))

@@ -52,8 +52,9 @@ def main(argv=None):
                         help="runs trained as one batch per process (pg.batched; default "
                              "%(default)s)")
     parser.add_argument("--env-backend", default="gymnasium", choices=BACKENDS,
-                        help="how the environments are stepped (direct-mujoco: HalfCheetah "
-                             "only, the same steps faster; default %(default)s)")
+                        help="how the environments are stepped (direct-mujoco: the same "
+                             "steps of HalfCheetah-v5 and Ant-v5, faster; default "
+                             "%(default)s)")
     parser.add_argument("--export", type=Path, default=None,
                         help="copy each sweep's small results to DIR/figN (to commit)")
     parser.add_argument("--from-results", type=Path, default=None,

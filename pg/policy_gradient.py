@@ -42,7 +42,7 @@ from broil._validation import (
     check_positive,
     plain,
 )
-from broil.envs.direct_mujoco import HalfCheetahVectorEnv
+from broil.envs.direct_mujoco import BATCHES, DirectMujocoVectorEnv
 from broil.envs.wrappers import FeatureReward, PosteriorSpec, get_posterior
 from broil.io import exclusive_directory, reading
 from pg import runs
@@ -60,7 +60,7 @@ from pg.threads import DEFAULT_THREADS, check_threads, torch_threads
 ALGOS = ("rtg", "vpg", "ppo")
 BACKENDS = ("gymnasium", "direct-mujoco")
 #: the environments ``env_backend="direct-mujoco"`` steps
-DIRECT_MUJOCO_ENVS = ("HalfCheetah-v5",)
+DIRECT_MUJOCO_ENVS = tuple(BATCHES)
 
 
 @dataclass
@@ -128,7 +128,7 @@ class Config:
     """cut episodes after this many steps (None: the environment's own limit)"""
     env_backend: str = dataclasses.field(default="gymnasium", metadata={"choices": BACKENDS})
     """how the environments are stepped: gymnasium (a SyncVectorEnv of gym.make) or
-    direct-mujoco (HalfCheetah-v5 only: broil.envs.direct_mujoco, the same steps to the
+    direct-mujoco (HalfCheetah-v5 and Ant-v5: broil.envs.direct_mujoco, the same steps to the
     last bit without gymnasium's per-copy Python work)"""
     normalize_obs: bool = False
     """standardise observations by running mean and standard deviation (use it for
@@ -197,11 +197,11 @@ def make_vector_env(config, spec, env_fn, n_envs: int | None = None):
     ``gym.vector.SyncVectorEnv`` with same-step autoreset (a finished episode's last step
     and the reset come in one ``step``; ``step_features`` reads the features of such a
     step); with ``config.env_backend == "direct-mujoco"`` the same steps from
-    ``broil.envs.direct_mujoco.HalfCheetahVectorEnv``."""
+    ``broil.envs.direct_mujoco.DirectMujocoVectorEnv``."""
     n = n_envs or config.n_envs
     if config.env_backend == "direct-mujoco" and env_fn is None:
-        return HalfCheetahVectorEnv(n, spec.feature_fn, spec.posterior,
-                                    config.max_episode_steps)
+        return DirectMujocoVectorEnv(n, spec.feature_fn, spec.posterior,
+                                     config.max_episode_steps, env_id=config.env)
     return gym.vector.SyncVectorEnv(
         [lambda: make_env(config, spec, env_fn) for _ in range(n)],
         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)

@@ -1,32 +1,44 @@
-"""broil.envs.direct_mujoco: HalfCheetah-v5 stepped directly with MuJoCo is gymnasium's
-HalfCheetah-v5, observation for observation, reward for reward, to the last bit."""
+"""broil.envs.direct_mujoco: HalfCheetah-v5 and Ant-v5 stepped directly with MuJoCo are
+gymnasium's, observation for observation, reward for reward, to the last bit."""
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
-from broil.envs.direct_mujoco import HalfCheetahBatch
+from broil.envs.direct_mujoco import BATCHES, AntBatch, HalfCheetahBatch
+from broil.envs.wrappers import ANT, CHEETAH
+
+SPECS = {"HalfCheetah-v5": CHEETAH, "Ant-v5": ANT}
 
 
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])  # pg's actions are float32
-def test_the_direct_path_is_gymnasiums_halfcheetah_for_1000_steps(dtype):
+@pytest.mark.parametrize("env_id", ["HalfCheetah-v5", "Ant-v5"])
+def test_the_direct_path_is_gymnasiums_environment_for_1000_steps(env_id, dtype):
+    """Every copy is reset again (same seed stream) when gymnasium's would end: Ant's
+    random actions make it fall now and then, so its termination is checked too."""
     seeds = [0, 1, 7]
-    envs = [gym.make("HalfCheetah-v5") for _ in seeds]
-    batch = HalfCheetahBatch(len(seeds))
+    envs = [gym.make(env_id) for _ in seeds]
+    batch = BATCHES[env_id](len(seeds))
     expected = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)])
     np.testing.assert_array_equal(batch.reset(seeds), expected)
-    rng = np.random.default_rng(0)
+    rng, ends = np.random.default_rng(0), 0
     for t in range(1000):
-        actions = rng.uniform(-1, 1, size=(len(seeds), 6)).astype(dtype)
+        actions = rng.uniform(-1, 1, size=(len(seeds), batch.nu)).astype(dtype)
         obs, reward, terminated, truncated, info = batch.step(actions)
         for i, env in enumerate(envs):
             o, r, term, trunc, inf = env.step(actions[i])
             np.testing.assert_array_equal(obs[i], o, err_msg=f"step {t}, copy {i}")
             assert reward[i] == r and terminated[i] == term and truncated[i] == trunc, t
-            for key in ("x_position", "x_velocity", "reward_forward", "reward_ctrl"):
+            assert set(info) == set(inf), t
+            for key in inf:
                 assert info[key][i] == inf[key], (t, key)
-    assert truncated.all()  # gymnasium's 1,000-step limit
+            if term or trunc:
+                ends += 1
+                np.testing.assert_array_equal(batch.reset(only=[i])[i], env.reset()[0])
+    assert truncated.all() or ends  # gymnasium's 1,000-step limit, or falls
+    if env_id == "Ant-v5":
+        assert terminated.dtype == bool
 
 
 def test_resetting_some_copies_leaves_the_others_and_repeats_gymnasiums_reset():
@@ -40,8 +52,14 @@ def test_resetting_some_copies_leaves_the_others_and_repeats_gymnasiums_reset():
 
 
 def test_bad_arguments_are_refused():
+    from broil.envs.direct_mujoco import DirectMujocoVectorEnv
+
     with pytest.raises(ValueError, match="n must be a positive integer"):
         HalfCheetahBatch(0)
+    with pytest.raises(ValueError, match=r"actions must have shape \(1, 8\)"):
+        AntBatch(1).step(np.zeros((1, 6)))
+    with pytest.raises(ValueError, match="env_id must be one of"):
+        DirectMujocoVectorEnv(1, CHEETAH.feature_fn, env_id="Hopper-v5")
     batch = HalfCheetahBatch(2)
     with pytest.raises(ValueError, match="one seed per copy reset"):
         batch.reset([1])
@@ -49,24 +67,26 @@ def test_bad_arguments_are_refused():
         batch.step(np.zeros(6))
 
 
-def test_the_vector_env_is_a_sync_vector_env_of_feature_reward_across_resets():
+@pytest.mark.parametrize("env_id", ["HalfCheetah-v5", "Ant-v5"])
+def test_the_vector_env_is_a_sync_vector_env_of_feature_reward_across_resets(env_id):
     """What pg reads of a step (observations, features, true rewards, the last
     observation of a finished episode) is the same as gymnasium's, over two time limits."""
-    from broil.envs.direct_mujoco import HalfCheetahVectorEnv
-    from broil.envs.wrappers import CHEETAH, FeatureReward
+    from broil.envs.direct_mujoco import DirectMujocoVectorEnv
+    from broil.envs.wrappers import FeatureReward
 
+    spec = SPECS[env_id]
     n, limit = 3, 30
     reference = gym.vector.SyncVectorEnv(
-        [lambda: FeatureReward(gym.make("HalfCheetah-v5", max_episode_steps=limit),
-                               CHEETAH.feature_fn, CHEETAH.posterior, CHEETAH.name)] * n,
+        [lambda: FeatureReward(gym.make(env_id, max_episode_steps=limit),
+                               spec.feature_fn, spec.posterior, spec.name)] * n,
         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
-    direct = HalfCheetahVectorEnv(n, CHEETAH.feature_fn, CHEETAH.posterior, limit)
+    direct = DirectMujocoVectorEnv(n, spec.feature_fn, spec.posterior, limit, env_id=env_id)
     assert direct.single_action_space == reference.single_action_space
     np.testing.assert_array_equal(direct.reset(seed=[4, 5, 6])[0],
                                   reference.reset(seed=[4, 5, 6])[0])
     rng = np.random.default_rng(1)
     for t in range(2 * limit + 5):
-        actions = rng.uniform(-1, 1, size=(n, 6)).astype(np.float32)
+        actions = rng.uniform(-1, 1, size=(n, direct.batch.nu)).astype(np.float32)
         ours, theirs = direct.step(actions), reference.step(actions)
         for a, b in zip(ours[:4], theirs[:4], strict=True):
             np.testing.assert_array_equal(a, b, err_msg=f"step {t}")
@@ -96,11 +116,13 @@ def assert_identical_runs(a, b):
         assert torch.equal(b.actor.state_dict()[key], value), key
 
 
-def test_pg_train_on_the_direct_path_is_the_same_run_to_the_last_bit():
+@pytest.mark.parametrize("env", [{}, {"env": "Ant-v5", "posterior": "ant"}])
+def test_pg_train_on_the_direct_path_is_the_same_run_to_the_last_bit(env):
     from pg import Config, train
 
-    gym_run = train(Config(**TINY), progress=False)
-    direct_run = train(Config(**TINY, env_backend="direct-mujoco"), progress=False)
+    options = TINY | env
+    gym_run = train(Config(**options), progress=False)
+    direct_run = train(Config(**options, env_backend="direct-mujoco"), progress=False)
     assert_identical_runs(gym_run, direct_run)
 
 
