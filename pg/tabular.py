@@ -320,6 +320,18 @@ def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
 #:   smaller gaps where it failed (random MDP (0.5, 0.5) 0.14 -> 0.029, (0.99, 0.25) 0.14
 #:   -> 0.083; gridworld (0.5, 0.5) 0.016 -> 0.011; PointBot grid (0.95, 0) 0.017 ->
 #:   0.020); for VPG it lost as much as it won (10 of 17 against 12 of 19): none there.
+#:
+#: Third round (the whole table, seed 0: PPO 76 -> 80, VPG 75 -> 80, reward-to-go 83 ->
+#: 86 of 100; docs/lp-vs-pg.md, docs/agreement/remedies/):
+#:
+#: * ``n_envs=16``: the epoch's 4,000 steps in a quarter of the roll-out loop's Python
+#:   iterations (a 50-epoch PPO setting 19 s -> 10 s), which pays for ``DEFAULT_EPOCHS =
+#:   100``: more data where the batch's tail weights jump (PPO gridworld (0.99, 0) 0.065
+#:   -> 0.014, PointBot grid (0.95, 0) 0.016 -> 0.008).
+#: * VPG's and reward-to-go's ``average_last=0.2``: their constant-rate steps keep
+#:   bouncing around the optimum, the mean of the last iterates sits nearer it (VPG
+#:   gridworld (0.95, 0) 0.024 -> 0.010, (0.99, 0.25) 0.029 -> 0.013); neutral for PPO,
+#:   whose rate decays to 0.
 SAMPLED_DEFAULTS = {
     "ppo": {"hidden": (), "pi_lr": 3e-2, "vf_lr": 3e-2, "anneal_lr": True, "ent_coef": 0.01,
             "n_envs": 16},
