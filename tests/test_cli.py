@@ -286,3 +286,10 @@ def test_validate_all_runs_the_table_and_resumes(tmp_path, capsys):
     capsys.readouterr()
     assert main(args) == 0
     assert "2 done, 0 to run" in capsys.readouterr().out
+    # a row measured with other defaults (an older SAMPLED_DEFAULTS) is measured again
+    path = tmp_path / "lava-rtg-s0" / "a0.9-l0.json"
+    row = json.loads(path.read_text())
+    path.write_text(json.dumps(row | {"defaults": row["defaults"] | {"pi_lr": 1.0}}))
+    assert main(args) == 0
+    assert "1 done, 1 to run" in capsys.readouterr().out
+    assert json.loads(path.read_text())["defaults"] == row["defaults"]
