@@ -431,9 +431,11 @@ class PolicyAverage:
                 p.copy_(self.sums[name] / self.count)
 
     def state(self) -> dict:
+        """The running sum and count, as ``save_checkpoint`` stores them."""
         return {"sums": self.sums, "count": self.count}
 
     def load(self, state: dict | None) -> None:
+        """Go on from ``state`` (``state()`` of a checkpoint; None: nothing averaged yet)."""
         if state is not None:
             self.sums, self.count = state["sums"], int(state["count"])
 
