@@ -625,9 +625,14 @@ def save_checkpoint(path, config: Config, epochs_done: int, actor, pi_opt_state:
 
 def read_checkpoint(path, config: Config) -> dict:
     """The state ``save_checkpoint`` wrote; ``ValueError`` for a damaged or foreign file or
-    one written for another config."""
+    one written for another config (a field that ``Config`` gained since the checkpoint was
+    written is taken at its default, so older runs still resume)."""
     state = runs.load_torch(path, CHECKPOINT, CHECKPOINT_FIX)
-    if not isinstance(state, dict) or state.get("config") != dataclasses.asdict(config):
+    saved = state.get("config") if isinstance(state, dict) else None
+    if isinstance(saved, dict):  # a field added since it was written counts as its default
+        saved = {**{f.name: f.default for f in dataclasses.fields(Config)
+                    if f.name not in saved}, **saved}
+    if saved != dataclasses.asdict(config):
         raise ValueError(f"cannot resume from {path}: the config differs from the "
                          "checkpoint's")
     return state

@@ -178,6 +178,22 @@ def test_average_last_returns_the_mean_of_the_last_iterates(algo):
         assert not torch.equal(p.detach(), dict(averaged.actor.named_parameters())[name])
 
 
+def test_a_checkpoint_older_than_a_config_field_still_resumes(tmp_path):
+    """A checkpoint written before Config had average_last resumes at its default, and
+    one written with another value of it is refused."""
+    from pg.runs import load_torch, save_torch
+
+    config = Config(**TINY)
+    train(config, run_dir=tmp_path, progress=False)
+    path = tmp_path / "checkpoint.pt"
+    state = load_torch(path, train_module.CHECKPOINT, train_module.CHECKPOINT_FIX)
+    del state["config"]["average_last"]
+    save_torch(path, state)
+    assert train_module.read_checkpoint(path, config)["epoch"] == 4
+    with pytest.raises(ValueError, match="config differs"):
+        train_module.read_checkpoint(path, dataclasses.replace(config, average_last=0.5))
+
+
 def test_resume_needs_a_checkpoint(tmp_path):
     with pytest.raises(ValueError, match="no checkpoint"):
         train(Config(**TINY), run_dir=tmp_path, progress=False, resume=True)
