@@ -29,7 +29,7 @@ def test_exact_method_matches_the_lp_on_random_mdps(seed, alpha, lam):
 # Two settings of each agreement environment where the sampled methods reach the LP's
 # optimum at pg.tabular.train's defaults (docs/lp-vs-pg.md, docs/agreement/linear/): the
 # lava corridor and the gridworld get there in 20 epochs; the discretised PointBot
-# (horizon 917) and the random MDP need the default 50. The random MDP's settings are a
+# (horizon 917) and the random MDP get the default 100. The random MDP's settings are a
 # risk-averse one without the ties of its other risk-averse optima, and a risk-neutral one
 # (lam = 1), where the (64, 64) networks of before stopped at 0.026.
 CONVERGING = [("lava", 0.9, 0.0, 20), ("lava", 0.95, 0.5, 20), ("gridworld", 0.0, 0.0, 20),
