@@ -156,9 +156,9 @@ class AntBatch(_LocomotionBatch):
     def _contact_forces(self, d: mujoco.MjData) -> np.ndarray:
         return np.clip(d.cfrc_ext, *ANT_CONTACT_FORCE_RANGE)
 
-    def _observation(self, d: mujoco.MjData) -> np.ndarray:
-        return np.concatenate((d.qpos.flatten()[2:], d.qvel.flatten(),
-                               self._contact_forces(d)[1:].flatten()))
+    def _observation(self, d: mujoco.MjData, forces: np.ndarray | None = None) -> np.ndarray:
+        forces = self._contact_forces(d) if forces is None else forces
+        return np.concatenate((d.qpos.flatten()[2:], d.qvel.flatten(), forces[1:].flatten()))
 
     def step(self, actions):
         """One step of every copy with ``actions`` of shape (n, 8) (their dtype kept, as
@@ -176,14 +176,15 @@ class AntBatch(_LocomotionBatch):
             mujoco.mj_step(self.model, d, nstep=FRAME_SKIP)
             mujoco.mj_rnePostConstraint(self.model, d)  # fills cfrc_ext, as gymnasium
             x_velocity, y_velocity = (d.xpos[ANT_MAIN_BODY, :2].copy() - before) / self.dt
-            obs.append(self._observation(d))
+            forces = self._contact_forces(d)  # the observation's and the cost's
+            obs.append(self._observation(d, forces))
             # gymnasium's arithmetic, in its order (a float32 action's cost stays float32)
             state = np.concatenate([d.qpos.flat, d.qvel.flat])
             healthy = np.isfinite(state).all() and low <= state[2] <= high
             forward = x_velocity * FORWARD_REWARD_WEIGHT
             survive = healthy * ANT_HEALTHY_REWARD
             ctrl = ANT_CTRL_COST_WEIGHT * np.sum(np.square(a))
-            contact = ANT_CONTACT_COST_WEIGHT * np.sum(np.square(self._contact_forces(d)))
+            contact = ANT_CONTACT_COST_WEIGHT * np.sum(np.square(forces))
             rewards.append(forward + survive - (ctrl + contact))
             terminated.append(not healthy)
             for key, value in (("x_position", d.qpos[0]), ("y_position", d.qpos[1]),
