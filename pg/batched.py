@@ -593,6 +593,10 @@ def train_batch(configs: list[Config], run_dirs=None, spec: PosteriorSpec | None
         raise ValueError("average_last must be 0 for a batch (not yet: the batched trainer "
                          "returns the last epoch's policies); train those agents with "
                          "pg.train")
+    if configs[0].surrogate_weights:
+        raise ValueError("surrogate_weights must be False for a batch (not yet: the batched "
+                         "update keeps each epoch's BROIL weights); train those agents "
+                         "with pg.train")
     with torch_threads(threads), ExitStack() as held:
         for run_dir in run_dirs:
             if run_dir is not None:

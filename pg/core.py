@@ -192,9 +192,36 @@ def broil_advantage(batch: dict, w_bar, gamma: float, gae_lambda: float = 0.97,
         raise ValueError(f"w_bar must have shape ({k},) (the k features), got {w_bar.shape}")
     feature_adv, targets = feature_advantages(batch, gamma, gae_lambda, estimator)
     adv = feature_adv @ w_bar
-    if normalize:
-        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-    return adv, targets
+    return (standardize(adv) if normalize else adv), targets
+
+
+def standardize(adv: np.ndarray) -> np.ndarray:
+    """``(adv - mean) / (std + 1e-8)`` over the whole batch, any shape."""
+    return (adv - adv.mean()) / (adv.std() + 1e-8)
+
+
+def surrogate_feature_change(ratio, feature_adv, step_discount, n_episodes: int) -> np.ndarray:
+    """The first-order change of the expected discounted feature sums mu when the policy
+    that collected a batch moves to one whose probability ratios on its steps are
+    ``ratio``: ``sum_t gamma^t (ratio_t - 1) A_phi(s_t, a_t) / n_episodes``, the
+    performance-difference lemma with the old policy's states (Kakade and Langford 2002;
+    TRPO's surrogate, per feature; the -1 is a zero-mean control variate).
+
+    ratio (N,), feature_adv (N, k), step_discount (N,): gamma^t of each step's time t in
+    its episode; ``n_episodes``: the episodes the batch's mu averages. Returns (k,).
+    """
+    weight = np.asarray(step_discount, float) * (np.asarray(ratio, float) - 1.0)
+    return weight @ np.asarray(feature_adv, float) / n_episodes
+
+
+def surrogate_step_weights(stats: dict, delta_mu, posterior: RewardPosterior, alpha: float,
+                           lam: float) -> dict:
+    """``broil_step_weights`` at the surrogate returns ``psi + W delta_mu`` of a policy
+    that moved by ``delta_mu`` (k,) (``surrogate_feature_change``) from the one whose
+    batch gave ``stats``: ``psi`` (m,), the BROIL weights c (m,) and ``w_bar`` (k,)."""
+    psi = stats["psi"] + posterior.returns(delta_mu)
+    c = broil_weights(psi, posterior.probs, alpha, lam)
+    return {"psi": psi, "c": c, "w_bar": posterior.weights.T @ c}
 
 
 def _batch_array(batch: dict, key: str, ndim: int | None = None, shape=None) -> np.ndarray:

@@ -53,7 +53,11 @@ from pg.core import (
     SuccessorCritic,
     broil_advantage,
     broil_step_weights,
+    feature_advantages,
     ppo_policy_loss,
+    standardize,
+    surrogate_feature_change,
+    surrogate_step_weights,
 )
 from pg.threads import DEFAULT_THREADS, check_threads, torch_threads
 
@@ -109,6 +113,12 @@ class Config:
     into the returned policy (Polyak-Ruppert averaging: a constant-step sampled gradient
     keeps bouncing around the optimum, and the mean of its iterates sits nearer it); 0
     returns the last epoch's policy"""
+    surrogate_weights: bool = False
+    """PPO: recompute the BROIL weights c before every policy step, at the returns the
+    policy has moved to by then, estimated from the batch to first order
+    (``pg.core.surrogate_feature_change``); False keeps the epoch's c for all of them. At
+    a kink of the CVaR objective a fixed c points past the optimum for the whole epoch and
+    the tail flips the next; re-weighting stops the steps where the hypotheses balance"""
     train_pi_iters: int = 80
     """PPO: most policy gradient steps per epoch (RTG and VPG take one)"""
     train_v_iters: int = 80
@@ -164,6 +174,9 @@ class Config:
             setattr(self, name, value)
         for name in ("pi_lr", "vf_lr", "clip_ratio", "target_kl"):
             setattr(self, name, check_positive(getattr(self, name), name))
+        if self.surrogate_weights and self.algo != "ppo":
+            raise ValueError(f"surrogate_weights needs algo='ppo' (the only method with "
+                             f"several policy steps per epoch), got {self.algo!r}")
         if self.env_backend not in BACKENDS:
             raise ValueError(f"env_backend must be one of {BACKENDS}, got "
                              f"{plain(self.env_backend)!r}")
@@ -237,7 +250,8 @@ def step_features(info: dict, done: np.ndarray, key: str = "features") -> np.nda
 
 # ----------------------------------------------------------------- one epoch of experience
 def collect(envs, actor, critic, config: Config, epoch: int, k: int) -> dict:
-    """Roll out one epoch; returns arrays of shape (T, E, ...) and ``episodes``: the
+    """Roll out one epoch; returns arrays of shape (T, E, ...) (``discount``: gamma^t of
+    each step's time t in its episode) and ``episodes``: the
     discounted feature sums of every episode the window started (``features``; the ones
     still open at its end bootstrapped by the critic) and the true return and length of
     the finished ones (``true_return``, ``length``: what the metrics report)."""
@@ -246,7 +260,7 @@ def collect(envs, actor, critic, config: Config, epoch: int, k: int) -> dict:
     obs, _ = envs.reset(seed=seeds)
     space = envs.single_action_space
     buf = {name: [] for name in ("obs", "act", "logp", "features", "values", "next_values",
-                                 "terminated", "done")}
+                                 "terminated", "done", "discount")}
     running_features = np.zeros((E, k))  # discounted feature sums of the open episodes
     discount = np.ones(E)
     running_true, lengths = np.zeros(E), np.zeros(E, dtype=int)
@@ -282,7 +296,7 @@ def collect(envs, actor, critic, config: Config, epoch: int, k: int) -> dict:
                                 ("features", phi), ("values", values),
                                 ("next_values", next_values),
                                 ("terminated", terminated.astype(float)),
-                                ("done", done.astype(float))):
+                                ("done", done.astype(float)), ("discount", discount.copy())):
                 buf[name].append(value)
             running_features += discount[:, None] * phi
             discount *= config.gamma
@@ -313,7 +327,8 @@ def collect(envs, actor, critic, config: Config, epoch: int, k: int) -> dict:
 
 
 # ----------------------------------------------------------------- the update
-def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: int) -> dict:
+def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: int,
+           posterior=None) -> dict:
     """One epoch's update from ``batch`` (``collect``'s (T, E, ...) arrays) and ``stats``
     (``broil_step_weights``: its ``w_bar``). The advantage is ``pg.core.broil_advantage``
     (reward-to-go for rtg, GAE otherwise). The policy takes one gradient step (rtg, vpg)
@@ -322,10 +337,23 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
     ``entropy_coefficient(config, epoch)``; the critic (None for rtg) takes
     ``config.train_v_iters`` steps on the squared error to the feature targets. Returns
     ``pi_loss``, ``v_loss`` (nan without a critic), ``kl`` and ``entropy`` after the
-    update, and ``pi_iters`` (policy steps taken). ``FloatingPointError`` for a non-finite
-    loss, raised before the step that would apply it."""
-    adv, targets = broil_advantage(batch, stats["w_bar"], config.gamma, config.gae_lambda,
-                                   estimator="rtg" if config.algo == "rtg" else "gae")
+    update, and ``pi_iters`` (policy steps taken). With ``config.surrogate_weights``
+    (PPO) each step's advantage is projected on the w_bar of
+    ``pg.core.surrogate_step_weights`` at that step's policy (``posterior`` needed).
+    ``FloatingPointError`` for a non-finite loss, raised before the step that would apply
+    it."""
+    estimator = "rtg" if config.algo == "rtg" else "gae"
+    surrogate = config.surrogate_weights and config.algo == "ppo"
+    if surrogate:
+        feature_adv, targets = feature_advantages(batch, config.gamma, config.gae_lambda,
+                                                  estimator)
+        feature_adv = feature_adv.reshape(-1, feature_adv.shape[-1])
+        step_discount = batch["discount"].reshape(-1)
+        n_episodes = len(batch["episodes"]["features"])
+        adv = feature_adv @ stats["w_bar"]  # replaced at every step below
+    else:
+        adv, targets = broil_advantage(batch, stats["w_bar"], config.gamma,
+                                       config.gae_lambda, estimator=estimator)
     adv = adv.reshape(-1)
 
     obs = torch.as_tensor(batch["obs"].reshape(-1, batch["obs"].shape[-1]), dtype=torch.float32)
@@ -339,6 +367,12 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
     for _ in range(pi_iters):
         dist = actor.distribution(obs)
         logp = actor.log_prob(dist, act)
+        if surrogate:
+            ratio = torch.exp(logp.detach() - logp_old).double().numpy()
+            moved = surrogate_feature_change(ratio, feature_adv, step_discount, n_episodes)
+            w_bar = surrogate_step_weights(stats, moved, posterior, config.alpha,
+                                           config.lam)["w_bar"]
+            adv_t = torch.as_tensor(standardize(feature_adv @ w_bar), dtype=torch.float32)
         if config.algo == "ppo":
             pi_loss, kl = ppo_policy_loss(logp, logp_old, adv_t, config.clip_ratio)
             if kl.item() > 1.5 * config.target_kl:
@@ -542,7 +576,8 @@ def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vect
                                    config.lam)
         if config.normalize_obs:
             refresh_normalizer(actor, batch)
-        losses = update(actor, critic, pi_opt, vf_opt, batch, stats, config, epoch)
+        losses = update(actor, critic, pi_opt, vf_opt, batch, stats, config, epoch,
+                        posterior)
         average.add(actor, epoch)
         seconds = time.perf_counter() - t0
         row = epoch_row(config, epoch, batch["episodes"], stats, losses, seconds)

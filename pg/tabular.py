@@ -334,7 +334,7 @@ def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
 #:   whose rate decays to 0.
 SAMPLED_DEFAULTS = {
     "ppo": {"hidden": (), "pi_lr": 3e-2, "vf_lr": 3e-2, "anneal_lr": True, "ent_coef": 0.01,
-            "n_envs": 16},
+            "n_envs": 16, "surrogate_weights": True},
     "vpg": {"hidden": (), "pi_lr": 1e-1, "vf_lr": 1e-2, "n_envs": 16, "average_last": 0.2},
     "rtg": {"hidden": (), "pi_lr": 1e-1, "n_envs": 16, "average_last": 0.2},
 }

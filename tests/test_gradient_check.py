@@ -10,9 +10,11 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from broil import RewardPosterior, TabularMDP
+from broil.app.agreement import make_env
 from broil.envs import lava_corridor
 from broil.risk import broil_objective
 from pg import tabular
+from pg.core import broil_step_weights, surrogate_feature_change, surrogate_step_weights
 
 
 def objective(mdp, post, alpha, lam, logits):
@@ -138,3 +140,57 @@ def test_sampled_episodes_follow_the_policy_and_end_in_terminal_states():
     lengths = ep["alive"].sum(axis=0)
     assert np.all(lengths % 2 == 1) and abs(lengths.mean() - (2 / 0.25 - 1)) < 0.1
     assert np.all(ep["terminated"].sum(axis=0) == 1)
+
+
+# ----------------------------------------------------------------- PPO's surrogate weights
+def test_surrogate_feature_change_by_hand():
+    ratio = np.array([1.5, 1.0, 0.5])
+    feature_adv = np.array([[1.0, 0.0], [2.0, 1.0], [-1.0, 3.0]])
+    step_discount = np.array([1.0, 0.9, 0.81])
+    # 1 * 0.5 * (1, 0) + 0 + 0.81 * (-0.5) * (-1, 3) = (0.905, -1.215), over 2 episodes
+    np.testing.assert_allclose(surrogate_feature_change(ratio, feature_adv, step_discount, 2),
+                               [0.4525, -0.6075])
+
+
+def test_surrogate_feature_change_is_the_first_order_change_of_mu():
+    """Sampled episodes of pi, ratios to a nearby pi', the exact feature advantages: the
+    estimate is unbiased for the performance-difference lemma's first-order change,
+    which in turn is mu(pi') - mu(pi) up to second order (both computed exactly)."""
+    mdp, _ = make_env("random-mdp")
+    rng = np.random.default_rng(0)
+    logits = rng.normal(size=(mdp.n_states, mdp.n_actions))
+    pi = tabular.softmax(logits)
+    pi_new = tabular.softmax(logits + 0.05 * rng.normal(size=logits.shape))
+    values = tabular.successor_features(mdp, pi)  # (S, k)
+    next_values = (mdp.transition_matrix @ values).reshape(mdp.n_states, mdp.n_actions, -1)
+    q = mdp.features + mdp.gamma * next_values
+    adv = q - values[:, None, :]  # (S, A, k)
+    first_order = np.einsum("s,sa,sak->k", mdp.state_occupancy(pi), pi_new - pi, adv)
+    change = mdp.feature_expectations(pi_new) - mdp.feature_expectations(pi)
+    np.testing.assert_allclose(first_order, change, atol=0.1 * np.abs(change).max())
+
+    n = 20_000
+    ep = tabular.sample_episodes(mdp, pi, n, rng)
+    s, a, alive = ep["states"], ep["actions"], ep["alive"]
+    discount = mdp.gamma ** np.arange(len(s))[:, None] * alive  # (T, N), 0 once ended
+    ratio = pi_new[s, a] / pi[s, a]
+    estimate = surrogate_feature_change(ratio.ravel(), adv[s, a].reshape(-1, mdp.k),
+                                        discount.ravel(), n)
+    per_episode = np.einsum("tn,tnk->nk", discount * (ratio - 1), adv[s, a])
+    np.testing.assert_allclose(estimate, per_episode.mean(0))
+    se = per_episode.std(0) / np.sqrt(n)
+    assert np.all(np.abs(estimate - first_order) < 4 * se), (estimate, first_order, se)
+
+
+def test_surrogate_step_weights_at_no_change_are_the_batch_weights():
+    mdp, post = make_env("random-mdp")
+    mu = mdp.feature_expectations(np.full((mdp.n_states, mdp.n_actions), 1 / mdp.n_actions))
+    stats = broil_step_weights(mu[None], post, 0.9, 0.5)
+    moved = surrogate_step_weights(stats, np.zeros(mdp.k), post, 0.9, 0.5)
+    np.testing.assert_allclose(moved["w_bar"], stats["w_bar"])
+    # at a change delta they are the batch weights of mu + delta
+    delta = np.random.default_rng(1).normal(size=mdp.k)
+    shifted = surrogate_step_weights(stats, delta, post, 0.9, 0.5)
+    expected = broil_step_weights((mu + delta)[None], post, 0.9, 0.5)
+    for key in ("psi", "c", "w_bar"):
+        np.testing.assert_allclose(shifted[key], expected[key])

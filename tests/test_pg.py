@@ -128,7 +128,8 @@ TINY = dict(epochs=4, steps_per_epoch=400, n_envs=2, train_pi_iters=5, train_v_i
             checkpoint_every=2, hidden=(16, 16))
 
 
-@pytest.mark.parametrize("options", [{}, {"normalize_obs": True}, {"average_last": 0.75}])
+@pytest.mark.parametrize("options", [{}, {"normalize_obs": True}, {"average_last": 0.75},
+                                     {"surrogate_weights": True}])
 def test_resume_after_a_kill_continues_identically(tmp_path, monkeypatch, options):
     # average_last=0.75 averages epochs 2-4: the epoch-2 checkpoint holds a partial sum
     config = Config(**TINY, seed=3, **options)
@@ -219,6 +220,7 @@ def test_non_finite_loss_stops_the_run(tmp_path):
     (dict(alpha=1.0), "alpha"), (dict(lam=2.0), "lam"), (dict(algo="sac"), "algo"),
     (dict(epochs=0), "epochs"), (dict(steps_per_epoch=1, n_envs=4), "steps_per_epoch"),
     (dict(average_last=1.0), "average_last"), (dict(average_last=-0.1), "average_last"),
+    (dict(algo="vpg", surrogate_weights=True), "surrogate_weights"),
 ])
 def test_bad_config(kwargs, match):
     with pytest.raises(ValueError, match=match):
