@@ -49,6 +49,16 @@ def test_sampled_methods_reach_the_lp_optimum(env_name, alpha, lam, epochs, meth
     assert relative_gap(mdp, post, policy, alpha, lam) < TARGET[method]
 
 
+def test_ppo_surrogate_weights_settle_a_tail_of_half_a_hypothesis():
+    """Gridworld alpha 0.99: the tail is half of one of 50 hypotheses, and which one it is
+    changes inside an epoch's PPO steps. With the epoch's c kept fixed (the third round's
+    defaults) PPO stopped at 0.038; re-weighting before every step gets within target
+    (docs/lp-vs-pg.md)."""
+    mdp, post = make_env("gridworld")
+    policy = tabular.train(mdp, post, 0.99, 0.75, method="ppo", seed=0)
+    assert relative_gap(mdp, post, policy, 0.99, 0.75) < TARGET["ppo"]
+
+
 def test_gym_view_monte_carlo_return_matches_exact_return():
     """Discounted feature sums of sampled episodes estimate mu of the policy, unbiased
     (episodes played by the shared roll-out loop, ``pg.run_episodes``)."""
