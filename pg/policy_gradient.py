@@ -577,7 +577,7 @@ def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vect
         if config.normalize_obs:
             refresh_normalizer(actor, batch)
         losses = update(actor, critic, pi_opt, vf_opt, batch, stats, config, epoch,
-                        posterior)
+                        posterior=posterior)
         average.add(actor, epoch)
         seconds = time.perf_counter() - t0
         row = epoch_row(config, epoch, batch["episodes"], stats, losses, seconds)

@@ -180,10 +180,10 @@ def kill_at(monkeypatch, module, epoch):
     name = "update_batch" if module.__name__ == "pg.batched" else "update"
     original = getattr(module, name)
 
-    def update(*args):
+    def update(*args, **kwargs):
         if args[-1] == epoch:
             raise Killed
-        return original(*args)
+        return original(*args, **kwargs)
 
     monkeypatch.setattr(module, name, update)
 
