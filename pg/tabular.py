@@ -332,6 +332,12 @@ def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
 #:   bouncing around the optimum, the mean of the last iterates sits nearer it (VPG
 #:   gridworld (0.95, 0) 0.024 -> 0.010, (0.99, 0.25) 0.029 -> 0.013); neutral for PPO,
 #:   whose rate decays to 0.
+#:
+#: Fourth round (PPO only, seeds 0 / 1 / 2: 80 / 78 / 80 -> 87 / 85 / 87 of 100;
+#: docs/lp-vs-pg.md, docs/agreement/v4/): ``surrogate_weights=True``, the BROIL weights c
+#: re-computed before every PPO step at the first-order surrogate returns, so the steps
+#: stop where tied hypotheses balance instead of pushing one epoch's tail past the kink
+#: (gridworld (0.99, 0.75) 0.038 -> 0.013, random MDP (0.95, 0.25) 0.126 -> 0.009).
 SAMPLED_DEFAULTS = {
     "ppo": {"hidden": (), "pi_lr": 3e-2, "vf_lr": 3e-2, "anneal_lr": True, "ent_coef": 0.01,
             "n_envs": 16, "surrogate_weights": True},
