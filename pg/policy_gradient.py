@@ -9,7 +9,8 @@ Each epoch:
      (``pg.core.broil_advantage``, which also gives the critic's targets): feature GAE
      with the successor-feature critic for VPG and PPO, the feature reward-to-go for RTG;
   4. update the policy (one gradient step for RTG and VPG; clipped surrogate with KL
-     early stopping for PPO) and fit the critic to the feature returns.
+     early stopping for PPO, with ``surrogate_weights`` c re-computed before every step)
+     and fit the critic to the feature returns.
 
 Defaults follow Spinning Up. ``train`` writes a run directory (``pg.runs``) and can resume
 a killed run from its last checkpoint: every epoch starts from freshly reset environments
@@ -344,6 +345,8 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
     it."""
     estimator = "rtg" if config.algo == "rtg" else "gae"
     surrogate = config.surrogate_weights and config.algo == "ppo"
+    if surrogate and posterior is None:
+        raise ValueError("surrogate_weights needs the posterior: update(..., posterior=...)")
     if surrogate:
         feature_adv, targets = feature_advantages(batch, config.gamma, config.gae_lambda,
                                                   estimator)
