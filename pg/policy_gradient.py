@@ -340,9 +340,9 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
     ``pi_loss``, ``v_loss`` (nan without a critic), ``kl`` and ``entropy`` after the
     update, and ``pi_iters`` (policy steps taken). With ``config.surrogate_weights``
     (PPO) each step's advantage is projected on the w_bar of
-    ``pg.core.surrogate_step_weights`` at that step's policy (``posterior`` needed).
-    ``FloatingPointError`` for a non-finite loss, raised before the step that would apply
-    it."""
+    ``pg.core.surrogate_step_weights`` at that step's policy (``ValueError`` without
+    ``posterior``). ``FloatingPointError`` for a non-finite loss, raised before the step
+    that would apply it."""
     estimator = "rtg" if config.algo == "rtg" else "gae"
     surrogate = config.surrogate_weights and config.algo == "ppo"
     if surrogate and posterior is None:
