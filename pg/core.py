@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from scipy import sparse
+from scipy.sparse.linalg import spsolve
 from torch import nn
 from torch.distributions import Categorical, Normal
 
@@ -261,3 +263,102 @@ def ppo_policy_loss(logp, logp_old, advantages, clip_ratio: float):
     loss = -torch.min(ratio * advantages, clipped).mean()
     approx_kl = (logp_old - logp).mean()
     return loss, approx_kl
+
+
+# ----------------------------------------------------------------- psi from a count model
+class TransitionCounts:
+    """psi from every transition sampled so far: off-policy LSTD-Q on one-hot states and
+    actions (Lagoudakis and Parr 2003), which on one-hot features is the certainty-
+    equivalence model. It keeps the counts n(s, a, s') of all batches, the feature sums of
+    each (s, a) and the start states' counts; ``expected_features(policy)`` solves
+
+        Q(s, a) = phi(s, a) + gamma sum_s' P(s' | s, a) sum_a' pi(a' | s') Q(s', a')
+
+    with the empirical P and phi, and returns ``mu = sum_s d0(s) sum_a pi(a | s) Q(s, a)``
+    (k,) for the empirical start distribution d0. The transitions do not depend on the
+    policy, so every epoch's data stays valid for the next policy: the estimate pools all
+    of them without lagging the policy, where a batch's episode mean knows psi only from
+    its own episodes (its noise is mostly the policy's own action draws). Its bias: a
+    (s, a) the policy plays but never sampled counts as Q = 0 until it is.
+
+    For tabular environments only: observations (..., S) one-hot, actions integers in
+    [0, A). A transition into a terminal state goes to an absorbing zero-feature state;
+    truncated steps and each window's last step are left out (their next state is not in
+    the batch; leaving them out depends on the time only, so it biases nothing).
+    """
+
+    def __init__(self, n_states: int, n_actions: int, k: int):
+        self.n_states, self.n_actions, self.k = n_states, n_actions, k
+        # column n_states is the absorbing terminal state
+        self.counts = sparse.csr_matrix((n_states * n_actions, n_states + 1))
+        self.feature_sums = np.zeros((n_states * n_actions, k))
+        self.starts = np.zeros(n_states)
+
+    def add(self, batch: dict) -> None:
+        """Count a batch's transitions: ``obs`` (T, E, S) one-hot, ``act`` (T, E),
+        ``features`` (T, E, k), ``terminated`` and ``done`` (T, E) (``collect``'s arrays).
+        ``ValueError`` for observations that are not one-hot of the S states, actions out
+        of range, or features of another width."""
+        obs = _batch_array(batch, "obs", ndim=3)
+        T, E, S = obs.shape
+        if S != self.n_states or not np.all((obs == 0) | (obs == 1)) or not np.all(
+                obs.sum(-1) == 1):
+            raise ValueError(f"batch['obs'] must be one-hot of {self.n_states} states "
+                             f"(psi_estimator='counts' is for tabular environments), got "
+                             f"shape {obs.shape}")
+        act = _batch_array(batch, "act", shape=(T, E))
+        if not np.all((act == np.round(act)) & (act >= 0) & (act < self.n_actions)):
+            raise ValueError(f"batch['act'] must be integers in [0, {self.n_actions})")
+        features = _batch_array(batch, "features", shape=(T, E, self.k))
+        terminated = _batch_array(batch, "terminated", shape=(T, E)).astype(bool)
+        done = _batch_array(batch, "done", shape=(T, E)).astype(bool)
+        state, act = obs.argmax(-1), act.astype(int)
+        next_state = np.where(terminated[:-1], S, state[1:])
+        keep = ~done[:-1] | terminated[:-1]  # the next state is known
+        rows = (state[:-1] * self.n_actions + act[:-1])[keep]
+        self.counts = self.counts + sparse.csr_matrix(
+            (np.ones(len(rows)), (rows, next_state[keep])), shape=self.counts.shape)
+        np.add.at(self.feature_sums, rows, features[:-1][keep])
+        # each environment's first step, and every step after an episode ended
+        first = np.concatenate([np.ones((1, E), bool), done[:-1]])
+        self.starts += np.bincount(state[first], minlength=S)
+
+    def expected_features(self, policy, gamma: float) -> np.ndarray:
+        """mu (k,): the discounted feature sums of ``policy`` (S, A) from the start states
+        under the counted model. ``ValueError`` before any batch was added or for a
+        policy of another shape."""
+        S, A = self.n_states, self.n_actions
+        policy = np.asarray(policy, float)
+        if policy.shape != (S, A):
+            raise ValueError(f"policy must have shape ({S}, {A}), got {policy.shape}")
+        if not self.starts.sum():
+            raise ValueError("no batch counted yet: add() one first")
+        visits = np.asarray(self.counts.sum(axis=1)).ravel()
+        weight = np.divide(policy.ravel(), visits, out=np.zeros(S * A), where=visits > 0)
+        # (S, S*A): row s averages its actions' empirical transitions with weights pi(a|s)
+        mix = sparse.csr_matrix((weight, (np.repeat(np.arange(S), A), np.arange(S * A))),
+                                shape=(S, S * A))
+        transitions = (mix @ self.counts)[:, :S]
+        step_features = mix @ self.feature_sums
+        successor = spsolve(sparse.identity(S, format="csc") - gamma * transitions.tocsc(),
+                            step_features)
+        successor = np.asarray(successor).reshape(S, self.k)
+        return self.starts @ successor / self.starts.sum()
+
+    def state(self) -> dict:
+        """Tensors for a checkpoint (``pg.runs.save_torch``); ``load`` restores them."""
+        coo = self.counts.tocoo()
+        return {name: torch.as_tensor(np.array(value)) for name, value in (
+            ("rows", coo.row.astype(np.int64)), ("cols", coo.col.astype(np.int64)),
+            ("counts", coo.data), ("feature_sums", self.feature_sums),
+            ("starts", self.starts))}
+
+    def load(self, state: dict | None) -> None:
+        """Restore ``state()``'s arrays (None: nothing counted yet)."""
+        if state is None:
+            return
+        arrays = {name: np.asarray(value) for name, value in state.items()}
+        self.counts = sparse.csr_matrix(
+            (arrays["counts"], (arrays["rows"], arrays["cols"])), shape=self.counts.shape)
+        self.feature_sums = arrays["feature_sums"].astype(float)
+        self.starts = arrays["starts"].astype(float)

@@ -52,6 +52,7 @@ from pg.core import (
     GaussianActor,
     ObservationNormalizer,
     SuccessorCritic,
+    TransitionCounts,
     broil_advantage,
     broil_step_weights,
     feature_advantages,
@@ -63,6 +64,7 @@ from pg.core import (
 from pg.threads import DEFAULT_THREADS, check_threads, torch_threads
 
 ALGOS = ("rtg", "vpg", "ppo")
+PSI_ESTIMATORS = ("episodes", "counts")
 BACKENDS = ("gymnasium", "direct-mujoco")
 #: the environments ``env_backend="direct-mujoco"`` steps
 DIRECT_MUJOCO_ENVS = tuple(BATCHES)
@@ -120,6 +122,14 @@ class Config:
     (``pg.core.surrogate_feature_change``); False keeps the epoch's c for all of them. At
     a kink of the CVaR objective a fixed c points past the optimum for the whole epoch and
     the tail flips the next; re-weighting stops the steps where the hypotheses balance"""
+    psi_estimator: str = dataclasses.field(default="episodes",
+                                           metadata={"choices": PSI_ESTIMATORS})
+    """how each epoch estimates psi, the return under each hypothesis, for the BROIL
+    weights: episodes (the mean discounted feature sums of the batch's episodes, Eq. 8)
+    or counts (tabular environments, one-hot observations and discrete actions: the
+    policy evaluated exactly on the empirical model of every transition sampled so far,
+    off-policy LSTD-Q, ``pg.core.TransitionCounts``; a batch's episode mean is noisier
+    than the ties of a CVaR optimum can bear)"""
     train_pi_iters: int = 80
     """PPO: most policy gradient steps per epoch (RTG and VPG take one)"""
     train_v_iters: int = 80
@@ -178,6 +188,9 @@ class Config:
         if self.surrogate_weights and self.algo != "ppo":
             raise ValueError(f"surrogate_weights needs algo='ppo' (the only method with "
                              f"several policy steps per epoch), got {self.algo!r}")
+        if self.psi_estimator not in PSI_ESTIMATORS:
+            raise ValueError(f"psi_estimator must be one of {PSI_ESTIMATORS}, got "
+                             f"{plain(self.psi_estimator)!r}")
         if self.env_backend not in BACKENDS:
             raise ValueError(f"env_backend must be one of {BACKENDS}, got "
                              f"{plain(self.env_backend)!r}")
@@ -538,6 +551,12 @@ def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vect
     vf_opt = torch.optim.Adam(critic.parameters(), lr=config.vf_lr) if critic else None
     history, start_epoch = [], 0
     average = PolicyAverage(config)
+    counts = None
+    if config.psi_estimator == "counts":
+        if not isinstance(envs.single_action_space, gym.spaces.Discrete):
+            raise ValueError(f"psi_estimator='counts' needs discrete actions (a tabular "
+                             f"environment), got {envs.single_action_space}")
+        counts = TransitionCounts(obs_dim, int(envs.single_action_space.n), k)
 
     checkpoint = None if run_dir is None else run_dir / "checkpoint.pt"
     if resume:
@@ -553,6 +572,8 @@ def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vect
             torch.set_rng_state(state["torch_rng"])
             history, start_epoch = state["history"], state["epoch"]
             average.load(state.get("average"))
+            if counts is not None:
+                counts.load(state.get("counts"))
     if run_dir is not None:
         runs.write_config(run_dir, dataclasses.asdict(config) | {"posterior_spec":
                                                                  spec.to_record()})
@@ -575,8 +596,14 @@ def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vect
         if not np.all(np.isfinite(batch["episodes"]["features"])):
             raise FloatingPointError(f"non-finite feature sums at epoch {epoch}: check the "
                                      "feature function (the weights were not updated)")
-        stats = broil_step_weights(batch["episodes"]["features"], posterior, config.alpha,
-                                   config.lam)
+        if counts is None:
+            psi_features = batch["episodes"]["features"]
+        else:  # the current policy on the model of all transitions so far
+            counts.add(batch)
+            with torch.no_grad():
+                probs = actor.distribution(torch.eye(obs_dim)).probs.double().numpy()
+            psi_features = counts.expected_features(probs, config.gamma)[None, :]
+        stats = broil_step_weights(psi_features, posterior, config.alpha, config.lam)
         if config.normalize_obs:
             refresh_normalizer(actor, batch)
         losses = update(actor, critic, pi_opt, vf_opt, batch, stats, config, epoch,
@@ -595,7 +622,8 @@ def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vect
             if checkpoint_due(config, epoch):
                 save_checkpoint(checkpoint, config, epoch + 1, actor, pi_opt.state_dict(),
                                 critic, None if vf_opt is None else vf_opt.state_dict(),
-                                torch.get_rng_state(), history, average.state())
+                                torch.get_rng_state(), history, average.state(),
+                                None if counts is None else counts.state())
         if bar is not None:
             bar.update(1)
             bar.set_postfix(true_return=f"{row['true_return']:.1f}",
@@ -648,16 +676,18 @@ def checkpoint_due(config: Config, epoch: int) -> bool:
 
 def save_checkpoint(path, config: Config, epochs_done: int, actor, pi_opt_state: dict,
                     critic, vf_opt_state: dict | None, rng_state: torch.Tensor,
-                    history: list, average: dict | None = None) -> None:
+                    history: list, average: dict | None = None,
+                    counts: dict | None = None) -> None:
     """``checkpoint.pt`` (atomic, plain data): everything a resumed run needs to go on as
     if it had not stopped. ``pi_opt_state`` / ``vf_opt_state`` are ``torch.optim.Adam``
     state dicts; ``rng_state`` the torch generator the run samples its actions from;
-    ``average`` the ``PolicyAverage.state`` so far."""
+    ``average`` the ``PolicyAverage.state`` so far; ``counts`` the
+    ``TransitionCounts.state`` (``psi_estimator='counts'``)."""
     runs.save_torch(path, {
         "config": dataclasses.asdict(config), "epoch": epochs_done,
         "actor": actor.state_dict(), "pi_opt": pi_opt_state,
         "critic": None if critic is None else critic.state_dict(), "vf_opt": vf_opt_state,
-        "torch_rng": rng_state, "history": history, "average": average,
+        "torch_rng": rng_state, "history": history, "average": average, "counts": counts,
     })
 
 

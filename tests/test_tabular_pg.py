@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from helpers import random_instance
+from helpers import random_instance, random_policy
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -156,3 +156,113 @@ def test_psi_from_a_window_is_unbiased_when_episode_lengths_vary():
     stderr = np.std(estimates) / np.sqrt(len(estimates))
     assert abs(np.mean(estimates) - exact[0]) < 4 * stderr
     assert np.mean(finished_only) - exact[0] > 10 * stderr  # the inspection paradox
+
+
+# ----------------------------------------------------------------- psi from counts
+def _counted(mdp, epochs, seed=0, n_envs=16, steps=1_600):
+    """TransitionCounts of ``epochs`` batches of a fixed stochastic behaviour policy."""
+    import torch
+
+    from pg.core import CategoricalActor, TransitionCounts
+    from pg.policy_gradient import Config, collect
+
+    torch.manual_seed(seed)
+    actor = CategoricalActor(mdp.n_states, mdp.n_actions, hidden=())
+    config = Config(n_envs=n_envs, steps_per_epoch=steps, gamma=mdp.gamma, seed=seed)
+    envs = TabularVectorEnv(mdp, n_envs, tabular.default_horizon(mdp.gamma))
+    counts = TransitionCounts(mdp.n_states, mdp.n_actions, mdp.features.shape[-1])
+    for epoch in range(epochs):
+        counts.add(collect(envs, actor, None, config, epoch, mdp.features.shape[-1]))
+    return counts
+
+
+def test_counts_evaluate_any_policy_exactly_on_a_deterministic_mdp():
+    """Deterministic transitions and features: once every reachable (s, a) was sampled the
+    counted model is the MDP itself, so the estimate is the exact mu of any policy, also
+    of one that never collected a step (off-policy)."""
+    rng = np.random.default_rng(0)
+    S, A, k = 5, 2, 3
+    P = np.zeros((S, A, S))
+    P[np.arange(S)[:, None], np.arange(A)[None, :], rng.integers(0, S, (S, A))] = 1.0
+    P[:, 0, :] = np.roll(np.eye(S), 1, axis=1)  # action 0 walks a cycle: all reachable
+    mdp = TabularMDP(P, np.eye(S)[0], 0.9, rng.normal(size=(S, A, k)))
+    counts = _counted(mdp, epochs=2)
+    for _ in range(3):
+        policy = rng.dirichlet(np.ones(A), size=S)
+        np.testing.assert_allclose(counts.expected_features(policy, mdp.gamma),
+                                   mdp.feature_expectations(policy), rtol=1e-9, atol=1e-9)
+
+
+def test_counts_converge_to_the_exact_mu_of_another_policy():
+    """On a random MDP with stochastic transitions the counted model's mu of a policy
+    that collected nothing approaches the exact one as batches accumulate, about like
+    1 / sqrt(batches) (64 batches: 1/8 of one batch's error expected)."""
+    mdp, _ = random_instance(6, 3, 3, 2, seed=1, concentration=0.5)
+    target = random_policy(mdp, seed=5)
+    exact = mdp.feature_expectations(target)
+    errors = {n: np.abs(_counted(mdp, n).expected_features(target, mdp.gamma) - exact).max()
+              for n in (1, 64)}
+    assert errors[64] < errors[1] / 4
+    assert errors[64] < 0.01 * np.abs(exact).max()
+
+
+def test_counts_refuse_what_is_not_tabular():
+    from pg.core import TransitionCounts
+
+    counts = TransitionCounts(3, 2, 1)
+    batch = {"obs": np.eye(3)[[0, 1, 2, 0]][:, None, :], "act": np.zeros((4, 1)),
+             "features": np.zeros((4, 1, 1)), "terminated": np.zeros((4, 1)),
+             "done": np.zeros((4, 1))}
+    with pytest.raises(ValueError, match="no batch counted yet"):
+        counts.expected_features(np.full((3, 2), 0.5), 0.9)
+    with pytest.raises(ValueError, match="one-hot of 3 states"):
+        counts.add({**batch, "obs": batch["obs"] * 0.5})
+    with pytest.raises(ValueError, match=r"integers in \[0, 2\)"):
+        counts.add({**batch, "act": np.full((4, 1), 2.0)})
+    counts.add(batch)
+    with pytest.raises(ValueError, match=r"policy must have shape \(3, 2\)"):
+        counts.expected_features(np.full((2, 3), 0.5), 0.9)
+    with pytest.raises(ValueError, match="discrete actions"):
+        from pg.policy_gradient import Config, train
+
+        train(Config(env="Pendulum-v1", psi_estimator="counts", epochs=1,
+                     steps_per_epoch=8, n_envs=1), progress=False)
+    with pytest.raises(ValueError, match="psi_estimator must be one of"):
+        Config(psi_estimator="critic")
+
+
+def test_resume_with_counts_continues_identically(tmp_path, monkeypatch):
+    """The counts are part of the checkpoint: a run killed after its epoch-2 checkpoint
+    and resumed ends with the uninterrupted run's history and weights."""
+    import torch
+
+    import pg.policy_gradient as train_module
+    from pg.policy_gradient import Config, train
+    from pg.tabular import tabular_posterior_spec
+
+    mdp, post = make_env("random-mdp")
+    config = Config(env="tabular", posterior="tabular", algo="ppo", epochs=4,
+                    steps_per_epoch=400, n_envs=4, hidden=(), checkpoint_every=2,
+                    gamma=mdp.gamma, psi_estimator="counts", surrogate_weights=True)
+    kwargs = {"spec": tabular_posterior_spec(post), "progress": False,
+              "vector_env_fn": lambda: TabularVectorEnv(mdp, 4, 100)}
+    full = train(config, run_dir=tmp_path / "full", **kwargs)
+    real_update, calls = train_module.update, {"n": 0}
+
+    def dies_in_epoch_four(*args, **kw):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise KeyboardInterrupt
+        return real_update(*args, **kw)
+
+    monkeypatch.setattr(train_module, "update", dies_in_epoch_four)
+    with pytest.raises(KeyboardInterrupt):
+        train(config, run_dir=tmp_path / "killed", **kwargs)
+    monkeypatch.setattr(train_module, "update", real_update)
+    resumed = train(config, run_dir=tmp_path / "killed", resume=True, **kwargs)
+    drop = {"steps_per_second", "seconds"}
+    assert ([{k: v for k, v in r.items() if k not in drop} for r in resumed.history]
+            == [{k: v for k, v in r.items() if k not in drop} for r in full.history])
+    for a, b in zip(full.actor.state_dict().values(), resumed.actor.state_dict().values(),
+                    strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
