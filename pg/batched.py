@@ -580,8 +580,10 @@ def train_batch(configs: list[Config], run_dirs=None, spec: PosteriorSpec | None
     directory holds a checkpoint goes on from it, as if it had not stopped, the others
     start afresh; agents that stopped at different epochs (a kill between two agents'
     checkpoints) are trained as one batch per epoch they resume from. ``ValueError`` for a
-    checkpoint written for another config, or a damaged one. ``spec`` overrides the
-    configs' posterior; torch uses ``threads`` threads."""
+    checkpoint written for another config, or a damaged one, and for configs with
+    ``average_last``, ``surrogate_weights`` or ``psi_estimator='counts'`` (single-agent
+    features, ``pg.train``). ``spec`` overrides the configs' posterior; torch uses
+    ``threads`` threads."""
     configs = check_batch(configs)
     run_dirs = check_run_dirs(run_dirs, len(configs))
     check_threads(threads)
@@ -597,6 +599,10 @@ def train_batch(configs: list[Config], run_dirs=None, spec: PosteriorSpec | None
         raise ValueError("surrogate_weights must be False for a batch (not yet: the batched "
                          "update keeps each epoch's BROIL weights); train those agents "
                          "with pg.train")
+    if configs[0].psi_estimator != "episodes":
+        raise ValueError("psi_estimator must be 'episodes' for a batch (the batched trainer "
+                         "steps MuJoCo environments; 'counts' is for tabular ones): train "
+                         "those agents with pg.train")
     with torch_threads(threads), ExitStack() as held:
         for run_dir in run_dirs:
             if run_dir is not None:

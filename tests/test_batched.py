@@ -118,6 +118,7 @@ def test_agents_may_differ_only_in_alpha_lam_and_seed(field, value):
     ([SMALL, SMALL], ["a", "a"], "all be different"),
     ([dataclasses.replace(SMALL, average_last=0.5)], None, "average_last"),
     ([dataclasses.replace(SMALL, surrogate_weights=True)], None, "surrogate_weights"),
+    ([dataclasses.replace(SMALL, psi_estimator="counts")], None, "psi_estimator"),
 ])
 def test_bad_batches_are_refused(configs, run_dirs, match, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
