@@ -278,7 +278,9 @@ class TransitionCounts:
     (k,) for the empirical start distribution d0. The transitions do not depend on the
     policy, so every epoch's data stays valid for the next policy: the estimate pools all
     of them without lagging the policy, where a batch's episode mean knows psi only from
-    its own episodes (its noise is mostly the policy's own action draws). Its bias: a
+    its own episodes (its noise is mostly the policy's own action draws). It is
+    consistent, not unbiased: the solve is nonlinear in the counts, so its bias falls
+    like 1 / (transitions counted), below the noise of the pooled epochs (tested); and a
     (s, a) the policy plays but never sampled counts as Q = 0 until it is.
 
     For tabular environments only: observations (..., S) one-hot, actions integers in

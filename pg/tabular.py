@@ -15,6 +15,11 @@
   the discounted feature sums of sampled episodes estimate the LP's discounted return
   without bias (episodes end in absorbing zero-feature states, or are truncated after
   ``horizon`` steps, where gamma^horizon is negligible, and bootstrapped by the critic).
+  One default differs from the gymnasium path's: psi, the return under each hypothesis
+  that the BROIL weights c come from, is the policy evaluated on the count model of
+  every transition sampled so far (``psi_estimator="counts"``, ``pg.core.TransitionCounts``,
+  possible because the observations are one-hot states), not the batch's episode mean,
+  whose noise is larger than the ties of a CVaR optimum can bear.
 
 The gradient check: ``exact_gradient(mdp, posterior, alpha, lam, logits)`` is the exact
 (super)gradient of the discounted BROIL objective with respect to the logits of a softmax
@@ -338,11 +343,21 @@ def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
 #: re-computed before every PPO step at the first-order surrogate returns, so the steps
 #: stop where tied hypotheses balance instead of pushing one epoch's tail past the kink
 #: (gridworld (0.99, 0.75) 0.038 -> 0.013, random MDP (0.95, 0.25) 0.126 -> 0.009).
+#:
+#: Sixth round (all three methods; docs/lp-vs-pg.md, docs/agreement/v6/):
+#: ``psi_estimator="counts"``, psi from the count model of every transition sampled so
+#: far (``pg.core.TransitionCounts``) instead of the batch's episode mean. Where all ten
+#: hypotheses tie at the random MDP's optimum the gap follows the error of psi, and one
+#: batch knows psi to about 0.27; the pooled model to about 0.013 after 100 epochs,
+#: without lagging the policy (PPO, seed 0, random MDP (0.9, 0) 0.213 -> 0.012, (0.5, 0)
+#: 0.145 -> 0.014; VPG (0.9, 0) 0.126 -> 0.058; reward-to-go (0.99, 0) 0.134 -> 0.053).
 SAMPLED_DEFAULTS = {
     "ppo": {"hidden": (), "pi_lr": 3e-2, "vf_lr": 3e-2, "anneal_lr": True, "ent_coef": 0.01,
-            "n_envs": 16, "surrogate_weights": True},
-    "vpg": {"hidden": (), "pi_lr": 1e-1, "vf_lr": 1e-2, "n_envs": 16, "average_last": 0.2},
-    "rtg": {"hidden": (), "pi_lr": 1e-1, "n_envs": 16, "average_last": 0.2},
+            "n_envs": 16, "surrogate_weights": True, "psi_estimator": "counts"},
+    "vpg": {"hidden": (), "pi_lr": 1e-1, "vf_lr": 1e-2, "n_envs": 16, "average_last": 0.2,
+            "psi_estimator": "counts"},
+    "rtg": {"hidden": (), "pi_lr": 1e-1, "n_envs": 16, "average_last": 0.2,
+            "psi_estimator": "counts"},
 }
 
 

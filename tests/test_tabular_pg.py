@@ -59,6 +59,16 @@ def test_ppo_surrogate_weights_settle_a_tail_of_half_a_hypothesis():
     assert relative_gap(mdp, post, policy, 0.99, 0.75) < TARGET["ppo"]
 
 
+def test_ppo_reaches_a_tied_optimum_with_counted_psi():
+    """Random MDP (0.9, 0): at the LP optimum all ten hypotheses' returns are 0, so the gap
+    follows the error of psi. With each batch's episode mean (error about 0.27) PPO
+    stopped at 0.213; psi from the count model of all epochs (``psi_estimator="counts"``,
+    the default) gets within target (docs/lp-vs-pg.md, sixth round)."""
+    mdp, post = make_env("random-mdp")
+    policy = tabular.train(mdp, post, 0.9, 0.0, method="ppo", seed=0)
+    assert relative_gap(mdp, post, policy, 0.9, 0.0) < TARGET["ppo"]
+
+
 def test_gym_view_monte_carlo_return_matches_exact_return():
     """Discounted feature sums of sampled episodes estimate mu of the policy, unbiased
     (episodes played by the shared roll-out loop, ``pg.run_episodes``)."""
@@ -266,3 +276,31 @@ def test_resume_with_counts_continues_identically(tmp_path, monkeypatch):
     for a, b in zip(full.actor.state_dict().values(), resumed.actor.state_dict().values(),
                     strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_counts_are_consistent_where_episode_lengths_vary():
+    """The count model is a nonlinear function of its counts, so one small batch's
+    estimate is biased (here about 3 of its standard errors over 300 batches), but the
+    bias falls like 1 / transitions: pooled over the 300 batches, as training pools its
+    epochs, the estimate is as close to the exact mu as the mean of 300 unbiased
+    one-batch estimates would be."""
+    import torch
+
+    from pg.core import CategoricalActor, TransitionCounts
+    from pg.policy_gradient import Config, collect
+
+    torch.manual_seed(0)
+    mdp = variable_length_mdp()
+    exact = mdp.feature_expectations(np.ones((4, 1)))[0]
+    actor = CategoricalActor(4, 1, hidden=(4,))
+    config = Config(n_envs=16, steps_per_epoch=16 * 30, gamma=mdp.gamma)
+    envs = TabularVectorEnv(mdp, 16, horizon=2_000)
+    pooled, single = TransitionCounts(4, 1, 1), []
+    for epoch in range(300):
+        batch = collect(envs, actor, None, config, epoch, k=1)
+        one = TransitionCounts(4, 1, 1)
+        one.add(batch)
+        pooled.add(batch)
+        single.append(one.expected_features(np.ones((4, 1)), mdp.gamma)[0])
+    stderr = np.std(single) / np.sqrt(len(single))
+    assert abs(pooled.expected_features(np.ones((4, 1)), mdp.gamma)[0] - exact) < 2 * stderr
