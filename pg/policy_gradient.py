@@ -519,7 +519,9 @@ def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
     ``vector_env_fn`` is given), when ``vector_env_fn`` makes other than ``config.n_envs``
     environments, when ``resume`` finds no checkpoint in ``run_dir`` or one that is damaged
     or written for another config, or when ``config.tensorboard`` is set without the
-    tensorboard package. ``FloatingPointError`` for non-finite feature sums or losses.
+    tensorboard package, and for ``psi_estimator='counts'`` on an environment without
+    discrete actions or one-hot observations. ``FloatingPointError`` for non-finite
+    feature sums or losses.
     """
     check_threads(threads)
     # the names in config, looked up before anything is built or written
