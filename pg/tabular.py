@@ -49,7 +49,6 @@ from pg.policy_gradient import train as pg_train
 from pg.reference import paper_weights
 
 METHODS = ("exact", "ppo", "vpg", "rtg")
-DEFAULT_EPOCHS = 100  # of the sampled methods; ``broil validate`` uses it too
 
 
 def softmax(logits: np.ndarray) -> np.ndarray:
@@ -330,8 +329,8 @@ def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
 #: 86 of 100; docs/lp-vs-pg.md, docs/agreement/remedies/):
 #:
 #: * ``n_envs=16``: the epoch's 4,000 steps in a quarter of the roll-out loop's Python
-#:   iterations (a 50-epoch PPO setting 19 s -> 10 s), which pays for ``DEFAULT_EPOCHS =
-#:   100``: more data where the batch's tail weights jump (PPO gridworld (0.99, 0) 0.065
+#:   iterations (a 50-epoch PPO setting 19 s -> 10 s), which pays for 100 epochs (from
+#:   50): more data where the batch's tail weights jump (PPO gridworld (0.99, 0) 0.065
 #:   -> 0.014, PointBot grid (0.95, 0) 0.016 -> 0.008).
 #: * VPG's and reward-to-go's ``average_last=0.2``: their constant-rate steps keep
 #:   bouncing around the optimum, the mean of the last iterates sits nearer it (VPG
@@ -351,27 +350,43 @@ def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
 #: batch knows psi to about 0.27; the pooled model to about 0.013 after 100 epochs,
 #: without lagging the policy (PPO, seed 0, random MDP (0.9, 0) 0.213 -> 0.012, (0.5, 0)
 #: 0.145 -> 0.014; VPG (0.9, 0) 0.126 -> 0.058; reward-to-go (0.99, 0) 0.134 -> 0.053).
+#:
+#: Seventh round (VPG and reward-to-go; docs/lp-vs-pg.md, docs/agreement/v7/): more,
+#: smaller epochs. Their one gradient step per epoch was the limit, not the noise (psi is
+#: counted): at the random MDP's optima, where all ten hypotheses tie, 100 steps left VPG
+#: at 0.022-0.101. VPG takes 800 epochs of 500 steps at rate 5e-2, with a critic of 10
+#: steps per epoch at 5e-2 (80 steps were 2/3 of its time); seed 0, random MDP (0.9, 0.25)
+#: 0.098 -> 0.009, (0.9, 0.5) 0.101 -> 0.008. Reward-to-go takes 400 epochs of 1,000. A
+#: window that cuts an episode leaves reward-to-go without its tail and VPG with a
+#: bootstrap from a critic of few steps, so the windows must outlast most episodes: 4
+#: environments (125 and 250 steps each). 16 environments' 31-step windows took
+#: reward-to-go on the gridworld from 24 to 10 of 25 and VPG on the PointBot grid (0.99,
+#: 0) from 0.001 to 0.208.
 SAMPLED_DEFAULTS = {
-    "ppo": {"hidden": (), "pi_lr": 3e-2, "vf_lr": 3e-2, "anneal_lr": True, "ent_coef": 0.01,
-            "n_envs": 16, "surrogate_weights": True, "psi_estimator": "counts"},
-    "vpg": {"hidden": (), "pi_lr": 1e-1, "vf_lr": 1e-2, "n_envs": 16, "average_last": 0.2,
+    "ppo": {"epochs": 100, "steps_per_epoch": 4000, "hidden": (), "pi_lr": 3e-2,
+            "vf_lr": 3e-2, "anneal_lr": True, "ent_coef": 0.01, "n_envs": 16,
+            "surrogate_weights": True, "psi_estimator": "counts"},
+    "vpg": {"epochs": 800, "steps_per_epoch": 500, "hidden": (), "pi_lr": 5e-2,
+            "vf_lr": 5e-2, "train_v_iters": 10, "n_envs": 4, "average_last": 0.2,
             "psi_estimator": "counts"},
-    "rtg": {"hidden": (), "pi_lr": 1e-1, "n_envs": 16, "average_last": 0.2,
-            "psi_estimator": "counts"},
+    "rtg": {"epochs": 400, "steps_per_epoch": 1000, "hidden": (), "pi_lr": 5e-2,
+            "n_envs": 4, "average_last": 0.2, "psi_estimator": "counts"},
 }
 
 
 def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
           lam: float = 0.5, method: str = "exact", seed: int = 0,
-          epochs: int = DEFAULT_EPOCHS,
-          steps_per_epoch: int = 4000, horizon: int | None = None, history=None,
+          epochs: int | None = None, steps_per_epoch: int | None = None,
+          horizon: int | None = None, history=None,
           vectorized: bool = True, threads: int | None = 1, **options) -> np.ndarray:
     """A BROIL policy (S, A) for a tabular MDP; see the module docstring for the methods.
 
     ``options`` go to ``exact_natural_gradient`` (iterations; step_size and
     adversary_step, else each pair of ``EXACT_STEPS`` is run and the best kept) or to
     ``pg.policy_gradient.Config`` (pi_lr, n_envs, ...; unless given, the sampled methods
-    take ``SAMPLED_DEFAULTS``). ``history``, a list, receives the
+    take ``SAMPLED_DEFAULTS``, ``epochs`` and ``steps_per_epoch`` too: 100 x 4,000 steps
+    for PPO, 800 x 500 for VPG, 400 x 1,000 for reward-to-go). ``history``, a list,
+    receives the
     exact objective after every iteration (exact) or epoch (sampled methods). The
     sampled methods run on ``threads`` torch threads (``pg.threads``). ``ValueError`` for
     an unknown ``method``, alpha or lam out of range, a posterior whose features do not
@@ -387,12 +402,14 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
                                           **options)
         return _best_of_step_sizes(mdp, posterior, alpha, lam, history, options)
 
+    options.update({name: value for name, value in (("epochs", epochs),
+                                                    ("steps_per_epoch", steps_per_epoch))
+                    if value is not None})
     for name, value in SAMPLED_DEFAULTS[method].items():
         options.setdefault(name, value)
     horizon = horizon or default_horizon(mdp.gamma)
     config = Config(env="tabular", posterior="tabular", algo=method, alpha=alpha, lam=lam,
-                    epochs=epochs, steps_per_epoch=steps_per_epoch, gamma=mdp.gamma,
-                    seed=seed, **options)
+                    gamma=mdp.gamma, seed=seed, **options)
     spec = tabular_posterior_spec(posterior)
     callback = None
     if history is not None:

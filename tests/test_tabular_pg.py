@@ -28,24 +28,24 @@ def test_exact_method_matches_the_lp_on_random_mdps(seed, alpha, lam):
 
 # Two settings of each agreement environment where the sampled methods reach the LP's
 # optimum at pg.tabular.train's defaults (docs/lp-vs-pg.md, docs/agreement/linear/): the
-# lava corridor and the gridworld get there in 20 epochs; the discretised PointBot
-# (horizon 917) and the random MDP get the default 100. The random MDP's settings are a
-# risk-averse one without the ties of its other risk-averse optima, and a risk-neutral one
-# (lam = 1), where the (64, 64) networks of before stopped at 0.026.
-CONVERGING = [("lava", 0.9, 0.0, 20), ("lava", 0.95, 0.5, 20), ("gridworld", 0.0, 0.0, 20),
-              ("gridworld", 0.9, 1.0, 20), ("pointbot-grid", 0.5, 0.75, None),
-              ("pointbot-grid", 0.95, 0.5, None), ("random-mdp", 0.5, 0.75, None),
-              ("random-mdp", 0.9, 1.0, None)]
+# lava corridor and the gridworld get there in a fifth of the default epochs; the
+# discretised PointBot (horizon 917) and the random MDP get them all. The random MDP's
+# settings are a risk-averse one without the ties of its other risk-averse optima, and a
+# risk-neutral one (lam = 1), where the (64, 64) networks of before stopped at 0.026.
+CONVERGING = [("lava", 0.9, 0.0, 0.2), ("lava", 0.95, 0.5, 0.2), ("gridworld", 0.0, 0.0, 0.2),
+              ("gridworld", 0.9, 1.0, 0.2), ("pointbot-grid", 0.5, 0.75, 1.0),
+              ("pointbot-grid", 0.95, 0.5, 1.0), ("random-mdp", 0.5, 0.75, 1.0),
+              ("random-mdp", 0.9, 1.0, 1.0)]
 TARGET = {"ppo": 0.02, "vpg": 0.02, "rtg": 0.05}
 
 
-@pytest.mark.parametrize("env_name, alpha, lam, epochs, method", [
+@pytest.mark.parametrize("env_name, alpha, lam, budget, method", [
     (*setting, method) for setting in CONVERGING for method in TARGET
     if method != "rtg" or setting[0] in ("lava", "random-mdp")])
-def test_sampled_methods_reach_the_lp_optimum(env_name, alpha, lam, epochs, method):
+def test_sampled_methods_reach_the_lp_optimum(env_name, alpha, lam, budget, method):
     mdp, post = make_env(env_name)
-    policy = tabular.train(mdp, post, alpha, lam, method=method, seed=0,
-                           epochs=epochs or tabular.DEFAULT_EPOCHS)
+    epochs = round(budget * tabular.SAMPLED_DEFAULTS[method]["epochs"])
+    policy = tabular.train(mdp, post, alpha, lam, method=method, seed=0, epochs=epochs)
     assert relative_gap(mdp, post, policy, alpha, lam) < TARGET[method]
 
 
@@ -99,6 +99,21 @@ def test_roll_outs_are_reproducible_from_the_seed():
         np.testing.assert_array_equal(a["features"], b["features"])
     assert any(not np.array_equal(a["features"], b["features"])
                for a, b in zip(first, other, strict=True))
+
+
+def test_sampled_methods_take_their_own_default_epochs():
+    """VPG and reward-to-go take one step per epoch, so their defaults split the budget
+    into more epochs than PPO's; ``train`` runs ``SAMPLED_DEFAULTS[method]["epochs"]``
+    unless told (one ``history`` entry per epoch)."""
+    env = lava_corridor()
+    history: list[float] = []
+    tabular.train(env.mdp, env.posterior, 0.9, 0.5, method="rtg", steps_per_epoch=40,
+                  history=history)
+    assert len(history) == tabular.SAMPLED_DEFAULTS["rtg"]["epochs"] == 400
+    history.clear()
+    tabular.train(env.mdp, env.posterior, 0.9, 0.5, method="rtg", epochs=3,
+                  steps_per_epoch=40, history=history)
+    assert len(history) == 3
 
 
 def test_bad_method():

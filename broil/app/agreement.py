@@ -64,15 +64,25 @@ def policy_gap(mdp, posterior, policy, alpha: float, lam: float) -> float:
                         evaluate_policy(mdp, posterior, policy, alpha, lam).objective)
 
 
+def sampled_epochs(method: str, epochs: int | None = None) -> int | None:
+    """``epochs``, or when None the method's default (``pg.tabular.SAMPLED_DEFAULTS``;
+    None for ``exact``, which counts iterations)."""
+    if epochs is not None or method == "exact":
+        return epochs
+    return tabular.SAMPLED_DEFAULTS[method]["epochs"]
+
+
 def measure_setting(mdp, post, env_name: str, method: str, alpha: float, lam: float,
-                    seed: int = 0, epochs: int = tabular.DEFAULT_EPOCHS, **options) -> dict:
+                    seed: int = 0, epochs: int | None = None, **options) -> dict:
     """Train ``method`` at (alpha, lam) and compare with the LP: the row of one setting
     (LP optimum, uniform policy, the method's policy, the gap, the gap after every
-    iteration / epoch in ``gap_history``)."""
+    iteration / epoch in ``gap_history``). ``epochs`` None: the method's default
+    (``sampled_epochs``)."""
     best = solve_broil(mdp, post, alpha, lam)
     base = uniform_objective(mdp, post, alpha, lam)
     history: list[float] = []
     start = time.perf_counter()
+    epochs = sampled_epochs(method, epochs)
     kwargs = dict(options) if method == "exact" else dict(options, epochs=epochs)
     policy = tabular.train(mdp, post, alpha, lam, method=method, seed=seed, history=history,
                            **kwargs)
@@ -84,11 +94,12 @@ def measure_setting(mdp, post, env_name: str, method: str, alpha: float, lam: fl
         "objective": ev.objective, "expected_return": ev.expected_return, "cvar": ev.cvar,
         "gap": relative_gap(best.objective, base, ev.objective), "seconds": seconds,
         "gap_history": [relative_gap(best.objective, base, v) for v in history],
+        "epochs": epochs,
     }
 
 
 def measure(env_name: str, method: str, alphas=ALPHAS, lams=LAMS, seed: int = 0,
-            epochs: int = tabular.DEFAULT_EPOCHS, progress=None, **options) -> list[dict]:
+            epochs: int | None = None, progress=None, **options) -> list[dict]:
     """One row per (alpha, lam) (``measure_setting``); ``random-mdp`` is the one of
     ``seed``."""
     mdp, post = make_env(env_name, seed)
@@ -115,7 +126,7 @@ def _setting_job(job) -> dict:
     path, env_name, method, alpha, lam, seed, epochs = job
     mdp, post = _instance(env_name)
     row = measure_setting(mdp, post, env_name, method, alpha, lam, seed, epochs)
-    row["epochs"], row["defaults"] = epochs, _defaults_record(method)
+    row["defaults"] = _defaults_record(method)
     write_json(path, row)
     return row
 
@@ -125,12 +136,13 @@ def _defaults_record(method: str) -> dict:
     return json.loads(json.dumps(tabular.SAMPLED_DEFAULTS.get(method, {})))
 
 
-def _row_is_current(path: Path, method: str, epochs: int) -> bool:
+def _row_is_current(path: Path, method: str, epochs: int | None) -> bool:
     """Whether ``path`` holds a row measured with this budget and these defaults."""
     if not path.exists():
         return False
     row = json.loads(path.read_text())
-    return row.get("epochs") == epochs and row.get("defaults") == _defaults_record(method)
+    return (row.get("epochs") == sampled_epochs(method, epochs)
+            and row.get("defaults") == _defaults_record(method))
 
 
 def table_folder(root, env_name: str, method: str, seed: int) -> Path:
@@ -140,7 +152,7 @@ def table_folder(root, env_name: str, method: str, seed: int) -> Path:
 
 
 def agreement_table(root, envs=ENVS, methods=SAMPLED_METHODS, alphas=ALPHAS, lams=LAMS,
-                    seeds=(0,), epochs: int = tabular.DEFAULT_EPOCHS, workers: int = 2,
+                    seeds=(0,), epochs: int | None = None, workers: int = 2,
                     log=print) -> list[Path]:
     """Every (env, method, alpha, lam, seed) of the agreement table, on ``workers``
     processes, resumable: each setting's row is written to

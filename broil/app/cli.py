@@ -222,12 +222,14 @@ def _parser() -> argparse.ArgumentParser:
                       help="comma-separated alphas (default %(default)s). " + ALPHA_HELP)
     p_va.add_argument("--lams", default="0,0.25,0.5,0.75,1",
                       help="comma-separated lams (default %(default)s). " + LAM_HELP)
-    p_va.add_argument("--epochs", type=int, default=tabular.DEFAULT_EPOCHS,
-                      help="epochs per run (sampled methods; default %(default)s, that of "
-                      "pg.tabular.train)")
+    p_va.add_argument("--epochs", type=int, default=None,
+                      help="epochs per run (sampled methods; default: that of "
+                      "pg.tabular.train, " + ", ".join(
+                          f"{values['epochs']} for {method.upper()}"
+                          for method, values in tabular.SAMPLED_DEFAULTS.items()) + ")")
     p_va.add_argument("--pi-lr", type=float, default=None,
                       help="policy learning rate of the sampled methods (default: "
-                           "pg.tabular.SAMPLED_DEFAULTS, 3e-2 for PPO, 1e-1 for VPG and RTG, "
+                           "pg.tabular.SAMPLED_DEFAULTS, 3e-2 for PPO, 5e-2 for VPG and RTG, "
                            "which take one step per epoch)")
     p_va.add_argument("--seed", type=int, default=0,
                       help="training seed; for random-mdp also the seed of the MDP "
