@@ -69,6 +69,15 @@ def test_ppo_reaches_a_tied_optimum_with_counted_psi():
     assert relative_gap(mdp, post, policy, 0.9, 0.0) < TARGET["ppo"]
 
 
+def test_vpg_reaches_a_tied_optimum_with_more_smaller_epochs():
+    """Random MDP (0.9, 0.25), all ten hypotheses tied at the optimum: VPG's one step per
+    epoch stopped at 0.098 in 100 epochs of 4,000 steps (sixth round); the same steps in
+    800 epochs of 500 (the default since the seventh round) get within target."""
+    mdp, post = make_env("random-mdp")
+    policy = tabular.train(mdp, post, 0.9, 0.25, method="vpg", seed=0)
+    assert relative_gap(mdp, post, policy, 0.9, 0.25) < TARGET["vpg"]
+
+
 def test_gym_view_monte_carlo_return_matches_exact_return():
     """Discounted feature sums of sampled episodes estimate mu of the policy, unbiased
     (episodes played by the shared roll-out loop, ``pg.run_episodes``)."""
