@@ -361,7 +361,7 @@ def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
 #: bootstrap from a critic of few steps, so the windows must outlast most episodes: 4
 #: environments (125 and 250 steps each). 16 environments' 31-step windows took
 #: reward-to-go on the gridworld from 24 to 10 of 25 and VPG on the PointBot grid (0.99,
-#: 0) from 0.001 to 0.208.
+#: 0) from 0.002 to 0.208.
 SAMPLED_DEFAULTS = {
     "ppo": {"epochs": 100, "steps_per_epoch": 4000, "hidden": (), "pi_lr": 3e-2,
             "vf_lr": 3e-2, "anneal_lr": True, "ent_coef": 0.01, "n_envs": 16,
