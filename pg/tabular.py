@@ -384,9 +384,8 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
     ``options`` go to ``exact_natural_gradient`` (iterations; step_size and
     adversary_step, else each pair of ``EXACT_STEPS`` is run and the best kept) or to
     ``pg.policy_gradient.Config`` (pi_lr, n_envs, ...; unless given, the sampled methods
-    take ``SAMPLED_DEFAULTS``, ``epochs`` and ``steps_per_epoch`` too: 100 x 4,000 steps
-    for PPO, 800 x 500 for VPG, 400 x 1,000 for reward-to-go). ``history``, a list,
-    receives the
+    take ``SAMPLED_DEFAULTS``, ``epochs`` and ``steps_per_epoch`` included: VPG and
+    reward-to-go take more, smaller epochs than PPO). ``history``, a list, receives the
     exact objective after every iteration (exact) or epoch (sampled methods). The
     sampled methods run on ``threads`` torch threads (``pg.threads``). ``ValueError`` for
     an unknown ``method``, alpha or lam out of range, a posterior whose features do not
@@ -402,11 +401,9 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
                                           **options)
         return _best_of_step_sizes(mdp, posterior, alpha, lam, history, options)
 
-    options.update({name: value for name, value in (("epochs", epochs),
-                                                    ("steps_per_epoch", steps_per_epoch))
-                    if value is not None})
-    for name, value in SAMPLED_DEFAULTS[method].items():
-        options.setdefault(name, value)
+    budget = {"epochs": epochs, "steps_per_epoch": steps_per_epoch}
+    options = SAMPLED_DEFAULTS[method] | {name: value for name, value in budget.items()
+                                          if value is not None} | options
     horizon = horizon or default_horizon(mdp.gamma)
     config = Config(env="tabular", posterior="tabular", algo=method, alpha=alpha, lam=lam,
                     gamma=mdp.gamma, seed=seed, **options)
