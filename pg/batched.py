@@ -44,7 +44,13 @@ from broil._validation import check_env_id
 from broil.envs.wrappers import PosteriorSpec, get_posterior
 from broil.io import exclusive_directory, reading
 from pg import runs
-from pg.core import CategoricalActor, SuccessorCritic, broil_step_weights, feature_advantages
+from pg.core import (
+    CategoricalActor,
+    SuccessorCritic,
+    broil_step_weights,
+    distribution_entropy,
+    feature_advantages,
+)
 from pg.policy_gradient import (
     CHECKPOINT,
     CHECKPOINT_FIX,
@@ -223,8 +229,8 @@ class StackedAgents:
 
     def entropy(self, dist) -> torch.Tensor:
         """(K,): each agent's mean entropy over its rows."""
-        entropy = dist.entropy()
-        return (entropy if self.discrete else entropy.sum(-1)).mean(-1)
+        per_row = distribution_entropy(dist)
+        return (per_row if self.discrete else per_row.sum(-1)).mean(-1)
 
     def values(self, obs: torch.Tensor) -> torch.Tensor:
         """psi(s) of every row, (K, N, k)."""

@@ -81,6 +81,30 @@ class CategoricalActor(nn.Module):
         """log pi(act | obs) of integer actions (...,), shape (...)."""
         return dist.log_prob(act)
 
+    def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One action per observation (..., obs_dim) and its log-probability, both (...):
+        the very operations of ``distribution(obs).sample()`` and ``log_prob`` (the same
+        random numbers, the same values) without building the distribution object, whose
+        Python overhead was a third of a roll-out step on small networks."""
+        logits = self.logits(self.obs_norm(obs))
+        logits = logits - logits.logsumexp(dim=-1, keepdim=True)  # as Categorical's
+        probs = torch.softmax(logits, dim=-1)
+        act = torch.multinomial(probs.reshape(-1, probs.shape[-1]), 1, True)
+        return act.reshape(probs.shape[:-1]), logits.reshape(-1, probs.shape[-1]).gather(
+            -1, act).reshape(probs.shape[:-1])
+
+
+def distribution_entropy(dist) -> torch.Tensor:
+    """The entropy of every distribution of a batch: (...) for a ``Categorical`` of batch
+    shape (...), (..., act_dim) for a ``Normal``. A Categorical's is ``-sum_a p log p``
+    with p = exp of its normalised logits: torch's ``Categorical.entropy`` takes p from a
+    softmax, whose CPU kernel over a last dimension of a few actions cost 0.33 ms on a
+    4,000-step batch (exp: 0.004 ms), 0.7 of PPO's 1.7 ms policy step on the gridworld."""
+    if isinstance(dist, Categorical):
+        logits = dist.logits.clamp(min=torch.finfo(dist.logits.dtype).min)  # as torch's
+        return -(logits.exp() * logits).sum(-1)
+    return dist.entropy()
+
 
 class GaussianActor(nn.Module):
     """Diagonal Gaussian policy with a state-independent log standard deviation."""
@@ -100,6 +124,13 @@ class GaussianActor(nn.Module):
     def log_prob(self, dist, act: torch.Tensor) -> torch.Tensor:
         """log pi(act | obs) of actions (..., act_dim), summed over dimensions: (...)."""
         return dist.log_prob(act).sum(axis=-1)
+
+    def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One action per observation (..., obs_dim), (..., act_dim), and its
+        log-probability (...): ``distribution(obs).sample()`` and ``log_prob``."""
+        dist = self.distribution(obs)
+        act = dist.sample()
+        return act, self.log_prob(dist, act)
 
 
 class SuccessorCritic(nn.Module):

@@ -55,6 +55,7 @@ from pg.core import (
     TransitionCounts,
     broil_advantage,
     broil_step_weights,
+    distribution_entropy,
     feature_advantages,
     ppo_policy_loss,
     standardize,
@@ -280,32 +281,35 @@ def collect(envs, actor, critic, config: Config, epoch: int, k: int) -> dict:
     running_true, lengths = np.zeros(E), np.zeros(E, dtype=int)
     episodes = {"features": [], "true_return": [], "length": []}
 
-    def psi_of(x):
+    def psi_of(x):  # x: a float32 tensor of observations
         if critic is None:
             return np.zeros((len(x), k))
-        return critic(torch.as_tensor(x, dtype=torch.float32)).numpy()
+        return critic(x).numpy()
 
+    obs_t = torch.as_tensor(obs, dtype=torch.float32)
     with torch.no_grad():
-        values = psi_of(obs)
+        values = psi_of(obs_t)
         for _ in range(T):
-            obs_t = torch.as_tensor(obs, dtype=torch.float32)
-            dist = actor.distribution(obs_t)
-            act = dist.sample()
-            logp = actor.log_prob(dist, act)
+            act, logp = actor.sample(obs_t)
             act_np = act.numpy()
             env_act = np.clip(act_np, space.low, space.high) if isinstance(
                 space, gym.spaces.Box) else act_np
             next_obs, _, terminated, truncated, info = envs.step(env_act)
             done = terminated | truncated
+            any_done = bool(done.any())
             phi = step_features(info, done)
             true_r = step_features(info, done, "true_reward")
-            final_obs = next_obs.copy()
-            if done.any():
-                final_obs[done] = np.stack(info["final_obs"][done])
-            upcoming = psi_of(next_obs)  # psi(s_{t+1}); after a reset, of the new start
-            next_values = upcoming.copy()
-            if done.any():
-                next_values[done] = psi_of(final_obs[done])
+            next_obs_t = torch.as_tensor(next_obs, dtype=torch.float32)
+            # psi(s_{t+1}) (after a reset, of the new start), and for the episodes that
+            # ended, psi of their true final state: one critic call for both
+            if any_done:
+                final_t = torch.as_tensor(np.stack(info["final_obs"][done]),
+                                          dtype=torch.float32)
+                both = psi_of(torch.cat([next_obs_t, final_t]))
+                upcoming, next_values = both[:E], both[:E].copy()
+                next_values[done] = both[E:]
+            else:
+                upcoming = next_values = psi_of(next_obs_t)
             for name, value in (("obs", obs), ("act", act_np), ("logp", logp.numpy()),
                                 ("features", phi), ("values", values),
                                 ("next_values", next_values),
@@ -316,13 +320,13 @@ def collect(envs, actor, critic, config: Config, epoch: int, k: int) -> dict:
             discount *= config.gamma
             running_true += true_r
             lengths += 1
-            for e in np.flatnonzero(done):
-                episodes["features"].append(running_features[e].copy())
-                episodes["true_return"].append(running_true[e])
-                episodes["length"].append(lengths[e])
-                running_features[e] = 0.0
-                discount[e], running_true[e], lengths[e] = 1.0, 0.0, 0
-            obs, values = next_obs, upcoming
+            if any_done:
+                episodes["features"].extend(running_features[done])
+                episodes["true_return"].extend(running_true[done])
+                episodes["length"].extend(lengths[done])
+                running_features[done] = 0.0
+                discount[done], running_true[done], lengths[done] = 1.0, 0.0, 0
+            obs, obs_t, values = next_obs, next_obs_t, upcoming
     batch = {name: np.asarray(v) for name, v in buf.items()}
     # the last step of each environment ends the segment: GAE stops and bootstraps there
     batch["done"][-1] = 1.0
@@ -427,8 +431,8 @@ def entropy_coefficient(config: Config, epoch: int) -> float:
 
 def mean_entropy(actor, dist) -> torch.Tensor:
     """The mean entropy of the policy over a batch (of a Gaussian: its dimensions' sum)."""
-    entropy = dist.entropy()
-    return (entropy.sum(-1) if isinstance(actor, GaussianActor) else entropy).mean()
+    per_step = distribution_entropy(dist)
+    return (per_step.sum(-1) if isinstance(actor, GaussianActor) else per_step).mean()
 
 
 def refresh_normalizer(actor, batch) -> None:

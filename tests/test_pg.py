@@ -12,7 +12,15 @@ from broil import RewardPosterior
 from broil.envs.wrappers import CARTPOLE, ENV_REWARD, FeatureReward, PosteriorSpec
 from broil.risk import broil_objective, broil_weights
 from pg import Config, evaluate, train
-from pg.core import broil_advantage, broil_step_weights, feature_gae, ppo_policy_loss
+from pg.core import (
+    CategoricalActor,
+    GaussianActor,
+    broil_advantage,
+    broil_step_weights,
+    distribution_entropy,
+    feature_gae,
+    ppo_policy_loss,
+)
 from pg.reference import paper_weights, per_sample_broil_advantage
 from pg.runs import read_metrics
 
@@ -65,6 +73,43 @@ def test_paper_weights_overweight_the_boundary_atom():
     exact, paper = broil_weights(psi, p, 0.75, 0.0), paper_weights(psi, p, 0.75, 0.0)
     np.testing.assert_allclose(exact, [1, 0, 0])
     np.testing.assert_allclose(paper, [2, 0, 0])  # sums to 2: the paper's Eq. 9
+
+
+@pytest.mark.parametrize("make", [lambda: CategoricalActor(5, 3, hidden=(8,)),
+                                  lambda: GaussianActor(5, 2, hidden=(8,))],
+                         ids=["categorical", "gaussian"])
+def test_actor_sample_draws_what_the_distribution_draws(make):
+    """The roll-out's ``actor.sample`` (no distribution object) uses the same random
+    numbers and gives the same log-probabilities as ``distribution().sample()`` and
+    ``log_prob``: one seed, the same actions, bit for bit."""
+    actor, obs = make(), torch.randn(64, 5)
+    with torch.no_grad():
+        torch.manual_seed(3)
+        act, logp = actor.sample(obs)
+        torch.manual_seed(3)
+        dist = actor.distribution(obs)
+        expected = dist.sample()
+        assert torch.equal(act, expected)
+        assert torch.equal(logp, actor.log_prob(dist, expected))
+        assert logp.shape == (64,)
+
+
+def test_categorical_entropy_hand_computed():
+    """-sum p log p: log 3 for a uniform row, log 2 for (1/2, 1/2, 0) (the zero
+    probability contributes 0, not nan), 0 for a certain action; and torch's own
+    ``Categorical.entropy`` at random logits, with its gradient."""
+    logits = torch.tensor([[0.0, 0.0, 0.0], [1.0, 1.0, -float("inf")], [0.0, -1e4, -1e4]])
+    dist = torch.distributions.Categorical(logits=logits)
+    np.testing.assert_allclose(distribution_entropy(dist).numpy(),
+                               [np.log(3), np.log(2), 0.0], atol=1e-6)
+    raw = torch.randn(50, 4, requires_grad=True)
+    ours = distribution_entropy(torch.distributions.Categorical(logits=raw)).sum()
+    theirs = torch.distributions.Categorical(logits=raw).entropy().sum()
+    np.testing.assert_allclose(ours.item(), theirs.item(), rtol=1e-6)
+    (g_ours,), (g_theirs,) = (torch.autograd.grad(x, raw) for x in (ours, theirs))
+    np.testing.assert_allclose(g_ours.numpy(), g_theirs.numpy(), atol=1e-6)
+    normal = torch.distributions.Normal(torch.zeros(2), torch.ones(2))
+    assert torch.equal(distribution_entropy(normal), normal.entropy())
 
 
 def test_gae_hand_computed():

@@ -159,6 +159,8 @@ def test_vector_env_steps_like_the_mdp():
     for _ in range(9):
         obs, _, terminated, truncated, info = env.step(np.zeros(20_000, int))
     assert truncated.all() and not terminated.any()  # the horizon, then autoreset
+    assert np.all(obs.sum(axis=1) == 1) and np.all(info["final_obs"].sum(axis=1) == 1)
+    np.testing.assert_array_equal(obs.argmax(axis=1), info["state"])  # the new starts
     again = TabularVectorEnv(mdp, 20_000, horizon=10)
     np.testing.assert_array_equal(again.reset(seed=0)[0], env.reset(seed=0)[0])
 

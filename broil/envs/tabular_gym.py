@@ -138,13 +138,16 @@ class TabularVectorEnv(gym.vector.VectorEnv):
         self.action_space = gym.vector.utils.batch_space(self.single_action_space,
                                                          self.num_envs)
         self._sampler, self._terminal = TransitionSampler(mdp), terminal_states(mdp)
+        # phi of row s * A + a: one gather per step instead of a 2-d fancy index
+        self._features = mdp.features.reshape(mdp.n_states * mdp.n_actions, mdp.k)
+        self._rows = np.arange(self.num_envs)
         self._rng = np.random.default_rng()
         self._state = np.zeros(self.num_envs, dtype=np.int64)
         self._t = np.zeros(self.num_envs, dtype=np.int64)
 
     def _one_hot(self, states) -> np.ndarray:
         obs = np.zeros((len(states), self.mdp.n_states), dtype=np.float32)
-        obs[np.arange(len(states)), states] = 1.0
+        obs[self._rows, states] = 1.0
         return obs
 
     def reset(self, *, seed=None, options=None):
@@ -156,22 +159,25 @@ class TabularVectorEnv(gym.vector.VectorEnv):
 
     def step(self, actions):
         actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
-        phi = self.mdp.features[self._state, actions]
+        phi = self._features[self._state * self.mdp.n_actions + actions]
         state = self._sampler.step(self._state, actions, self._rng)
         self._t += 1
         terminated = self._terminal[state]
         truncated = ~terminated & (self._t >= self.horizon)
         done = terminated | truncated
         final_obs = self._one_hot(state)
+        obs = final_obs.copy()
         if done.any():  # same-step autoreset
             state = state.copy()
             state[done] = self._sampler.initial(int(done.sum()), self._rng)
             self._t[done] = 0
+            obs[done] = 0.0
+            obs[self._rows[done], state[done]] = 1.0
         self._state = state
         step_info = {"features": phi, "true_reward": np.zeros(self.num_envs)}
         info = dict(step_info, state=state.copy(), final_obs=final_obs,
                     final_info=step_info, _final_obs=done, _final_info=done)
-        return (self._one_hot(state), np.zeros(self.num_envs), terminated, truncated, info)
+        return obs, np.zeros(self.num_envs), terminated, truncated, info
 
 
 def tabular_posterior_spec(posterior: RewardPosterior) -> PosteriorSpec:
