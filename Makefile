@@ -34,6 +34,7 @@ bench: $(STAMP)  ## benchmarks (tens of minutes; pg_speed needs the [bench] extr
 	$(PY) benchmarks/lp_scaling.py
 	$(PY) benchmarks/brex_speed.py
 	$(PY) benchmarks/tabular_sampling.py
+	$(PY) benchmarks/agreement_speed.py
 	$(PY) benchmarks/threads_under_load.py --epochs 6
 	$(PY) benchmarks/threads_under_load.py --env CartPole-v1 --epochs 6
 	$(PY) benchmarks/batched_speed.py
@@ -41,6 +42,7 @@ bench: $(STAMP)  ## benchmarks (tens of minutes; pg_speed needs the [bench] extr
 	$(PY) -m pip install --quiet -e ".[bench]"
 	$(PY) benchmarks/pg_speed.py
 	$(PY) benchmarks/sweep_speed.py
+	$(PY) benchmarks/sweep_floor.py --compute
 
 figures: $(STAMP)  ## regenerate every figure, quick versions, into results/figures-quick
 	for f in paper_figures/fig_*.py; do $(PY) $$f --quick --out results/figures-quick || exit 1; done

@@ -76,8 +76,8 @@ def measure_setting(mdp, post, env_name: str, method: str, alpha: float, lam: fl
                     seed: int = 0, epochs: int | None = None, **options) -> dict:
     """Train ``method`` at (alpha, lam) and compare with the LP: the row of one setting
     (LP optimum, uniform policy, the method's policy, the gap, the gap after every
-    iteration / epoch in ``gap_history``). ``epochs`` None: the method's default
-    (``sampled_epochs``)."""
+    iteration / epoch in ``gap_history``, to 4 significant digits). ``epochs`` None: the
+    method's default (``sampled_epochs``)."""
     best = solve_broil(mdp, post, alpha, lam)
     base = uniform_objective(mdp, post, alpha, lam)
     history: list[float] = []
@@ -93,7 +93,10 @@ def measure_setting(mdp, post, env_name: str, method: str, alpha: float, lam: fl
         "lp_objective": best.objective, "uniform_objective": base,
         "objective": ev.objective, "expected_return": ev.expected_return, "cvar": ev.cvar,
         "gap": relative_gap(best.objective, base, ev.objective), "seconds": seconds,
-        "gap_history": [relative_gap(best.objective, base, v) for v in history],
+        # 4 significant digits: a curve to plot, not a result (the gap above is exact);
+        # full precision made a round's rows 6.7 MB
+        "gap_history": [float(f"{relative_gap(best.objective, base, v):.4g}")
+                        for v in history],
         "epochs": epochs,
     }
 
