@@ -102,9 +102,9 @@ def stacked_step_rates(agents: int, rows: int, dims) -> dict:
     return rates | {"compile seconds": compile_seconds}
 
 
-def compute_bound(results, configs, agent_epochs: int, measured_update: float,
-                  workers: int) -> None:
-    """Print the update's arithmetic per agent-epoch and Figure 12's time at each rate."""
+def compute_bound(results, configs, agent_epochs: int, parts: dict, workers: int) -> None:
+    """Print the update's arithmetic per agent-epoch and Figure 12's time at each rate,
+    the update alone and with the roll-out as measured (``parts``: seconds in all)."""
     import torch
 
     torch.set_num_threads(1)
@@ -117,16 +117,18 @@ def compute_bound(results, configs, agent_epochs: int, measured_update: float,
                                                      config.steps_per_epoch))
     print(f"\nthe update's arithmetic: {pi_steps:.1f} policy + {config.train_v_iters} "
           f"critic steps of {config.steps_per_epoch:,} rows, {flops / 1e9:.1f} GFLOP per "
-          f"agent-epoch; measured {flops / measured_update / 1e9:.1f} GFLOP/s")
+          f"agent-epoch; measured {flops * agent_epochs / parts['update'] / 1e9:.1f} "
+          "GFLOP/s")
+    roll_out = (parts["env step"] + parts["roll-out, rest"]) / agent_epochs
     rates = stacked_step_rates(len(configs), config.steps_per_epoch,
                                [obs_dim, *hidden, k])
     print(f"torch.compile of the stacked step took {rates.pop('compile seconds'):.0f} s")
-    print("| rate | GFLOP/s | update, s per agent-epoch | Figure 12, update only, min |")
-    print("|---|---:|---:|---:|")
+    print("| the update at | GFLOP/s | update, s per agent-epoch | Figure 12, update only, "
+          "min | Figure 12 with the roll-out as measured, min |\n|---|---:|---:|---:|---:|")
     for name, rate in rates.items():
         per = flops / (rate * 1e9)
-        minutes = per * FIGURE_12_AGENT_EPOCHS / workers / 60
-        print(f"| {name} | {rate:.1f} | {per:.3f} | {minutes:.0f} |")
+        minutes = [x * FIGURE_12_AGENT_EPOCHS / workers / 60 for x in (per, per + roll_out)]
+        print(f"| {name} | {rate:.1f} | {per:.3f} | {minutes[0]:.0f} | {minutes[1]:.0f} |")
 
 
 def main() -> None:
@@ -175,7 +177,7 @@ def main() -> None:
         print(f"Figure 12 on {args.workers} cores, {label}: {minutes:.0f} min "
               f"(target {TARGET_MINUTES})")
     if args.compute:
-        compute_bound(results, configs, agent_epochs, parts["update"], args.workers)
+        compute_bound(results, configs, agent_epochs, parts, args.workers)
 
 
 if __name__ == "__main__":
