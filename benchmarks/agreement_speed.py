@@ -14,23 +14,14 @@ One torch thread, as the table runs. Noisy machine: compare the parts within one
 from __future__ import annotations
 
 import argparse
-import time
+
+from timing import timed
 
 import pg.policy_gradient as pg_module
 from broil.app.agreement import ENVS, SAMPLED_METHODS, make_env, measure_setting
 from pg import tabular
 
 SETTINGS_PER_CELL = 25  # 5 alphas x 5 lams
-
-
-def timed(function, totals: dict, key: str):
-    def wrapper(*args, **kwargs):
-        start = time.perf_counter()
-        try:
-            return function(*args, **kwargs)
-        finally:
-            totals[key] = totals.get(key, 0.0) + time.perf_counter() - start
-    return wrapper
 
 
 def main() -> None:

@@ -30,6 +30,8 @@ from __future__ import annotations
 import argparse
 import time
 
+from timing import timed
+
 import pg.batched as batched
 from pg import Config
 
@@ -37,16 +39,6 @@ ALPHAS = (0.0, 0.3, 0.5, 0.8, 0.9, 0.95, 0.99)
 LAMS = (0.0, 0.12, 0.2)
 FIGURE_12_AGENT_EPOCHS = 63 * 200  # 21 settings x 3 seeds, 200 epochs each
 TARGET_MINUTES = 35
-
-
-def timed(function, totals: dict, key: str):
-    def wrapper(*args, **kwargs):
-        start = time.perf_counter()
-        try:
-            return function(*args, **kwargs)
-        finally:
-            totals[key] = totals.get(key, 0.0) + time.perf_counter() - start
-    return wrapper
 
 
 def mlp_step_flops(dims, rows: int) -> float:
