@@ -85,13 +85,12 @@ class CategoricalActor(nn.Module):
         """One action per observation (..., obs_dim) and its log-probability, both (...):
         the very operations of ``distribution(obs).sample()`` and ``log_prob`` (the same
         random numbers, the same values) without building the distribution object, whose
-        Python overhead was a third of a roll-out step on small networks."""
+        Python overhead was the larger part of a tabular roll-out step."""
         logits = self.logits(self.obs_norm(obs))
-        logits = logits - logits.logsumexp(dim=-1, keepdim=True)  # as Categorical's
-        probs = torch.softmax(logits, dim=-1)
-        act = torch.multinomial(probs.reshape(-1, probs.shape[-1]), 1, True)
-        return act.reshape(probs.shape[:-1]), logits.reshape(-1, probs.shape[-1]).gather(
-            -1, act).reshape(probs.shape[:-1])
+        flat = logits.reshape(-1, logits.shape[-1])
+        flat = flat - flat.logsumexp(dim=-1, keepdim=True)  # Categorical's normalisation
+        act = torch.multinomial(torch.softmax(flat, dim=-1), 1, True)
+        return act.reshape(logits.shape[:-1]), flat.gather(-1, act).reshape(logits.shape[:-1])
 
 
 def distribution_entropy(dist) -> torch.Tensor:
@@ -99,7 +98,7 @@ def distribution_entropy(dist) -> torch.Tensor:
     shape (...), (..., act_dim) for a ``Normal``. A Categorical's is ``-sum_a p log p``
     with p = exp of its normalised logits: torch's ``Categorical.entropy`` takes p from a
     softmax, whose CPU kernel over a last dimension of a few actions cost 0.33 ms on a
-    4,000-step batch (exp: 0.004 ms), 0.7 of PPO's 1.7 ms policy step on the gridworld."""
+    4,000-step batch (exp: 0.004 ms), 0.7 ms of PPO's 1.7 ms policy step on the gridworld."""
     if isinstance(dist, Categorical):
         logits = dist.logits.clamp(min=torch.finfo(dist.logits.dtype).min)  # as torch's
         return -(logits.exp() * logits).sum(-1)
