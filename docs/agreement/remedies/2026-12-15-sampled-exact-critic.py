@@ -6,7 +6,6 @@ and without gamma^t on the states, or (``rtg``) the reward-to-go with no baselin
 """
 
 import sys
-
 from importlib import import_module
 
 from pg import tabular
