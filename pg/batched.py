@@ -50,6 +50,7 @@ from pg.core import (
     broil_step_weights,
     distribution_entropy,
     feature_advantages,
+    scale_advantages,
 )
 from pg.policy_gradient import (
     CHECKPOINT,
@@ -502,7 +503,7 @@ def update_batch(agents: StackedAgents, pi_opt: StackedAdam, vf_opt: StackedAdam
     feature_adv = feature_adv.reshape(T, K, E, -1)
     adv = np.stack([feature_adv[:, i] @ s["w_bar"] for i, s in enumerate(stats)], axis=1)
     adv = agent_major(adv)  # (K, T * E)
-    adv = (adv - adv.mean(1, keepdims=True)) / (adv.std(1, keepdims=True) + 1e-8)
+    adv = scale_advantages(adv, config.advantage_scaling, axis=1)
 
     obs = torch.as_tensor(agent_major(batch["obs"]), dtype=torch.float32)  # (K, N, obs_dim)
     act = torch.as_tensor(agent_major(batch["act"]))

@@ -206,7 +206,7 @@ def feature_advantages(batch: dict, gamma: float, gae_lambda: float = 0.97,
 
 
 def broil_advantage(batch: dict, w_bar, gamma: float, gae_lambda: float = 0.97,
-                    estimator: str = "gae", normalize: bool = True):
+                    estimator: str = "gae", scaling: str = "standardize"):
     """The BROIL advantage of every step of a batch, and the critic's targets.
 
     ``batch`` and ``estimator`` as for ``feature_advantages``; ``w_bar`` (k,) is ``W^T c``
@@ -214,9 +214,10 @@ def broil_advantage(batch: dict, w_bar, gamma: float, gae_lambda: float = 0.97,
     ``sum_i c_i A_i`` (Eq. 13 with the exact weights of docs/design.md) because each A_i is the
     same linear function of its reward ``phi . w_i``.
 
-    Returns ``(advantages (T, E), targets)``: advantages standardised over the batch when
-    ``normalize``; targets (T, E, k) are the critic's regression targets (None for rtg).
-    ``ValueError`` when ``w_bar`` is not (k,), or as ``feature_advantages``.
+    Returns ``(advantages (T, E), targets)``: advantages scaled over the batch as
+    ``scale_advantages(adv, scaling)`` does; targets (T, E, k) are the critic's regression
+    targets (None for rtg). ``ValueError`` when ``w_bar`` is not (k,), for an unknown
+    ``scaling``, or as ``feature_advantages``.
     """
     w_bar = np.asarray(w_bar, dtype=float)
     k = _batch_array(batch, "features", ndim=3).shape[-1]
@@ -224,12 +225,29 @@ def broil_advantage(batch: dict, w_bar, gamma: float, gae_lambda: float = 0.97,
         raise ValueError(f"w_bar must have shape ({k},) (the k features), got {w_bar.shape}")
     feature_adv, targets = feature_advantages(batch, gamma, gae_lambda, estimator)
     adv = feature_adv @ w_bar
-    return (standardize(adv) if normalize else adv), targets
+    return scale_advantages(adv, scaling), targets
 
 
-def standardize(adv: np.ndarray) -> np.ndarray:
-    """``(adv - mean) / (std + 1e-8)`` over the whole batch, any shape."""
-    return (adv - adv.mean()) / (adv.std() + 1e-8)
+#: how a batch's advantages are scaled before the policy step (``pg.Config.advantage_scaling``)
+ADVANTAGE_SCALINGS = ("standardize", "center", "none")
+
+
+def scale_advantages(adv: np.ndarray, scaling: str = "standardize", axis=None) -> np.ndarray:
+    """A batch's advantages, any shape, scaled over ``axis`` (None: the whole batch).
+
+    ``standardize``: ``(adv - mean) / (std + 1e-8)``, the common practice (Spinning Up,
+    CleanRL); ``center``: ``adv - mean``, a constant baseline with the step's scale kept;
+    ``none``: ``adv`` as it is. Dividing by the batch's spread inflates the step where the
+    advantages are small, i.e. where the policy is nearly settled. ``ValueError`` for an
+    unknown ``scaling``."""
+    if scaling not in ADVANTAGE_SCALINGS:
+        raise ValueError(f"scaling must be one of {ADVANTAGE_SCALINGS}, got {scaling!r}")
+    if scaling == "none":
+        return adv
+    centred = adv - adv.mean(axis=axis, keepdims=axis is not None)
+    if scaling == "center":
+        return centred
+    return centred / (adv.std(axis=axis, keepdims=axis is not None) + 1e-8)
 
 
 def surrogate_feature_change(ratio, feature_adv, step_discount, n_episodes: int) -> np.ndarray:

@@ -48,6 +48,7 @@ from broil.envs.wrappers import FeatureReward, PosteriorSpec, get_posterior
 from broil.io import exclusive_directory, reading
 from pg import runs
 from pg.core import (
+    ADVANTAGE_SCALINGS,
     CategoricalActor,
     GaussianActor,
     ObservationNormalizer,
@@ -58,7 +59,7 @@ from pg.core import (
     distribution_entropy,
     feature_advantages,
     ppo_policy_loss,
-    standardize,
+    scale_advantages,
     surrogate_feature_change,
     surrogate_step_weights,
 )
@@ -131,6 +132,11 @@ class Config:
     policy evaluated exactly on the empirical model of every transition sampled so far,
     off-policy LSTD-Q, ``pg.core.TransitionCounts``; a batch's episode mean is noisier
     than the ties of a CVaR optimum can bear)"""
+    advantage_scaling: str = dataclasses.field(default="standardize",
+                                               metadata={"choices": ADVANTAGE_SCALINGS})
+    """how each batch's BROIL advantages are scaled before the policy step
+    (``pg.core.scale_advantages``): standardize (minus the batch's mean, over its standard
+    deviation), center (minus the mean only) or none"""
     train_pi_iters: int = 80
     """PPO: most policy gradient steps per epoch (RTG and VPG take one)"""
     train_v_iters: int = 80
@@ -192,6 +198,9 @@ class Config:
         if self.psi_estimator not in PSI_ESTIMATORS:
             raise ValueError(f"psi_estimator must be one of {PSI_ESTIMATORS}, got "
                              f"{plain(self.psi_estimator)!r}")
+        if self.advantage_scaling not in ADVANTAGE_SCALINGS:
+            raise ValueError(f"advantage_scaling must be one of {ADVANTAGE_SCALINGS}, got "
+                             f"{plain(self.advantage_scaling)!r}")
         if self.env_backend not in BACKENDS:
             raise ValueError(f"env_backend must be one of {BACKENDS}, got "
                              f"{plain(self.env_backend)!r}")
@@ -361,6 +370,7 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
     ``posterior``). ``FloatingPointError`` for a non-finite loss, raised before the step
     that would apply it."""
     estimator = "rtg" if config.algo == "rtg" else "gae"
+    scaling = config.advantage_scaling
     surrogate = config.surrogate_weights and config.algo == "ppo"
     if surrogate and posterior is None:
         raise ValueError("surrogate_weights needs the posterior: update(..., posterior=...)")
@@ -373,7 +383,8 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
         adv = feature_adv @ stats["w_bar"]  # replaced at every step below
     else:
         adv, targets = broil_advantage(batch, stats["w_bar"], config.gamma,
-                                       config.gae_lambda, estimator=estimator)
+                                       config.gae_lambda, estimator=estimator,
+                                       scaling=scaling)
     adv = adv.reshape(-1)
 
     obs = torch.as_tensor(batch["obs"].reshape(-1, batch["obs"].shape[-1]), dtype=torch.float32)
@@ -392,7 +403,8 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
             moved = surrogate_feature_change(ratio, feature_adv, step_discount, n_episodes)
             w_bar = surrogate_step_weights(stats, moved, posterior, config.alpha,
                                            config.lam)["w_bar"]
-            adv_t = torch.as_tensor(standardize(feature_adv @ w_bar), dtype=torch.float32)
+            adv_t = torch.as_tensor(scale_advantages(feature_adv @ w_bar, scaling),
+                                    dtype=torch.float32)
         if config.algo == "ppo":
             pi_loss, kl = ppo_policy_loss(logp, logp_old, adv_t, config.clip_ratio)
             if kl.item() > 1.5 * config.target_kl:

@@ -293,3 +293,18 @@ def test_validate_all_runs_the_table_and_resumes(tmp_path, capsys):
     assert main(args) == 0
     assert "1 done, 1 to run" in capsys.readouterr().out
     assert json.loads(path.read_text())["defaults"] == row["defaults"]
+    # an option over the defaults is a different setting: measured again and recorded
+    capsys.readouterr()
+    assert main(args + ["--advantage-scaling", "center"]) == 0
+    assert "0 done, 2 to run" in capsys.readouterr().out
+    assert json.loads(path.read_text())["defaults"]["advantage_scaling"] == "center"
+
+
+def test_validate_sampled_options_are_checked(tmp_path, capsys):
+    base = ["validate", "--env", "lava", "--alphas", "0.9", "--lams", "1", "--epochs", "1",
+            "--out", str(tmp_path)]
+    with pytest.raises(SystemExit) as info:
+        main(base + ["--method", "exact", "--advantage-scaling", "none"])
+    assert info.value.code == 2 and "not of --method exact" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(base + ["--advantage-scaling", "whiten"])

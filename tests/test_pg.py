@@ -20,6 +20,7 @@ from pg.core import (
     distribution_entropy,
     feature_gae,
     ppo_policy_loss,
+    scale_advantages,
 )
 from pg.reference import paper_weights, per_sample_broil_advantage
 from pg.runs import read_metrics
@@ -62,7 +63,7 @@ def test_projected_feature_advantage_equals_per_sample_eq13(seed):
     alpha, lam, gamma, gae_lam = 0.9, 0.3, 0.99, 0.95
     c = broil_weights(psi, post.probs, alpha, lam)
     fast, _ = broil_advantage(as_batch(*batch), post.weights.T @ c, gamma, gae_lam,
-                              normalize=False)
+                              scaling="none")
     slow = per_sample_broil_advantage(*batch, post, psi, alpha, lam, gamma, gae_lam)
     np.testing.assert_allclose(fast, slow, atol=1e-10)
 
@@ -146,7 +147,7 @@ def test_lam_one_single_sample_is_the_standard_ppo_loss():
     next_values = values[1:].copy()
     batch = as_batch(rewards[:, None, None], values[:-1, None, None], next_values[:, None, None],
                      dones[:, None], dones[:, None])
-    ours = broil_advantage(batch, stats["w_bar"], 0.99, 0.97, normalize=False)[0][:, 0]
+    ours = broil_advantage(batch, stats["w_bar"], 0.99, 0.97, scaling="none")[0][:, 0]
     np.testing.assert_allclose(ours, plain, atol=1e-12)
     logp_old, logp = torch.randn(T), torch.randn(T)
     adv = torch.as_tensor(plain, dtype=torch.float32)
@@ -316,14 +317,30 @@ def test_broil_advantage_normalises_and_returns_the_critic_targets():
     assert abs(adv.mean()) < 1e-12 and adv.std() == pytest.approx(1.0, abs=1e-6)
     feature_adv, returns = feature_gae(*random_batch(np.random.default_rng(1)), 0.99, 0.95)
     np.testing.assert_allclose(targets, returns)
-    raw, _ = broil_advantage(batch, w_bar, 0.99, 0.95, normalize=False)
+    raw, _ = broil_advantage(batch, w_bar, 0.99, 0.95, scaling="none")
     np.testing.assert_allclose(raw, feature_adv @ w_bar)
+
+
+def test_scale_advantages_hand_computed():
+    adv = np.array([[1.0, 3.0], [5.0, 7.0]])  # mean 4, std sqrt(5)
+    np.testing.assert_allclose(scale_advantages(adv, "none"), adv)
+    np.testing.assert_allclose(scale_advantages(adv, "center"), [[-3, -1], [1, 3]])
+    np.testing.assert_allclose(scale_advantages(adv, "standardize"),
+                               np.array([[-3, -1], [1, 3]]) / np.sqrt(5), rtol=1e-7)
+    # per row (the batched trainer's agents): means 2 and 6, std 1 each
+    np.testing.assert_allclose(scale_advantages(adv, "standardize", axis=1),
+                               [[-1, 1], [-1, 1]], rtol=1e-7)
+    np.testing.assert_allclose(scale_advantages(adv, "center", axis=1), [[-1, 1], [-1, 1]])
+    with pytest.raises(ValueError, match="scaling must be one of"):
+        scale_advantages(adv, "whiten")
+    with pytest.raises(ValueError, match="advantage_scaling must be one of"):
+        Config(advantage_scaling="whiten")
 
 
 def test_broil_advantage_reward_to_go_needs_no_critic():
     # one env, one feature 1, 1, 1 then done; gamma 0.5: reward-to-go 1.75, 1.5, 1
     batch = {"features": np.ones((3, 1, 1)), "done": np.array([[0.0], [0.0], [1.0]])}
-    adv, targets = broil_advantage(batch, [2.0], 0.5, estimator="rtg", normalize=False)
+    adv, targets = broil_advantage(batch, [2.0], 0.5, estimator="rtg", scaling="none")
     np.testing.assert_allclose(adv[:, 0], [3.5, 3.0, 2.0])
     assert targets is None
 

@@ -126,26 +126,27 @@ def _instance(env_name: str):
 
 
 def _setting_job(job) -> dict:
-    path, env_name, method, alpha, lam, seed, epochs = job
+    path, env_name, method, alpha, lam, seed, epochs, options = job
     mdp, post = _instance(env_name)
-    row = measure_setting(mdp, post, env_name, method, alpha, lam, seed, epochs)
-    row["defaults"] = _defaults_record(method)
+    row = measure_setting(mdp, post, env_name, method, alpha, lam, seed, epochs, **options)
+    row["defaults"] = _defaults_record(method, options)
     write_json(path, row)
     return row
 
 
-def _defaults_record(method: str) -> dict:
-    """``pg.tabular.SAMPLED_DEFAULTS[method]`` as JSON reads it back (tuples as lists)."""
-    return json.loads(json.dumps(tabular.SAMPLED_DEFAULTS.get(method, {})))
+def _defaults_record(method: str, options: dict) -> dict:
+    """``pg.tabular.SAMPLED_DEFAULTS[method]`` with ``options`` over them, as JSON reads it
+    back (tuples as lists): the settings a row was trained with."""
+    return json.loads(json.dumps(tabular.SAMPLED_DEFAULTS.get(method, {}) | options))
 
 
-def _row_is_current(path: Path, method: str, epochs: int | None) -> bool:
-    """Whether ``path`` holds a row measured with this budget and these defaults."""
+def _row_is_current(path: Path, method: str, epochs: int | None, options: dict) -> bool:
+    """Whether ``path`` holds a row measured with this budget and these settings."""
     if not path.exists():
         return False
     row = json.loads(path.read_text())
     return (row.get("epochs") == sampled_epochs(method, epochs)
-            and row.get("defaults") == _defaults_record(method))
+            and row.get("defaults") == _defaults_record(method, options))
 
 
 def table_folder(root, env_name: str, method: str, seed: int) -> Path:
@@ -156,14 +157,16 @@ def table_folder(root, env_name: str, method: str, seed: int) -> Path:
 
 def agreement_table(root, envs=ENVS, methods=SAMPLED_METHODS, alphas=ALPHAS, lams=LAMS,
                     seeds=(0,), epochs: int | None = None, workers: int = 2,
-                    log=print) -> list[Path]:
+                    log=print, options: dict | None = None) -> list[Path]:
     """Every (env, method, alpha, lam, seed) of the agreement table, on ``workers``
     processes, resumable: each setting's row is written to
     ``ROOT/ENV-METHOD-sSEED/a{alpha}-l{lam}.json`` when it finishes and skipped by a rerun
-    (unless it was measured with other epochs or other ``pg.tabular.SAMPLED_DEFAULTS``);
+    (unless it was measured with other epochs or other settings: each row records
+    ``pg.tabular.SAMPLED_DEFAULTS`` with ``options``, ``pg.Config`` fields, over them);
     each folder then gets its ``agreement.json`` (``markdown_summary`` reads them). The MDP
     is the same for every seed (the random MDP is ``broil.envs.random_mdp(seed=0)``); the
     seed is the training seed."""
+    options = dict(options or {})
     jobs, folders = [], []
     for env_name in envs:
         for method in methods:
@@ -173,9 +176,10 @@ def agreement_table(root, envs=ENVS, methods=SAMPLED_METHODS, alphas=ALPHAS, lam
                 for alpha in alphas:
                     for lam in lams:
                         path = folder / f"a{alpha:g}-l{lam:g}.json"
-                        if not _row_is_current(path, method, epochs):
-                            # a row of another budget or other defaults is redone
-                            jobs.append((path, env_name, method, alpha, lam, seed, epochs))
+                        if not _row_is_current(path, method, epochs, options):
+                            # a row of another budget or other settings is redone
+                            jobs.append((path, env_name, method, alpha, lam, seed, epochs,
+                                         options))
     total = len(folders) * len(alphas) * len(lams)
     log(f"agreement table: {total} settings, {total - len(jobs)} done, {len(jobs)} to run "
         f"on {workers} processes")

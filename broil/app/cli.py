@@ -50,6 +50,7 @@ from broil.plots import (
 )
 from lp import DEFAULT_LAMS, baselines, exact_frontier, frontier, solve_broil
 from pg import Config, evaluate, tabular, train
+from pg.core import ADVANTAGE_SCALINGS
 from pg.sweep import AGENTS_PER_PROCESS, SweepSpec, aggregate, sweep
 from pg.threads import DEFAULT_THREADS
 
@@ -231,6 +232,10 @@ def _parser() -> argparse.ArgumentParser:
                       help="policy learning rate of the sampled methods (default: "
                            "pg.tabular.SAMPLED_DEFAULTS, 3e-2 for PPO, 5e-2 for VPG and RTG, "
                            "which take one step per epoch)")
+    p_va.add_argument("--advantage-scaling", choices=ADVANTAGE_SCALINGS, default=None,
+                      help="how the sampled methods scale each batch's advantages "
+                           "(pg.Config.advantage_scaling; default: standardize, minus the "
+                           "mean over the standard deviation)")
     p_va.add_argument("--seed", type=int, default=0,
                       help="training seed; for random-mdp also the seed of the MDP "
                            "(default %(default)s)")
@@ -548,7 +553,10 @@ def cmd_validate(args) -> int:
         print(f"  alpha={row['alpha']:g} lam={row['lam']:g}: gap {row['gap']:.2e} "
               f"({row['seconds']:.1f} s)", file=sys.stderr, flush=True)
 
-    options = {} if args.pi_lr is None else {"pi_lr": args.pi_lr}
+    options = _sampled_options(args)
+    if options and args.method == "exact":
+        raise ValueError("--pi-lr and --advantage-scaling are options of the sampled "
+                         "methods, not of --method exact")
     rows = measure(args.env, args.method, alphas, lams, seed=args.seed, epochs=args.epochs,
                    progress=progress, **options)
     print_table([{k: r[k] for k in ("alpha", "lam", "lp_objective", "objective", "gap")}
@@ -569,13 +577,17 @@ def cmd_validate(args) -> int:
     return 0
 
 
+def _sampled_options(args) -> dict:
+    """The ``pg.Config`` options that ``broil validate`` sets over
+    ``pg.tabular.SAMPLED_DEFAULTS`` (those given on the command line)."""
+    given = {"pi_lr": args.pi_lr, "advantage_scaling": args.advantage_scaling}
+    return {name: value for name, value in given.items() if value is not None}
+
+
 def cmd_table(args) -> int:
     """``broil validate --all``: the agreement table over every environment and
     method. Returns the exit status.
     ``ValueError`` for a bad option (``main`` prints it)."""
-    if args.pi_lr is not None:
-        raise ValueError("--all runs pg.tabular.train's defaults; --pi-lr goes with one "
-                         "--env and --method")
     out = args.out or Path("results/validate")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     envs = [e.strip() for e in args.envs.split(",") if e.strip()]
@@ -587,7 +599,8 @@ def cmd_table(args) -> int:
     start = time.perf_counter()
     folders = agreement_table(out, envs, methods, _parse_floats(args.alphas, "--alphas"),
                               _parse_floats(args.lams, "--lams"), seeds, args.epochs,
-                              args.workers, log=lambda line: print(line, flush=True))
+                              args.workers, log=lambda line: print(line, flush=True),
+                              options=_sampled_options(args))
     summary = markdown_summary(folders)
     (out / "table.md").write_text(summary + "\n")
     print(summary)
