@@ -2,10 +2,12 @@
 with ``pg.Config`` options over ``pg.tabular.SAMPLED_DEFAULTS``: the probes of
 2026-12-15-scaling.txt.
 
-    python docs/agreement/remedies/2026-12-15-table-options.py OUT METHODS ENVS NAME=VALUE ...
+    python docs/agreement/remedies/2026-12-15-table-options.py \
+        OUT METHODS ENVS [seeds=0,1] NAME=VALUE ...
 
 e.g. ``... results/probe vpg gridworld,random-mdp advantage_scaling=none anneal_lr=true``
-(values are read as JSON, else kept as strings).
+(values are read as JSON, else kept as strings; ``seeds``, default 0, are the training
+seeds, not an option).
 """
 
 import json
@@ -24,6 +26,7 @@ def value(text: str):
 if __name__ == "__main__":
     out, methods, envs, *pairs = sys.argv[1:]
     options = {name: value(v) for name, v in (pair.split("=", 1) for pair in pairs)}
-    folders = agreement_table(out, envs.split(","), methods.split(","), workers=2,
+    seeds = [int(s) for s in str(options.pop("seeds", 0)).split(",")]
+    folders = agreement_table(out, envs.split(","), methods.split(","), seeds=seeds, workers=2,
                               log=lambda line: print(line, flush=True), options=options)
     print(markdown_summary(folders))
