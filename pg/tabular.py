@@ -156,7 +156,7 @@ def estimate_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: float,
     (``pg.reference.paper_weights``), which over-weight the boundary atom. The estimate is
     ``mean over episodes of sum_t gamma^t A_t grad log pi(a_t|s_t)``: the gradient of the
     discounted objective; ``discount_states=False`` drops gamma^t (common practice, a bias).
-    Advantages are not scaled (training scales them as ``pg.Config.advantage_scaling`` says).
+    Advantages are not standardised (training standardises them; that rescales the step).
     Episodes are sampled in chunks of about ``chunk_steps`` steps, so memory stays bounded.
     """
     return estimate_gradients(mdp, posterior, alpha, lam, logits,
@@ -362,21 +362,10 @@ def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
 #: environments (125 and 250 steps each). 16 environments' 31-step windows took
 #: reward-to-go on the gridworld from 24 to 10 of 25 and VPG on the PointBot grid (0.99,
 #: 0) from 0.002 to 0.208.
-#:
-#: Ninth round (PPO only; docs/lp-vs-pg.md, docs/agreement/v9/):
-#: ``advantage_scaling="none"``, the batch's BROIL advantages as they are, without the
-#: mean subtracted and the standard deviation divided out. Centred, the early steps
-#: (critic near 0, the gridworld's rewards mostly negative) push up half the actions
-#: tried and the policy commits to the first route it found; uncentred, they lower what
-#: was tried. Seed 0: 97 -> 99 of 100, worst gap 0.121 -> 0.030 (gridworld (0.5, 0.5));
-#: PointBot grid (0.95, 0) 0.022 -> 0.014. VPG gained the plateau (0.123 -> 0.028) but
-#: lost more random-MDP ties than it won (97 -> 96), reward-to-go (whose only baseline is
-#: that mean) fell on the gridworld from 22 to 19 of 25: both keep ``standardize``.
 SAMPLED_DEFAULTS = {
     "ppo": {"epochs": 100, "steps_per_epoch": 4000, "hidden": (), "pi_lr": 3e-2,
             "vf_lr": 3e-2, "anneal_lr": True, "ent_coef": 0.01, "n_envs": 16,
-            "surrogate_weights": True, "psi_estimator": "counts",
-            "advantage_scaling": "none"},
+            "surrogate_weights": True, "psi_estimator": "counts"},
     "vpg": {"epochs": 800, "steps_per_epoch": 500, "hidden": (), "pi_lr": 5e-2,
             "vf_lr": 5e-2, "train_v_iters": 10, "n_envs": 4, "average_last": 0.2,
             "psi_estimator": "counts"},

@@ -69,17 +69,6 @@ def test_ppo_reaches_a_tied_optimum_with_counted_psi():
     assert relative_gap(mdp, post, policy, 0.9, 0.0) < TARGET["ppo"]
 
 
-def test_ppo_leaves_the_gridworlds_early_route_with_unscaled_advantages():
-    """Gridworld (0.5, 0.5): with each batch's advantages standardised (the eighth round's
-    default) PPO committed in its first epochs to the route it found first and stopped at
-    0.121, six times the target; unscaled (``advantage_scaling="none"``, the default since
-    the ninth round) the early steps lower what was tried, and it ends at 0.030
-    (docs/lp-vs-pg.md). The bound is the plateau's absence, not the 0.02 target."""
-    mdp, post = make_env("gridworld")
-    policy = tabular.train(mdp, post, 0.5, 0.5, method="ppo", seed=0)
-    assert relative_gap(mdp, post, policy, 0.5, 0.5) < 0.05
-
-
 def test_vpg_reaches_a_tied_optimum_with_more_smaller_epochs():
     """Random MDP (0.9, 0.25), all ten hypotheses tied at the optimum: VPG's one step per
     epoch stopped at 0.098 in 100 epochs of 4,000 steps (sixth round); the same steps in
