@@ -539,7 +539,8 @@ def cmd_evaluate(args) -> int:
 def cmd_validate(args) -> int:
     """``broil validate``: LP versus policy gradient on one environment and method,
     ``--all`` for the whole table, ``--gradient`` for the gradient check. Returns the exit
-    status."""
+    status. ``ValueError`` for a bad option, e.g. a sampled method's option with
+    ``--method exact`` (``main`` prints it)."""
     if args.gradient:
         return cmd_gradient(args)
     if args.all:
