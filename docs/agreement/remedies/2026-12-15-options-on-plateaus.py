@@ -1,6 +1,6 @@
 """pg.Config options over pg.tabular.SAMPLED_DEFAULTS on the gridworld's two plateau
 settings, (0.5, 0.5) and (0.5, 0.25), over training seeds (2026-12-15-scaling.txt,
-part 10). One JSON line per run.
+parts 10 and 14). One JSON line per run.
 
     python docs/agreement/remedies/2026-12-15-options-on-plateaus.py vpg 0,1 ent_coef 0.05,0.2
 """
@@ -8,6 +8,15 @@ part 10). One JSON line per run.
 import json
 import sys
 from concurrent.futures import ProcessPoolExecutor
+
+
+def value(text: str):
+    """An option's value: JSON (numbers, true / false), else the text itself."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
 
 SETTINGS = [(0.5, 0.5), (0.5, 0.25)]
 
@@ -24,7 +33,7 @@ def run(job):
 
 if __name__ == "__main__":
     method, seeds, name, values = sys.argv[1:5]
-    jobs = [(method, name, float(v), a, x, int(s)) for v in values.split(",")
+    jobs = [(method, name, value(v), a, x, int(s)) for v in values.split(",")
             for s in seeds.split(",") for a, x in SETTINGS]
     with ProcessPoolExecutor(2) as pool:
         for row in pool.map(run, jobs):
