@@ -249,6 +249,20 @@ def scale_advantages(adv: np.ndarray, scaling: str = "standardize", axis=None) -
     return centred / (adv.std(axis=axis, keepdims=axis is not None) + 1e-8)
 
 
+
+def scale_all_action_advantages(adv: np.ndarray, probs: np.ndarray,
+                                scaling: str = "standardize") -> np.ndarray:
+    """The all-action advantages (N, A) of a batch's states, scaled as
+    ``scale_advantages`` scales the sampled ones: ``standardize`` divides by their
+    standard deviation under the policy ``probs`` (N, A), ``sqrt(mean_n sum_a pi A^2)``
+    (their mean under it is 0 already: ``A = Q - psi``); ``center`` and ``none`` leave them
+    as they are. ``ValueError`` for an unknown ``scaling``."""
+    if scaling not in ADVANTAGE_SCALINGS:
+        raise ValueError(f"scaling must be one of {ADVANTAGE_SCALINGS}, got {scaling!r}")
+    if scaling != "standardize":
+        return adv
+    return adv / (np.sqrt((probs * adv ** 2).sum(-1).mean()) + 1e-8)
+
 def surrogate_feature_change(ratio, feature_adv, step_discount, n_episodes: int) -> np.ndarray:
     """The first-order change of the expected discounted feature sums mu when the policy
     that collected a batch moves to one whose probability ratios on its steps are
@@ -312,6 +326,28 @@ def ppo_policy_loss(logp, logp_old, advantages, clip_ratio: float):
     return loss, approx_kl
 
 
+
+def all_action_policy_loss(probs, probs_old, advantages, clip_ratio: float | None = None):
+    """The policy loss (to minimise) of the all-action (expected) policy gradient, and the
+    exact KL to the old policy: every step's state sums over all its actions, so the
+    action draws add no noise (Ciosek and Whiteson 2018; Allen et al. 2017).
+
+    ``probs``, ``probs_old`` and ``advantages`` are (N, A): the policy's and the old
+    policy's action probabilities at each step's state, and the advantage of every action
+    there. ``clip_ratio`` None: ``-mean sum_a pi(a|s) A(s, a)``, whose gradient is the
+    policy gradient with the sampled action averaged out (VPG). A number: PPO's clipped
+    surrogate in expectation over the old policy's actions, ``-mean sum_a pi_old(a|s)
+    min(r_a A, clip(r_a) A)`` with ``r_a = pi(a|s) / pi_old(a|s)``. The KL is
+    ``mean sum_a pi_old log(pi_old / pi)``; both results are scalars."""
+    if clip_ratio is None:
+        loss = -(probs * advantages).sum(-1).mean()
+    else:
+        ratio = probs / probs_old
+        clipped = torch.clamp(ratio, 1 - clip_ratio, 1 + clip_ratio) * advantages
+        loss = -(probs_old * torch.min(ratio * advantages, clipped)).sum(-1).mean()
+    kl = (probs_old * (torch.log(probs_old) - torch.log(probs))).sum(-1).mean()
+    return loss, kl
+
 # ----------------------------------------------------------------- psi from a count model
 class TransitionCounts:
     """psi from every transition sampled so far: off-policy LSTD-Q on one-hot states and
@@ -372,10 +408,8 @@ class TransitionCounts:
         first = np.concatenate([np.ones((1, E), bool), done[:-1]])
         self.starts += np.bincount(state[first], minlength=S)
 
-    def expected_features(self, policy, gamma: float) -> np.ndarray:
-        """mu (k,): the discounted feature sums of ``policy`` (S, A) from the start states
-        under the counted model. ``ValueError`` before any batch was added or for a
-        policy of another shape."""
+    def _successor(self, policy, gamma: float):
+        """(visits (S*A,), successor features (S, k)) of ``policy`` on the counted model."""
         S, A = self.n_states, self.n_actions
         policy = np.asarray(policy, float)
         if policy.shape != (S, A):
@@ -391,8 +425,28 @@ class TransitionCounts:
         step_features = mix @ self.feature_sums
         successor = spsolve(sparse.identity(S, format="csc") - gamma * transitions.tocsc(),
                             step_features)
-        successor = np.asarray(successor).reshape(S, self.k)
+        return visits, np.asarray(successor).reshape(S, self.k)
+
+    def expected_features(self, policy, gamma: float) -> np.ndarray:
+        """mu (k,): the discounted feature sums of ``policy`` (S, A) from the start states
+        under the counted model. ``ValueError`` before any batch was added or for a
+        policy of another shape."""
+        _, successor = self._successor(policy, gamma)
         return self.starts @ successor / self.starts.sum()
+
+    def action_advantages(self, policy, gamma: float) -> np.ndarray:
+        """The feature advantages ``Q(s, a) - psi(s)`` (S, A, k) of ``policy`` (S, A)
+        under the counted model, with ``psi(s) = sum_a pi(a | s) Q(s, a)``; 0 for a
+        (s, a) never sampled (nothing is known of it, so it pushes the policy neither
+        way). ``ValueError`` as ``expected_features``."""
+        S, A = self.n_states, self.n_actions
+        visits, successor = self._successor(policy, gamma)
+        known = visits > 0
+        inverse = np.divide(1.0, visits, out=np.zeros(S * A), where=known)
+        step = sparse.diags(inverse) @ self.counts[:, :S]  # empirical P(s' | s, a)
+        q = inverse[:, None] * self.feature_sums + gamma * (step @ successor)
+        advantage = (q.reshape(S, A, self.k) - successor[:, None, :])
+        return advantage * known.reshape(S, A, 1)
 
     def state(self) -> dict:
         """Tensors for a checkpoint (``pg.runs.save_torch``); ``load`` restores them."""

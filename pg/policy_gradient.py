@@ -54,12 +54,14 @@ from pg.core import (
     ObservationNormalizer,
     SuccessorCritic,
     TransitionCounts,
+    all_action_policy_loss,
     broil_advantage,
     broil_step_weights,
     distribution_entropy,
     feature_advantages,
     ppo_policy_loss,
     scale_advantages,
+    scale_all_action_advantages,
     surrogate_feature_change,
     surrogate_step_weights,
 )
@@ -132,6 +134,12 @@ class Config:
     policy evaluated exactly on the empirical model of every transition sampled so far,
     off-policy LSTD-Q, ``pg.core.TransitionCounts``; a batch's episode mean is noisier
     than the ties of a CVaR optimum can bear)"""
+    all_actions: bool = False
+    """vpg and ppo with psi_estimator=counts: the all-action (expected) policy gradient,
+    every sampled state's step summing over all actions with their advantages under the
+    count model (``pg.core.TransitionCounts.action_advantages``, ``all_action_policy_loss``)
+    instead of the sampled action's; no learned critic. The action draws' noise, which
+    holds the sampled gradient on plateaus the exact ascent leaves, is gone"""
     advantage_scaling: str = dataclasses.field(default="standardize",
                                                metadata={"choices": ADVANTAGE_SCALINGS})
     """how each batch's BROIL advantages are scaled before the policy step
@@ -197,6 +205,11 @@ class Config:
                              f"several policy steps per epoch), got {self.algo!r}")
         if self.psi_estimator not in PSI_ESTIMATORS:
             raise ValueError(f"psi_estimator must be one of {PSI_ESTIMATORS}, got "
+                             f"{plain(self.psi_estimator)!r}")
+        if self.all_actions and (self.algo == "rtg" or self.psi_estimator != "counts"):
+            raise ValueError(f"all_actions needs algo 'vpg' or 'ppo' and psi_estimator "
+                             f"'counts' (the count model gives every action's advantage), "
+                             f"got algo {self.algo!r}, psi_estimator "
                              f"{plain(self.psi_estimator)!r}")
         if self.advantage_scaling not in ADVANTAGE_SCALINGS:
             raise ValueError(f"advantage_scaling must be one of {ADVANTAGE_SCALINGS}, got "
@@ -374,7 +387,16 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
     surrogate = config.surrogate_weights and config.algo == "ppo"
     if surrogate and posterior is None:
         raise ValueError("surrogate_weights needs the posterior: update(..., posterior=...)")
-    if surrogate:
+    if config.all_actions:
+        if "action_feature_advantages" not in stats:
+            raise ValueError("all_actions needs stats['action_feature_advantages'] (S, A, k) "
+                             "(pg.core.TransitionCounts.action_advantages)")
+        states = batch["obs"].reshape(-1, batch["obs"].shape[-1]).argmax(-1)
+        feature_adv = stats["action_feature_advantages"][states]  # (N, A, k)
+        step_discount = batch["discount"].reshape(-1)
+        n_episodes = int((step_discount == 1.0).sum())  # every episode starts at gamma^0
+        adv, targets = feature_adv @ stats["w_bar"], None
+    elif surrogate:
         feature_adv, targets = feature_advantages(batch, config.gamma, config.gae_lambda,
                                                   estimator)
         feature_adv = feature_adv.reshape(-1, feature_adv.shape[-1])
@@ -385,32 +407,50 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
         adv, targets = broil_advantage(batch, stats["w_bar"], config.gamma,
                                        config.gae_lambda, estimator=estimator,
                                        scaling=scaling)
-    adv = adv.reshape(-1)
-
     obs = torch.as_tensor(batch["obs"].reshape(-1, batch["obs"].shape[-1]), dtype=torch.float32)
     act = torch.as_tensor(batch["act"].reshape(-1, *batch["act"].shape[2:]))
     logp_old = torch.as_tensor(batch["logp"].reshape(-1))
-    adv_t = torch.as_tensor(adv, dtype=torch.float32)
+    if config.all_actions:
+        with torch.no_grad():
+            probs_old = actor.distribution(obs).probs
+        weights_old = probs_old.double().numpy()
+        adv_t = torch.as_tensor(scale_all_action_advantages(adv, weights_old, scaling),
+                                dtype=torch.float32)
+    else:
+        adv_t = torch.as_tensor(adv.reshape(-1), dtype=torch.float32)
 
     pi_iters = 1 if config.algo in ("rtg", "vpg") else config.train_pi_iters
     ent_coef = entropy_coefficient(config, epoch)
     n_updates = 0
+    clip = config.clip_ratio if config.algo == "ppo" else None
     for _ in range(pi_iters):
         dist = actor.distribution(obs)
-        logp = actor.log_prob(dist, act)
-        if surrogate:
-            ratio = torch.exp(logp.detach() - logp_old).double().numpy()
-            moved = surrogate_feature_change(ratio, feature_adv, step_discount, n_episodes)
-            w_bar = surrogate_step_weights(stats, moved, posterior, config.alpha,
-                                           config.lam)["w_bar"]
-            adv_t = torch.as_tensor(scale_advantages(feature_adv @ w_bar, scaling),
-                                    dtype=torch.float32)
-        if config.algo == "ppo":
-            pi_loss, kl = ppo_policy_loss(logp, logp_old, adv_t, config.clip_ratio)
-            if kl.item() > 1.5 * config.target_kl:
-                break  # early stop: the policy moved far enough
+        if config.all_actions:
+            if surrogate:
+                moved_probs = dist.probs.detach().double().numpy() - weights_old
+                moved = (step_discount @ np.einsum("na,nak->nk", moved_probs, feature_adv)
+                         / n_episodes)
+                w_bar = surrogate_step_weights(stats, moved, posterior, config.alpha,
+                                               config.lam)["w_bar"]
+                adv_t = torch.as_tensor(scale_all_action_advantages(
+                    feature_adv @ w_bar, weights_old, scaling), dtype=torch.float32)
+            pi_loss, kl = all_action_policy_loss(dist.probs, probs_old, adv_t, clip)
         else:
-            pi_loss = -(logp * adv_t).mean()
+            logp = actor.log_prob(dist, act)
+            if surrogate:
+                ratio = torch.exp(logp.detach() - logp_old).double().numpy()
+                moved = surrogate_feature_change(ratio, feature_adv, step_discount,
+                                                 n_episodes)
+                w_bar = surrogate_step_weights(stats, moved, posterior, config.alpha,
+                                               config.lam)["w_bar"]
+                adv_t = torch.as_tensor(scale_advantages(feature_adv @ w_bar, scaling),
+                                        dtype=torch.float32)
+            if clip is not None:
+                pi_loss, kl = ppo_policy_loss(logp, logp_old, adv_t, clip)
+            else:
+                pi_loss = -(logp * adv_t).mean()
+        if clip is not None and kl.item() > 1.5 * config.target_kl:
+            break  # early stop: the policy moved far enough
         if ent_coef:
             pi_loss = pi_loss - ent_coef * mean_entropy(actor, dist)
         _check_finite(pi_loss, "policy loss", epoch)
@@ -563,7 +603,8 @@ def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vect
     obs_dim = int(np.prod(envs.single_observation_space.shape))
     actor = make_actor(envs.single_action_space, obs_dim, config.hidden, config.normalize_obs)
     # the critic shares the actor's normaliser (one set of statistics)
-    critic = None if config.algo == "rtg" else SuccessorCritic(
+    # all_actions takes every action's advantage from the count model: no learned critic
+    critic = None if config.algo == "rtg" or config.all_actions else SuccessorCritic(
         obs_dim, k, config.hidden, actor.obs_norm if config.normalize_obs else None)
     pi_opt = torch.optim.Adam(actor.parameters(), lr=config.pi_lr)
     vf_opt = torch.optim.Adam(critic.parameters(), lr=config.vf_lr) if critic else None
@@ -622,6 +663,9 @@ def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vect
                 probs = actor.distribution(torch.eye(obs_dim)).probs.double().numpy()
             psi_features = counts.expected_features(probs, config.gamma)[None, :]
         stats = broil_step_weights(psi_features, posterior, config.alpha, config.lam)
+        if config.all_actions:
+            stats["action_feature_advantages"] = counts.action_advantages(probs,
+                                                                          config.gamma)
         if config.normalize_obs:
             refresh_normalizer(actor, batch)
         losses = update(actor, critic, pi_opt, vf_opt, batch, stats, config, epoch,

@@ -15,12 +15,14 @@ from pg import Config, evaluate, train
 from pg.core import (
     CategoricalActor,
     GaussianActor,
+    all_action_policy_loss,
     broil_advantage,
     broil_step_weights,
     distribution_entropy,
     feature_gae,
     ppo_policy_loss,
     scale_advantages,
+    scale_all_action_advantages,
 )
 from pg.reference import paper_weights, per_sample_broil_advantage
 from pg.runs import read_metrics
@@ -336,6 +338,49 @@ def test_scale_advantages_hand_computed():
     with pytest.raises(ValueError, match="advantage_scaling must be one of"):
         Config(advantage_scaling="whiten")
 
+
+
+def test_all_action_policy_loss_hand_computed():
+    # pi = (1/4, 3/4), A = (2, -1): sum_a pi A = 1/2 - 3/4 = -1/4, so the loss is 1/4, and
+    # its gradient in the logits is -pi_a (A_a - sum_b pi_b A_b) = -(9/16, -9/16)
+    logits = torch.log(torch.tensor([[1.0, 3.0]])).requires_grad_()
+    adv = torch.tensor([[2.0, -1.0]])
+    loss, kl = all_action_policy_loss(torch.softmax(logits, -1),
+                                      torch.tensor([[0.25, 0.75]]), adv)
+    loss.backward()
+    assert loss.item() == pytest.approx(0.25) and kl.item() == pytest.approx(0.0, abs=1e-7)
+    np.testing.assert_allclose(logits.grad.numpy(), [[-0.5625, 0.5625]], rtol=1e-6)
+    # PPO at the old policy (every ratio 1, inside the clip): the same loss and gradient
+    logits.grad = None
+    loss, _ = all_action_policy_loss(torch.softmax(logits, -1), torch.tensor([[0.25, 0.75]]),
+                                     adv, clip_ratio=0.2)
+    loss.backward()
+    assert loss.item() == pytest.approx(0.25)
+    np.testing.assert_allclose(logits.grad.numpy(), [[-0.5625, 0.5625]], rtol=1e-6)
+    # from pi_old = (1/2, 1/2): ratios (1/2, 3/2), clipped (0.8, 1.2); min(r A, clip(r) A)
+    # = (1, -3/2), so the loss is -(1/2 - 3/4) = 1/4; KL = 1/2 ln 2 + 1/2 ln(2/3) = ln(4/3)/2
+    loss, kl = all_action_policy_loss(torch.tensor([[0.25, 0.75]]), torch.tensor([[0.5, 0.5]]),
+                                      adv, clip_ratio=0.2)
+    assert loss.item() == pytest.approx(0.25)
+    assert kl.item() == pytest.approx(0.5 * np.log(4 / 3), rel=1e-6)
+
+
+def test_scale_all_action_advantages_hand_computed():
+    adv, probs = np.array([[2.0, -1.0]]), np.array([[0.25, 0.75]])
+    # sqrt(1/4 * 4 + 3/4 * 1) = sqrt(7/4)
+    np.testing.assert_allclose(scale_all_action_advantages(adv, probs),
+                               adv / np.sqrt(1.75), rtol=1e-7)
+    for scaling in ("center", "none"):
+        np.testing.assert_allclose(scale_all_action_advantages(adv, probs, scaling), adv)
+    with pytest.raises(ValueError, match="scaling must be one of"):
+        scale_all_action_advantages(adv, probs, "whiten")
+
+
+def test_all_actions_needs_the_count_model_and_a_critic_method():
+    with pytest.raises(ValueError, match="all_actions needs algo 'vpg' or 'ppo'"):
+        Config(algo="rtg", all_actions=True, psi_estimator="counts")
+    with pytest.raises(ValueError, match="psi_estimator 'counts'"):
+        Config(algo="vpg", all_actions=True)
 
 def test_broil_advantage_reward_to_go_needs_no_critic():
     # one env, one feature 1, 1, 1 then done; gamma 0.5: reward-to-go 1.75, 1.5, 1

@@ -229,6 +229,34 @@ def test_counts_evaluate_any_policy_exactly_on_a_deterministic_mdp():
                                    mdp.feature_expectations(policy), rtol=1e-9, atol=1e-9)
 
 
+
+def test_counted_action_advantages_are_exact_on_a_deterministic_mdp():
+    """The count model's advantage of every action, per feature, is the MDP's own
+    (``TabularMDP.advantage`` of each feature as the reward) once every (s, a) was
+    sampled; a (s, a) never sampled has advantage 0."""
+    rng = np.random.default_rng(3)
+    S, A, k = 5, 3, 2
+    P = np.zeros((S, A, S))
+    P[np.arange(S)[:, None], np.arange(A)[None, :], rng.integers(0, S, (S, A))] = 1.0
+    P[:, 0, :] = np.roll(np.eye(S), 1, axis=1)  # action 0 walks a cycle: all reachable
+    mdp = TabularMDP(P, np.eye(S)[0], 0.9, rng.normal(size=(S, A, k)))
+    counts = _counted(mdp, epochs=2)
+    policy = rng.dirichlet(np.ones(A), size=S)
+    exact = np.stack([mdp.advantage(policy, mdp.features[..., j]) for j in range(k)], -1)
+    np.testing.assert_allclose(counts.action_advantages(policy, mdp.gamma), exact,
+                               rtol=1e-9, atol=1e-9)
+
+    from pg.core import TransitionCounts
+
+    # one state, action 0 sampled only: action 1 knows nothing and pushes nowhere
+    one = TransitionCounts(1, 2, 1)
+    one.add({"obs": np.ones((3, 1, 1)), "act": np.zeros((3, 1)),
+             "features": np.ones((3, 1, 1)), "terminated": np.zeros((3, 1)),
+             "done": np.array([[0.0], [0.0], [1.0]])})
+    advantage = one.action_advantages(np.array([[0.5, 0.5]]), 0.5)
+    # psi = 1/2 (1 + 1/2 psi) -> psi = 2/3, Q(s, 0) = 1 + 1/2 psi = 4/3, A = 2/3
+    np.testing.assert_allclose(advantage[0, :, 0], [2 / 3, 0.0])
+
 def test_counts_converge_to_the_exact_mu_of_another_policy():
     """On a random MDP with stochastic transitions the counted model's mu of a policy
     that collected nothing approaches the exact one as batches accumulate, about like
