@@ -107,7 +107,7 @@ def exact_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: float, la
     return mdp.state_occupancy(policy)[:, None] * policy * advantage
 
 
-GRADIENT_ESTIMATORS = ("rtg", "gae", "paper")
+GRADIENT_ESTIMATORS = ("rtg", "gae", "paper", "all-actions")
 
 
 def sample_episodes(mdp: TabularMDP, policy, episodes: int, rng: np.random.Generator,
@@ -153,9 +153,13 @@ def estimate_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: float,
     feature reward-to-go (no baseline); ``"gae"`` the feature GAE(``gae_lambda``) with the
     exact successor features of the policy as critic (only sampling noise remains);
     ``"paper"`` the same advantage with the paper's Eq. 9 weights
-    (``pg.reference.paper_weights``), which over-weight the boundary atom. The estimate is
-    ``mean over episodes of sum_t gamma^t A_t grad log pi(a_t|s_t)``: the gradient of the
-    discounted objective; ``discount_states=False`` drops gamma^t (common practice, a bias).
+    (``pg.reference.paper_weights``), which over-weight the boundary atom; ``"all-actions"``
+    the all-action (expected) gradient ``sum_t gamma^t sum_a pi(a|s_t) A(s_t, a) grad log
+    pi(a|s_t)`` with the exact advantage of every action, so the action draws add no noise
+    (what ``pg.Config.all_actions`` does in training with the count model's advantages).
+    The estimate is ``mean over episodes of sum_t gamma^t A_t grad log pi(a_t|s_t)``: the
+    gradient of the discounted objective; ``discount_states=False`` drops gamma^t (common
+    practice, a bias).
     Advantages are not standardised (training standardises them; that rescales the step).
     Episodes are sampled in chunks of about ``chunk_steps`` steps, so memory stays bounded.
     """
@@ -187,12 +191,18 @@ def estimate_gradients(mdp: TabularMDP, posterior: RewardPosterior, alpha: float
     S, A, k, gamma = mdp.n_states, mdp.n_actions, mdp.k, mdp.gamma
     horizon = default_horizon(gamma) if horizon is None else int(horizon)
     # paper uses the gae advantage; only its BROIL weights differ
-    kinds = {("rtg" if e == "rtg" else "gae", d) for e, d in variants}
+    kind_of = {"rtg": "rtg", "gae": "gae", "paper": "gae", "all-actions": "all-actions"}
+    kinds = {(kind_of[e], d) for e, d in variants}
     critic = successor_features(mdp, policy) if any(k_ == "gae" for k_, _ in kinds) else None
+    # the exact advantage of every action, per feature channel (S, A, k)
+    action_adv = (np.stack([mdp.advantage(policy, mdp.features[..., j]) for j in range(k)],
+                           axis=-1) if any(k_ == "all-actions" for k_, _ in kinds) else None)
+    visits = {d: np.zeros(S) for k_, d in kinds if k_ == "all-actions"}
     rng = np.random.default_rng(seed)
     # the estimate is linear in w_bar, which needs every episode first: accumulate the
     # gradient of each feature channel, (S*A, k) and (S, k), and project once c is known
-    sums = {kind: (np.zeros((S * A, k)), np.zeros((S, k))) for kind in kinds}
+    sums = {kind: (np.zeros((S * A, k)), np.zeros((S, k))) for kind in kinds
+            if kind[0] != "all-actions"}
     episode_sums = []
     per_chunk = max(1, chunk_steps // max(horizon, 1))
     for start in range(0, int(episodes), per_chunk):
@@ -213,7 +223,10 @@ def estimate_gradients(mdp: TabularMDP, posterior: RewardPosterior, alpha: float
             batch["values"] = critic[s] * alive[..., None]
             batch["next_values"] = critic[ep["next_states"]] * alive[..., None]
         index, states = (s * A + a).reshape(-1), s.reshape(-1)
-        for kind in {kind for kind, _ in kinds}:
+        for discounted in visits:
+            weight = (discount if discounted else 1.0) * alive
+            visits[discounted] += np.bincount(states, weight.reshape(-1), minlength=S)
+        for kind in {kind for kind, _ in kinds if kind != "all-actions"}:
             adv, _ = feature_advantages(batch, gamma, gae_lambda, kind)
             for discounted in {d for kind_, d in kinds if kind_ == kind}:
                 weight = (discount if discounted else 1.0) * alive  # (T, n)
@@ -228,8 +241,11 @@ def estimate_gradients(mdp: TabularMDP, posterior: RewardPosterior, alpha: float
     for estimator, discounted in variants:
         weigh = paper_weights if estimator == "paper" else broil_weights
         w_bar = posterior.weights.T @ weigh(psi, posterior.probs, alpha, lam)
-        by_action, by_state = sums[("rtg" if estimator == "rtg" else "gae", discounted)]
-        grad = by_action.reshape(S, A, k) - policy[..., None] * by_state[:, None, :]
+        if estimator == "all-actions":
+            grad = visits[discounted][:, None, None] * policy[..., None] * action_adv
+        else:
+            by_action, by_state = sums[(kind_of[estimator], discounted)]
+            grad = by_action.reshape(S, A, k) - policy[..., None] * by_state[:, None, :]
         out[(estimator, discounted)] = grad @ w_bar / int(episodes)
     return out
 

@@ -265,13 +265,20 @@ def test_validate_gradient_writes_the_check_and_resumes(tmp_path, capsys):
             "--seeds", "2", "--policies", "uniform,random", "--out", str(tmp_path)]
     assert main(args) == 0
     data = json.loads((tmp_path / "gradient.json").read_text())
-    assert len(data["rows"]) == 2 * 2 * 2 * 4  # policies x episodes x seeds x estimators
+    assert len(data["rows"]) == 2 * 2 * 2 * 5  # policies x episodes x seeds x estimators
     big = [r for r in data["rows"] if r["episodes"] == 1000 and r["estimator"] == "gae"]
     assert all(r["rel_error"] < 0.2 and r["cosine"] > 0.98 for r in big)
     assert (tmp_path / "gradient.png").stat().st_size > 1000
     capsys.readouterr()
     assert main(args) == 0
-    assert "32 estimates kept" in capsys.readouterr().out
+    assert "40 estimates kept" in capsys.readouterr().out
+    # rows saved before an estimator existed are redone with every estimator
+    saved = tmp_path / "gradient_rows.json"
+    old = [r for r in json.loads(saved.read_text()) if r["estimator"] != "all-actions"]
+    saved.write_text(json.dumps(old))
+    assert main(args) == 0
+    assert "0 estimates kept" in capsys.readouterr().out
+    assert len(json.loads(saved.read_text())) == 40
     with pytest.raises(SystemExit):
         main(args[:-2] + ["--policies", "optimal", "--out", str(tmp_path)])
 

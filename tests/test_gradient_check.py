@@ -58,9 +58,9 @@ def sampled(mdp, post, alpha, lam, logits, estimator, episodes, seeds, **kw):
                      for s in seeds])
 
 
-@pytest.mark.parametrize("estimator", ["gae", "rtg"])
+@pytest.mark.parametrize("estimator", ["gae", "rtg", "all-actions"])
 @pytest.mark.parametrize("alpha, lam", [(0.0, 1.0), (0.9, 0.3)])
-def test_gae_and_rtg_are_unbiased(estimator, alpha, lam):
+def test_gae_rtg_and_all_actions_are_unbiased(estimator, alpha, lam):
     """Mean over 30 seeds within 4 standard errors of the exact gradient, every entry. At
     (0.9, 0.3) the hypotheses' returns are far apart, so the batch's BROIL weights are the
     exact ones and only sampling noise remains."""
@@ -86,6 +86,18 @@ def test_the_error_shrinks_with_episodes():
     small, large = error(100), error(10_000)
     assert large < small / 4  # 1/sqrt(N) would give a factor of 10
 
+
+
+def test_all_actions_remove_the_noise_of_the_action_draws():
+    """The same episodes, the same exact critic: summing over all actions instead of the
+    sampled one leaves only the states' noise, so the error is smaller at every N."""
+    mdp, post = random_instance(5, 3, 2, 4, seed=1, gamma=0.8, concentration=0.5)
+    logits = np.random.default_rng(1).normal(size=(5, 3))
+    exact = tabular.exact_gradient(mdp, post, 0.9, 1.0, logits)
+    for n in (100, 1_000):
+        errors = {e: np.mean([np.linalg.norm(g - exact) for g in sampled(
+            mdp, post, 0.9, 1.0, logits, e, n, range(5))]) for e in ("gae", "all-actions")}
+        assert errors["all-actions"] < errors["gae"] / 1.5
 
 def test_the_paper_weights_are_biased_at_a_boundary_atom():
     """Two identical hypotheses share the tail boundary: the exact weights split it, Eq. 9

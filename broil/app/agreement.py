@@ -206,7 +206,7 @@ TARGETS = {"exact": 1e-3, "ppo": 0.02, "vpg": 0.02, "rtg": 0.05}
 # ----------------------------------------------------------------- the gradient check
 #: (estimator, discount_states) of ``pg.tabular.estimate_gradients``, with their labels
 GRADIENT_VARIANTS = {("rtg", True): "rtg", ("gae", True): "gae", ("paper", True): "paper",
-                     ("gae", False): "gae, no gamma^t"}
+                     ("gae", False): "gae, no gamma^t", ("all-actions", True): "all-actions"}
 GRADIENT_POLICIES = ("uniform", "random", "near-optimum")
 GRADIENT_EPISODES = (10, 100, 1_000, 10_000, 100_000)
 

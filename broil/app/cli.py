@@ -21,6 +21,7 @@ from broil.app.agreement import ENVS as VALIDATION_ENVS
 from broil.app.agreement import (
     GRADIENT_EPISODES,
     GRADIENT_POLICIES,
+    GRADIENT_VARIANTS,
     SAMPLED_METHODS,
     TARGETS,
     agreement_table,
@@ -626,6 +627,13 @@ def cmd_gradient(args) -> int:
     ours = {"env": args.env, "alpha": args.alpha, "lam": args.lam}
     others = [r for r in every if any(r[k] != v for k, v in ours.items())]
     rows = [r for r in every if all(r[k] == v for k, v in ours.items())]
+    # an estimate is kept only with every estimator of today (older runs had fewer)
+    labels = set(GRADIENT_VARIANTS.values())
+    have = {}
+    for r in rows:
+        have.setdefault((r["policy"], r["episodes"], r["seed"]), set()).add(r["estimator"])
+    done = {key for key, estimators in have.items() if labels <= estimators}
+    rows = [r for r in rows if (r["policy"], r["episodes"], r["seed"]) in done]
     print(f"{args.env}: gradient check at alpha={args.alpha:g}, lam={args.lam:g}; "
           f"{len(rows)} estimates kept from an earlier run")
 
@@ -637,7 +645,6 @@ def cmd_gradient(args) -> int:
             f"{x['estimator']} {x['rel_error']:.3g}" for x in new) + f" ({r['seconds']:.1f} s)",
             file=sys.stderr, flush=True)
 
-    done = {(r["policy"], r["episodes"], r["seed"]) for r in rows}
     gradient_errors(args.env, args.alpha, args.lam, policies, episodes,
                     seeds=range(args.seeds), progress=progress, skip=done)
     summary = gradient_summary(rows)
