@@ -315,3 +315,10 @@ def test_validate_sampled_options_are_checked(tmp_path, capsys):
     assert info.value.code == 2 and "not of --method exact" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(base + ["--advantage-scaling", "whiten"])
+    with pytest.raises(SystemExit) as info:
+        main(base + ["--method", "exact", "--all-actions"])
+    assert info.value.code == 2 and "not of --method exact" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as info:
+        main(["validate", "--all", "--methods", "vpg,rtg", "--all-actions", "--out",
+              str(tmp_path)])
+    assert info.value.code == 2 and "leave rtg out" in capsys.readouterr().err

@@ -237,6 +237,11 @@ def _parser() -> argparse.ArgumentParser:
                       help="how the sampled methods scale each batch's advantages "
                            "(pg.Config.advantage_scaling; default: standardize, minus the "
                            "mean over the standard deviation)")
+    p_va.add_argument("--all-actions", action=argparse.BooleanOptionalAction, default=None,
+                      help="VPG and PPO: the all-action policy gradient, every action's "
+                           "advantage from the count model (pg.Config.all_actions); "
+                           "--no-all-actions: the sampled action's (default: "
+                           "pg.tabular.SAMPLED_DEFAULTS)")
     p_va.add_argument("--seed", type=int, default=0,
                       help="training seed; for random-mdp also the seed of the MDP "
                            "(default %(default)s)")
@@ -557,8 +562,8 @@ def cmd_validate(args) -> int:
 
     options = _sampled_options(args)
     if options and args.method == "exact":
-        raise ValueError("--pi-lr and --advantage-scaling are options of the sampled "
-                         "methods, not of --method exact")
+        raise ValueError("--pi-lr, --advantage-scaling and --all-actions are options of "
+                         "the sampled methods, not of --method exact")
     rows = measure(args.env, args.method, alphas, lams, seed=args.seed, epochs=args.epochs,
                    progress=progress, **options)
     print_table([{k: r[k] for k in ("alpha", "lam", "lp_objective", "objective", "gap")}
@@ -582,14 +587,16 @@ def cmd_validate(args) -> int:
 def _sampled_options(args) -> dict:
     """The ``pg.Config`` options that ``broil validate`` sets over
     ``pg.tabular.SAMPLED_DEFAULTS`` (those given on the command line)."""
-    given = {"pi_lr": args.pi_lr, "advantage_scaling": args.advantage_scaling}
+    given = {"pi_lr": args.pi_lr, "advantage_scaling": args.advantage_scaling,
+             "all_actions": args.all_actions}
     return {name: value for name, value in given.items() if value is not None}
 
 
 def cmd_table(args) -> int:
     """``broil validate --all``: the agreement table over every environment and
     method. Returns the exit status.
-    ``ValueError`` for a bad option (``main`` prints it)."""
+    ``ValueError`` for a bad option (``main`` prints it), e.g. ``--all-actions`` with
+    reward-to-go among the methods."""
     out = args.out or Path("results/validate")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     envs = [e.strip() for e in args.envs.split(",") if e.strip()]
@@ -598,6 +605,9 @@ def cmd_table(args) -> int:
     if not envs or set(envs) - set(VALIDATION_ENVS):
         raise ValueError(f"--envs must be among {VALIDATION_ENVS}, got {args.envs!r}")
     seeds = [int(x) for x in _parse_floats(args.table_seeds, "--table-seeds")]
+    if args.all_actions and "rtg" in methods:
+        raise ValueError("--all-actions is for vpg and ppo (reward-to-go has no critic): "
+                         "leave rtg out of --methods")
     start = time.perf_counter()
     folders = agreement_table(out, envs, methods, _parse_floats(args.alphas, "--alphas"),
                               _parse_floats(args.lams, "--lams"), seeds, args.epochs,
