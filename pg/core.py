@@ -251,17 +251,20 @@ def scale_advantages(adv: np.ndarray, scaling: str = "standardize", axis=None) -
 
 
 def scale_all_action_advantages(adv: np.ndarray, probs: np.ndarray,
-                                scaling: str = "standardize") -> np.ndarray:
+                                scaling: str = "standardize", weights=None) -> np.ndarray:
     """The all-action advantages (N, A) of a batch's states, scaled as
     ``scale_advantages`` scales the sampled ones: ``standardize`` divides by their
     standard deviation under the policy ``probs`` (N, A), ``sqrt(mean_n sum_a pi A^2)``
-    (their mean under it is 0 already: ``A = Q - psi``); ``center`` and ``none`` leave them
-    as they are. ``ValueError`` for an unknown ``scaling``."""
+    (their mean under it is 0 already: ``A = Q - psi``; ``weights`` (N,), summing to 1,
+    replace the mean by a weighted sum); ``center`` and ``none`` leave them as they are.
+    ``ValueError`` for an unknown ``scaling``."""
     if scaling not in ADVANTAGE_SCALINGS:
         raise ValueError(f"scaling must be one of {ADVANTAGE_SCALINGS}, got {scaling!r}")
     if scaling != "standardize":
         return adv
-    return adv / (np.sqrt((probs * adv ** 2).sum(-1).mean()) + 1e-8)
+    per_state = (probs * adv ** 2).sum(-1)
+    variance = per_state.mean() if weights is None else np.asarray(weights) @ per_state
+    return adv / (np.sqrt(variance) + 1e-8)
 
 def surrogate_feature_change(ratio, feature_adv, step_discount, n_episodes: int) -> np.ndarray:
     """The first-order change of the expected discounted feature sums mu when the policy
@@ -327,7 +330,8 @@ def ppo_policy_loss(logp, logp_old, advantages, clip_ratio: float):
 
 
 
-def all_action_policy_loss(probs, probs_old, advantages, clip_ratio: float | None = None):
+def all_action_policy_loss(probs, probs_old, advantages, clip_ratio: float | None = None,
+                           weights=None):
     """The policy loss (to minimise) of the all-action (expected) policy gradient, and the
     exact KL to the old policy: every step's state sums over all its actions, so the
     action draws add no noise (Ciosek and Whiteson 2018; Allen et al. 2017).
@@ -338,14 +342,19 @@ def all_action_policy_loss(probs, probs_old, advantages, clip_ratio: float | Non
     policy gradient with the sampled action averaged out (VPG). A number: PPO's clipped
     surrogate in expectation over the old policy's actions, ``-mean sum_a pi_old(a|s)
     min(r_a A, clip(r_a) A)`` with ``r_a = pi(a|s) / pi_old(a|s)``. The KL is
-    ``mean sum_a pi_old log(pi_old / pi)``; both results are scalars."""
+    ``mean sum_a pi_old log(pi_old / pi)``. ``weights`` (N,), summing to 1, replace the
+    means by weighted sums (one row per state, weighted by its share of the steps, is the
+    same loss as one row per step). Both results are scalars."""
     if clip_ratio is None:
-        loss = -(probs * advantages).sum(-1).mean()
+        per_state = (probs * advantages).sum(-1)
     else:
         ratio = probs / probs_old
         clipped = torch.clamp(ratio, 1 - clip_ratio, 1 + clip_ratio) * advantages
-        loss = -(probs_old * torch.min(ratio * advantages, clipped)).sum(-1).mean()
-    kl = (probs_old * (torch.log(probs_old) - torch.log(probs))).sum(-1).mean()
+        per_state = (probs_old * torch.min(ratio * advantages, clipped)).sum(-1)
+    per_state_kl = (probs_old * (torch.log(probs_old) - torch.log(probs))).sum(-1)
+    if weights is None:
+        return -per_state.mean(), per_state_kl.mean()
+    loss, kl = -(weights * per_state).sum(), (weights * per_state_kl).sum()
     return loss, kl
 
 # ----------------------------------------------------------------- psi from a count model

@@ -392,9 +392,16 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
             raise ValueError("all_actions needs stats['action_feature_advantages'] (S, A, k) "
                              "(pg.core.TransitionCounts.action_advantages)")
         states = batch["obs"].reshape(-1, batch["obs"].shape[-1]).argmax(-1)
-        feature_adv = stats["action_feature_advantages"][states]  # (N, A, k)
+        # every step in a state adds the same terms to the loss: one row per visited
+        # state, weighted by its share of the steps, is the same loss in far fewer rows
+        visited, first, visits = np.unique(states, return_index=True, return_counts=True)
+        share = torch.as_tensor(visits / len(states))
+        feature_adv = stats["action_feature_advantages"][visited]  # (U, A, k)
         step_discount = batch["discount"].reshape(-1)
         n_episodes = int((step_discount == 1.0).sum())  # every episode starts at gamma^0
+        # sum_t gamma^t over each state's steps, for the surrogate returns
+        state_discount = np.bincount(np.searchsorted(visited, states), step_discount,
+                                     minlength=len(visited))
         adv, targets = feature_adv @ stats["w_bar"], None
     elif surrogate:
         feature_adv, targets = feature_advantages(batch, config.gamma, config.gae_lambda,
@@ -411,12 +418,16 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
     act = torch.as_tensor(batch["act"].reshape(-1, *batch["act"].shape[2:]))
     logp_old = torch.as_tensor(batch["logp"].reshape(-1))
     if config.all_actions:
+        policy_obs = obs[torch.as_tensor(first)]
         with torch.no_grad():
-            probs_old = actor.distribution(obs).probs
+            probs_old = actor.distribution(policy_obs).probs
         weights_old = probs_old.double().numpy()
-        adv_t = torch.as_tensor(scale_all_action_advantages(adv, weights_old, scaling),
+        adv_t = torch.as_tensor(scale_all_action_advantages(adv, weights_old, scaling,
+                                                            share.numpy()),
                                 dtype=torch.float32)
+        share = share.float()
     else:
+        policy_obs, share = obs, None
         adv_t = torch.as_tensor(adv.reshape(-1), dtype=torch.float32)
 
     pi_iters = 1 if config.algo in ("rtg", "vpg") else config.train_pi_iters
@@ -424,17 +435,18 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
     n_updates = 0
     clip = config.clip_ratio if config.algo == "ppo" else None
     for _ in range(pi_iters):
-        dist = actor.distribution(obs)
+        dist = actor.distribution(policy_obs)
         if config.all_actions:
             if surrogate:
                 moved_probs = dist.probs.detach().double().numpy() - weights_old
-                moved = (step_discount @ np.einsum("na,nak->nk", moved_probs, feature_adv)
+                moved = (state_discount @ np.einsum("ua,uak->uk", moved_probs, feature_adv)
                          / n_episodes)
                 w_bar = surrogate_step_weights(stats, moved, posterior, config.alpha,
                                                config.lam)["w_bar"]
                 adv_t = torch.as_tensor(scale_all_action_advantages(
-                    feature_adv @ w_bar, weights_old, scaling), dtype=torch.float32)
-            pi_loss, kl = all_action_policy_loss(dist.probs, probs_old, adv_t, clip)
+                    feature_adv @ w_bar, weights_old, scaling, share.double().numpy()),
+                    dtype=torch.float32)
+            pi_loss, kl = all_action_policy_loss(dist.probs, probs_old, adv_t, clip, share)
         else:
             logp = actor.log_prob(dist, act)
             if surrogate:
@@ -452,7 +464,7 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
         if clip is not None and kl.item() > 1.5 * config.target_kl:
             break  # early stop: the policy moved far enough
         if ent_coef:
-            pi_loss = pi_loss - ent_coef * mean_entropy(actor, dist)
+            pi_loss = pi_loss - ent_coef * mean_entropy(actor, dist, share)
         _check_finite(pi_loss, "policy loss", epoch)
         pi_opt.zero_grad()
         pi_loss.backward()
@@ -481,10 +493,12 @@ def entropy_coefficient(config: Config, epoch: int) -> float:
     return config.ent_coef * (1.0 - epoch / config.epochs)
 
 
-def mean_entropy(actor, dist) -> torch.Tensor:
-    """The mean entropy of the policy over a batch (of a Gaussian: its dimensions' sum)."""
+def mean_entropy(actor, dist, weights=None) -> torch.Tensor:
+    """The mean entropy of the policy over a batch (of a Gaussian: its dimensions' sum);
+    ``weights`` (N,), summing to 1, make it a weighted sum."""
     per_step = distribution_entropy(dist)
-    return (per_step.sum(-1) if isinstance(actor, GaussianActor) else per_step).mean()
+    per_step = per_step.sum(-1) if isinstance(actor, GaussianActor) else per_step
+    return per_step.mean() if weights is None else (weights * per_step).sum()
 
 
 def refresh_normalizer(actor, batch) -> None:

@@ -403,3 +403,30 @@ def test_broil_advantage_checks_shapes_on_entry(change, match):
         broil_advantage(batch, np.zeros(4), 0.99, 0.95)
     with pytest.raises(ValueError, match="w_bar"):
         broil_advantage(as_batch(*random_batch(np.random.default_rng(0))), np.zeros(3), 0.99)
+
+
+def test_all_action_loss_over_visited_states_equals_the_loss_over_steps():
+    """One row per visited state, weighted by its share of the steps, is the same loss,
+    KL, gradient and scale as one row per step (what ``update`` uses to save rows)."""
+    rng = np.random.default_rng(0)
+    logits = torch.as_tensor(rng.normal(size=(2, 3)))
+    old = torch.softmax(logits + 0.3, -1)
+    adv = rng.normal(size=(2, 3))
+    steps = np.array([0, 0, 1])  # state 0 twice, state 1 once
+    for clip in (None, 0.2):
+        results = []
+        for rows, weights in ((steps, None), (np.array([0, 1]), torch.tensor([2 / 3, 1 / 3],
+                                                                           dtype=torch.float64))):
+            z = logits[rows].clone().requires_grad_()
+            scaled = scale_all_action_advantages(adv[rows], old[rows].numpy(), "standardize",
+                                                 None if weights is None else weights.numpy())
+            loss, kl = all_action_policy_loss(torch.softmax(z, -1), old[rows],
+                                              torch.as_tensor(scaled), clip, weights)
+            loss.backward()
+            grad = np.zeros((2, 3))
+            np.add.at(grad, rows, z.grad.numpy())
+            results.append((loss.item(), kl.item(), grad, scaled[rows == 1][0]))
+        (l1, k1, g1, s1), (l2, k2, g2, s2) = results
+        assert l1 == pytest.approx(l2) and k1 == pytest.approx(k2)
+        np.testing.assert_allclose(g1, g2, atol=1e-12)
+        np.testing.assert_allclose(s1, s2)
