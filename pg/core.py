@@ -452,8 +452,9 @@ class TransitionCounts:
         visits, successor = self._successor(policy, gamma)
         known = visits > 0
         inverse = np.divide(1.0, visits, out=np.zeros(S * A), where=known)
-        step = sparse.diags(inverse) @ self.counts[:, :S]  # empirical P(s' | s, a)
-        q = inverse[:, None] * self.feature_sums + gamma * (step @ successor)
+        # the absorbing terminal state (column S) has successor features 0
+        successor_all = np.vstack([successor, np.zeros((1, self.k))])
+        q = inverse[:, None] * (self.feature_sums + gamma * (self.counts @ successor_all))
         advantage = (q.reshape(S, A, self.k) - successor[:, None, :])
         return advantage * known.reshape(S, A, 1)
 

@@ -15,11 +15,14 @@
   the discounted feature sums of sampled episodes estimate the LP's discounted return
   without bias (episodes end in absorbing zero-feature states, or are truncated after
   ``horizon`` steps, where gamma^horizon is negligible, and bootstrapped by the critic).
-  One default differs from the gymnasium path's: psi, the return under each hypothesis
-  that the BROIL weights c come from, is the policy evaluated on the count model of
-  every transition sampled so far (``psi_estimator="counts"``, ``pg.core.TransitionCounts``,
-  possible because the observations are one-hot states), not the batch's episode mean,
-  whose noise is larger than the ties of a CVaR optimum can bear.
+  Two defaults differ from the gymnasium path's, both possible because the observations
+  are one-hot states: psi, the return under each hypothesis that the BROIL weights c
+  come from, is the policy evaluated on the count model of every transition sampled so
+  far (``psi_estimator="counts"``, ``pg.core.TransitionCounts``), not the batch's episode
+  mean, whose noise is larger than the ties of a CVaR optimum can bear; and VPG and PPO
+  take every action's advantage from that model (``all_actions=True``, the all-action
+  policy gradient), not the one sampled action's, whose noise held the gridworld on
+  plateaus the exact ascent leaves.
 
 The gradient check: ``exact_gradient(mdp, posterior, alpha, lam, logits)`` is the exact
 (super)gradient of the discounted BROIL objective with respect to the logits of a softmax
@@ -378,13 +381,22 @@ def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
 #: environments (125 and 250 steps each). 16 environments' 31-step windows took
 #: reward-to-go on the gridworld from 24 to 10 of 25 and VPG on the PointBot grid (0.99,
 #: 0) from 0.002 to 0.208.
+#:
+#: Tenth round (VPG and PPO; docs/lp-vs-pg.md, docs/agreement/v10/): ``all_actions=True``,
+#: the all-action policy gradient, every action's advantage from the same count model
+#: (``pg.core.TransitionCounts.action_advantages``) instead of the one sampled action's.
+#: The gridworld's plateaus at (0.5, 0.5) and (0.5, 0.25), where 11 of 15 runs stopped at
+#: 0.12-0.13 whatever else was tried, were the action draws' noise: seeds 0-3, VPG (0.5,
+#: 0.5) 0.123 / 0.123 / 0.123 / 0.124 -> 0.0006-0.0011, PPO 0.121 / 0.123 / 0.005 / 0.122
+#: -> 0.0001-0.0004. No learned critic then: the critic's settings (vf_lr,
+#: train_v_iters) stay for ``all_actions=False``.
 SAMPLED_DEFAULTS = {
     "ppo": {"epochs": 100, "steps_per_epoch": 4000, "hidden": (), "pi_lr": 3e-2,
             "vf_lr": 3e-2, "anneal_lr": True, "ent_coef": 0.01, "n_envs": 16,
-            "surrogate_weights": True, "psi_estimator": "counts"},
+            "surrogate_weights": True, "psi_estimator": "counts", "all_actions": True},
     "vpg": {"epochs": 800, "steps_per_epoch": 500, "hidden": (), "pi_lr": 5e-2,
             "vf_lr": 5e-2, "train_v_iters": 10, "n_envs": 4, "average_last": 0.2,
-            "psi_estimator": "counts"},
+            "psi_estimator": "counts", "all_actions": True},
     "rtg": {"epochs": 400, "steps_per_epoch": 1000, "hidden": (), "pi_lr": 5e-2,
             "n_envs": 4, "average_last": 0.2, "psi_estimator": "counts"},
 }

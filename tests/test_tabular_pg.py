@@ -78,6 +78,18 @@ def test_vpg_reaches_a_tied_optimum_with_more_smaller_epochs():
     assert relative_gap(mdp, post, policy, 0.9, 0.25) < TARGET["vpg"]
 
 
+
+@pytest.mark.parametrize("method", ["vpg", "ppo"])
+def test_all_actions_leave_the_gridworld_plateau(method):
+    """Gridworld (0.5, 0.5), seed 1: with the sampled action's advantage VPG stopped at
+    0.123 and PPO at 0.123, a fixed point most seeds reached whatever else was tried,
+    though the exact gradient there is not small. Every action's advantage from the count
+    model (``all_actions=True``, the default since the tenth round) removes the action
+    draws' noise and gets within target (docs/lp-vs-pg.md, tenth round)."""
+    mdp, post = make_env("gridworld")
+    policy = tabular.train(mdp, post, 0.5, 0.5, method=method, seed=1)
+    assert relative_gap(mdp, post, policy, 0.5, 0.5) < TARGET[method]
+
 def test_gym_view_monte_carlo_return_matches_exact_return():
     """Discounted feature sums of sampled episodes estimate mu of the policy, unbiased
     (episodes played by the shared roll-out loop, ``pg.run_episodes``)."""
