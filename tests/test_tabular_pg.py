@@ -224,22 +224,26 @@ def _counted(mdp, epochs, seed=0, n_envs=16, steps=1_600):
     return counts
 
 
+
+def _deterministic_mdp(rng, S: int, A: int, k: int) -> TabularMDP:
+    """Deterministic transitions (action 0 walks a cycle, so every state is reachable)
+    and random features, from state 0."""
+    P = np.zeros((S, A, S))
+    P[np.arange(S)[:, None], np.arange(A)[None, :], rng.integers(0, S, (S, A))] = 1.0
+    P[:, 0, :] = np.roll(np.eye(S), 1, axis=1)
+    return TabularMDP(P, np.eye(S)[0], 0.9, rng.normal(size=(S, A, k)))
+
 def test_counts_evaluate_any_policy_exactly_on_a_deterministic_mdp():
     """Deterministic transitions and features: once every reachable (s, a) was sampled the
     counted model is the MDP itself, so the estimate is the exact mu of any policy, also
     of one that never collected a step (off-policy)."""
     rng = np.random.default_rng(0)
-    S, A, k = 5, 2, 3
-    P = np.zeros((S, A, S))
-    P[np.arange(S)[:, None], np.arange(A)[None, :], rng.integers(0, S, (S, A))] = 1.0
-    P[:, 0, :] = np.roll(np.eye(S), 1, axis=1)  # action 0 walks a cycle: all reachable
-    mdp = TabularMDP(P, np.eye(S)[0], 0.9, rng.normal(size=(S, A, k)))
+    mdp = _deterministic_mdp(rng, 5, 2, 3)
     counts = _counted(mdp, epochs=2)
     for _ in range(3):
-        policy = rng.dirichlet(np.ones(A), size=S)
+        policy = rng.dirichlet(np.ones(2), size=5)
         np.testing.assert_allclose(counts.expected_features(policy, mdp.gamma),
                                    mdp.feature_expectations(policy), rtol=1e-9, atol=1e-9)
-
 
 
 def test_counted_action_advantages_are_exact_on_a_deterministic_mdp():
@@ -247,14 +251,10 @@ def test_counted_action_advantages_are_exact_on_a_deterministic_mdp():
     (``TabularMDP.advantage`` of each feature as the reward) once every (s, a) was
     sampled; a (s, a) never sampled has advantage 0."""
     rng = np.random.default_rng(3)
-    S, A, k = 5, 3, 2
-    P = np.zeros((S, A, S))
-    P[np.arange(S)[:, None], np.arange(A)[None, :], rng.integers(0, S, (S, A))] = 1.0
-    P[:, 0, :] = np.roll(np.eye(S), 1, axis=1)  # action 0 walks a cycle: all reachable
-    mdp = TabularMDP(P, np.eye(S)[0], 0.9, rng.normal(size=(S, A, k)))
+    mdp = _deterministic_mdp(rng, 5, 3, 2)
     counts = _counted(mdp, epochs=2)
-    policy = rng.dirichlet(np.ones(A), size=S)
-    exact = np.stack([mdp.advantage(policy, mdp.features[..., j]) for j in range(k)], -1)
+    policy = rng.dirichlet(np.ones(3), size=5)
+    exact = np.stack([mdp.advantage(policy, mdp.features[..., j]) for j in range(2)], -1)
     np.testing.assert_allclose(counts.action_advantages(policy, mdp.gamma), exact,
                                rtol=1e-9, atol=1e-9)
 
