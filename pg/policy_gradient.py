@@ -380,8 +380,11 @@ def update(actor, critic, pi_opt, vf_opt, batch, stats, config: Config, epoch: i
     update, and ``pi_iters`` (policy steps taken). With ``config.surrogate_weights``
     (PPO) each step's advantage is projected on the w_bar of
     ``pg.core.surrogate_step_weights`` at that step's policy (``ValueError`` without
-    ``posterior``). ``FloatingPointError`` for a non-finite loss, raised before the step
-    that would apply it."""
+    ``posterior``). With ``config.all_actions`` the advantage of every action at each
+    visited state comes from ``stats["action_feature_advantages"]`` (S, A, k), projected
+    on w_bar (``pg.core.all_action_policy_loss``; ``ValueError`` without it).
+    ``FloatingPointError`` for a non-finite loss, raised before the step that would apply
+    it."""
     estimator = "rtg" if config.algo == "rtg" else "gae"
     scaling = config.advantage_scaling
     surrogate = config.surrogate_weights and config.algo == "ppo"
