@@ -448,6 +448,11 @@ class TransitionCounts:
         under the counted model, with ``psi(s) = sum_a pi(a | s) Q(s, a)``; 0 for a
         (s, a) never sampled (nothing is known of it, so it pushes the policy neither
         way). ``ValueError`` as ``expected_features``."""
+        return self.evaluate(policy, gamma)[1]
+
+    def evaluate(self, policy, gamma: float):
+        """``(expected_features, action_advantages)`` of ``policy`` from one solve;
+        ``ValueError`` as ``expected_features``."""
         S, A = self.n_states, self.n_actions
         visits, successor = self._successor(policy, gamma)
         known = visits > 0
@@ -455,8 +460,8 @@ class TransitionCounts:
         # the absorbing terminal state (column S) has successor features 0
         successor_all = np.vstack([successor, np.zeros((1, self.k))])
         q = inverse[:, None] * (self.feature_sums + gamma * (self.counts @ successor_all))
-        advantage = (q.reshape(S, A, self.k) - successor[:, None, :])
-        return advantage * known.reshape(S, A, 1)
+        advantage = (q.reshape(S, A, self.k) - successor[:, None, :]) * known.reshape(S, A, 1)
+        return self.starts @ successor / self.starts.sum(), advantage
 
     def state(self) -> dict:
         """Tensors for a checkpoint (``pg.runs.save_torch``); ``load`` restores them."""

@@ -678,11 +678,14 @@ def _train(config, run_dir, spec, env_fn, progress, resume, epoch_callback, vect
             counts.add(batch)
             with torch.no_grad():
                 probs = actor.distribution(torch.eye(obs_dim)).probs.double().numpy()
-            psi_features = counts.expected_features(probs, config.gamma)[None, :]
+            if config.all_actions:
+                mu, action_adv = counts.evaluate(probs, config.gamma)
+            else:
+                mu = counts.expected_features(probs, config.gamma)
+            psi_features = mu[None, :]
         stats = broil_step_weights(psi_features, posterior, config.alpha, config.lam)
         if config.all_actions:
-            stats["action_feature_advantages"] = counts.action_advantages(probs,
-                                                                          config.gamma)
+            stats["action_feature_advantages"] = action_adv
         if config.normalize_obs:
             refresh_normalizer(actor, batch)
         losses = update(actor, critic, pi_opt, vf_opt, batch, stats, config, epoch,
