@@ -345,6 +345,10 @@ def all_action_policy_loss(probs, probs_old, advantages, clip_ratio: float | Non
     ``mean sum_a pi_old log(pi_old / pi)``. ``weights`` (N,), summing to 1, replace the
     means by weighted sums (one row per state, weighted by its share of the steps, is the
     same loss as one row per step). Both results are scalars."""
+    # a probability that underflowed to 0 would make the ratio and the KL 0 / 0; the
+    # floor changes nothing else (every other probability is above it)
+    tiny = torch.finfo(probs.dtype).tiny
+    probs, probs_old = probs.clamp_min(tiny), probs_old.clamp_min(tiny)
     if clip_ratio is None:
         per_state = (probs * advantages).sum(-1)
     else:

@@ -365,6 +365,14 @@ def test_all_action_policy_loss_hand_computed():
     assert kl.item() == pytest.approx(0.5 * np.log(4 / 3), rel=1e-6)
 
 
+
+def test_all_action_policy_loss_survives_a_probability_that_underflowed():
+    probs = torch.tensor([[1.0, 0.0]])  # softmax of logits 200 apart, in float32
+    for clip in (None, 0.2):
+        loss, kl = all_action_policy_loss(probs, probs, torch.tensor([[0.0, 1.0]]), clip)
+        assert torch.isfinite(loss) and torch.isfinite(kl)
+        assert loss.item() == pytest.approx(0.0, abs=1e-30)
+
 def test_scale_all_action_advantages_hand_computed():
     adv, probs = np.array([[2.0, -1.0]]), np.array([[0.25, 0.75]])
     # sqrt(1/4 * 4 + 3/4 * 1) = sqrt(7/4)
