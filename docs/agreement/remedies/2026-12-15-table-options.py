@@ -7,7 +7,7 @@ with ``pg.Config`` options over ``pg.tabular.SAMPLED_DEFAULTS``: the probes of
 
 e.g. ``... results/probe vpg gridworld,random-mdp advantage_scaling=none anneal_lr=true``
 (values are read as JSON, else kept as strings; ``seeds``, default 0, are the training
-seeds, not an option).
+seeds, not an option; ``epochs`` goes to agreement_table's own argument).
 """
 
 import json
@@ -27,6 +27,8 @@ if __name__ == "__main__":
     out, methods, envs, *pairs = sys.argv[1:]
     options = {name: value(v) for name, v in (pair.split("=", 1) for pair in pairs)}
     seeds = [int(s) for s in str(options.pop("seeds", 0)).split(",")]
-    folders = agreement_table(out, envs.split(","), methods.split(","), seeds=seeds, workers=2,
+    epochs = options.pop("epochs", None)  # agreement_table's own argument, not an option
+    folders = agreement_table(out, envs.split(","), methods.split(","), seeds=seeds,
+                              epochs=epochs, workers=2,
                               log=lambda line: print(line, flush=True), options=options)
     print(markdown_summary(folders))
