@@ -390,8 +390,15 @@ def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
 #: 0.5) 0.123 / 0.123 / 0.123 / 0.124 -> 0.0006-0.0011, PPO 0.121 / 0.123 / 0.005 / 0.122
 #: -> 0.0001-0.0004. No learned critic then: the critic's settings (vf_lr,
 #: train_v_iters) stay for ``all_actions=False``.
+#:
+#: Eleventh round (PPO; docs/lp-vs-pg.md, docs/agreement/v11/): half as many epochs of
+#: twice the steps, the same 400,000 steps. Where the random MDP's hypotheses tie at the
+#: optimum, all-action PPO wandered 0.001-0.04 from epoch to epoch and stopped at up to
+#: 0.026; 50 epochs of 8,000 steps (500-step windows) over training seeds 0 / 1 / 2 there:
+#: worst 0.026 / 0.009 / 0.021 -> 0.013 / 0.009 / 0.011, median 0.012 / 0.005 / 0.005 ->
+#: 0.0018 / 0.0006 / 0.0050, in about the same time.
 SAMPLED_DEFAULTS = {
-    "ppo": {"epochs": 100, "steps_per_epoch": 4000, "hidden": (), "pi_lr": 3e-2,
+    "ppo": {"epochs": 50, "steps_per_epoch": 8000, "hidden": (), "pi_lr": 3e-2,
             "vf_lr": 3e-2, "anneal_lr": True, "ent_coef": 0.01, "n_envs": 16,
             "surrogate_weights": True, "psi_estimator": "counts", "all_actions": True},
     "vpg": {"epochs": 800, "steps_per_epoch": 500, "hidden": (), "pi_lr": 5e-2,

@@ -69,6 +69,16 @@ def test_ppo_reaches_a_tied_optimum_with_counted_psi():
     assert relative_gap(mdp, post, policy, 0.9, 0.0) < TARGET["ppo"]
 
 
+def test_ppo_settles_where_the_hypotheses_tie_with_fewer_larger_epochs():
+    """Random MDP (0.9, 0.75), where the hypotheses tie at the optimum: all-action PPO
+    wandered 0.001-0.04 between epochs and stopped at 0.026 after 100 epochs of 4,000
+    steps; the same steps in 50 epochs of 8,000 (the default since the eleventh round)
+    get within target (docs/lp-vs-pg.md)."""
+    mdp, post = make_env("random-mdp")
+    policy = tabular.train(mdp, post, 0.9, 0.75, method="ppo", seed=0)
+    assert relative_gap(mdp, post, policy, 0.9, 0.75) < TARGET["ppo"]
+
+
 def test_vpg_reaches_a_tied_optimum_with_more_smaller_epochs():
     """Random MDP (0.9, 0.25), all ten hypotheses tied at the optimum: VPG's one step per
     epoch stopped at 0.098 in 100 epochs of 4,000 steps (sixth round); the same steps in
