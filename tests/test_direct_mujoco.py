@@ -71,9 +71,10 @@ def test_bad_arguments_are_refused():
 def test_the_vector_env_is_a_sync_vector_env_of_feature_reward_across_resets(env_id):
     """What pg reads of a step (observations, features, true rewards, the last
     observation of a finished episode) is the same as gymnasium's, over two time limits:
-    observations and episode ends bit for bit, rewards and features to 1e-14 (on one
-    machine, AMD EPYC with numpy 2.4.6 and mujoco 4.0.1 / 4.1.0, one reward in three
-    differed from gymnasium's in its last bit, 5.6e-17; cause not found)."""
+    observations and episode ends bit for bit, rewards and features to 1e-14. The shaped
+    reward is ``(n, k) @ (k,)`` here and ``(k,) @ (k,)`` per copy in gymnasium's path, two
+    BLAS kernels: on an AMD EPYC machine one reward in three differed in its last bit
+    (5.6e-17), though the two environments' own rewards agree bit for bit."""
     from broil.envs.direct_mujoco import DirectMujocoVectorEnv
     from broil.envs.wrappers import FeatureReward
 
