@@ -70,11 +70,7 @@ def test_bad_arguments_are_refused():
 @pytest.mark.parametrize("env_id", ["HalfCheetah-v5", "Ant-v5"])
 def test_the_vector_env_is_a_sync_vector_env_of_feature_reward_across_resets(env_id):
     """What pg reads of a step (observations, features, true rewards, the last
-    observation of a finished episode) is the same as gymnasium's, over two time limits:
-    observations and episode ends bit for bit, rewards and features to 1e-14. The shaped
-    reward is ``(n, k) @ (k,)`` here and ``(k,) @ (k,)`` per copy in gymnasium's path, two
-    BLAS kernels: on an AMD EPYC machine one reward in three differed in its last bit
-    (5.6e-17), though the two environments' own rewards agree bit for bit."""
+    observation of a finished episode) is the same as gymnasium's, over two time limits."""
     from broil.envs.direct_mujoco import DirectMujocoVectorEnv
     from broil.envs.wrappers import FeatureReward
 
@@ -92,10 +88,8 @@ def test_the_vector_env_is_a_sync_vector_env_of_feature_reward_across_resets(env
     for t in range(2 * limit + 5):
         actions = rng.uniform(-1, 1, size=(n, direct.batch.nu)).astype(np.float32)
         ours, theirs = direct.step(actions), reference.step(actions)
-        for name in (0, 2, 3):  # observations, terminated, truncated: bit for bit
-            np.testing.assert_array_equal(ours[name], theirs[name], err_msg=f"step {t}")
-        np.testing.assert_allclose(ours[1], theirs[1], rtol=1e-14, atol=1e-15,
-                                   err_msg=f"reward, step {t}")
+        for a, b in zip(ours[:4], theirs[:4], strict=True):
+            np.testing.assert_array_equal(a, b, err_msg=f"step {t}")
         done = ours[2] | ours[3]
         for key in ("features", "true_reward"):
             mine = np.array(ours[4][key], dtype=float)
@@ -103,8 +97,7 @@ def test_the_vector_env_is_a_sync_vector_env_of_feature_reward_across_resets(env
             if done.any():
                 mine[done] = np.asarray(ours[4]["final_info"][key], dtype=float)[done]
                 want[done] = np.asarray(theirs[4]["final_info"][key], dtype=float)[done]
-            np.testing.assert_allclose(mine, want, rtol=1e-14, atol=1e-15,
-                                       err_msg=f"{key}, step {t}")
+            np.testing.assert_array_equal(mine, want, err_msg=f"{key}, step {t}")
         for i in np.flatnonzero(done):
             np.testing.assert_array_equal(ours[4]["final_obs"][i], theirs[4]["final_obs"][i])
     assert t > 2 * limit

@@ -262,8 +262,10 @@ class DirectMujocoVectorEnv(gym.vector.VectorEnv):
             features.append(phi)
         features = np.stack(features)
         info = dict(terms, features=features, true_reward=reward)
-        shaped = (features @ self.mean_weights if self.mean_weights is not None
-                  else np.zeros(self.num_envs))
+        # copy by copy, as FeatureReward's ``phi @ w``: the batched (n, k) @ (k,) is
+        # another BLAS kernel, whose last bit differed on an AMD EPYC machine
+        shaped = (np.array([phi @ self.mean_weights for phi in features])
+                  if self.mean_weights is not None else np.zeros(self.num_envs))
         done = terminated | truncated
         if done.any():
             info["final_obs"] = np.empty(self.num_envs, dtype=object)
