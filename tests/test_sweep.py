@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from broil.envs.wrappers import ANT, CHEETAH, FeatureReward, locomotion_features
+from broil.io import exclusive_directory
 from broil.risk import cvar
 from pg.sweep import SweepSpec, aggregate, sweep
 
@@ -84,6 +85,13 @@ def test_ray_backend_on_a_local_ray(tmp_path):
     assert len(rows) == 4 and all(np.isfinite(r["episode_cvar"]) for r in rows)
 
 
+def _wait_for_the_lock(root, seconds=60.0):
+    """The pool's workers inherit the root's lock (fork), so it is free only once the
+    last of them has exited, which can be after the parent's exit on a loaded machine."""
+    with exclusive_directory(root, timeout=seconds):
+        pass
+
+
 def test_killed_sweep_restarts_without_losing_or_repeating_runs(tmp_path):
     slow = dict(TINY, epochs=6)
     script = (
@@ -97,6 +105,7 @@ def test_killed_sweep_restarts_without_losing_or_repeating_runs(tmp_path):
         time.sleep(0.2)
     os.killpg(proc.pid, signal.SIGKILL)  # mid-sweep, probably mid-run
     proc.wait()
+    _wait_for_the_lock(tmp_path)
     finished = {p.parent.name: p.stat().st_mtime_ns for p in tmp_path.glob("*/result.json")}
     assert 2 <= len(finished) < 6
     metrics = {name: (tmp_path / name / "metrics.csv").read_bytes() for name in finished}
