@@ -132,6 +132,44 @@ class GaussianActor(nn.Module):
         return act, self.log_prob(dist, act)
 
 
+class StateTables:
+    """The actor's action distribution and the critic's psi at every state, for an
+    environment whose observations are the rows of the identity (one-hot states: an
+    environment with ``one_hot_observations = True``, as ``TabularVectorEnv``).
+
+    Both networks are fixed while an epoch is rolled out, so they are evaluated once, at
+    the S one-hot observations, and each roll-out step is a numpy lookup and one draw:
+    the same distribution as ``CategoricalActor.sample`` and the critic at that step's
+    observation, without the per-step torch calls (multinomial, logsumexp, linear: 0.3 ms
+    a step, most of a tabular epoch). ``rng`` draws the actions (inverse CDF of one
+    uniform each). ``critic`` None: ``psi`` is zeros (reward-to-go has none).
+    """
+
+    def __init__(self, actor: CategoricalActor, critic, n_states: int, k: int,
+                 rng: np.random.Generator):
+        eye = torch.eye(n_states)
+        with torch.no_grad():
+            logits = actor.logits(actor.obs_norm(eye))
+            self.logp = (logits - logits.logsumexp(dim=-1, keepdim=True)).numpy()  # (S, A)
+            self.psi_table = (critic(eye).numpy() if critic is not None
+                              else np.zeros((n_states, k), dtype=np.float32))  # (S, k)
+        cum = np.cumsum(np.exp(self.logp.astype(np.float64)), axis=1)
+        self.cum = cum / cum[:, -1:]  # (S, A); the last column is exactly 1 > any uniform
+        self.rng = rng
+
+    def sample(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Actions (E,) (int64) at one-hot observations (E, S) and their log-probabilities
+        (E,) (float32, as the torch path's)."""
+        states = obs.argmax(axis=1)
+        u = self.rng.random(len(states))
+        act = (self.cum[states] <= u[:, None]).sum(axis=1)
+        return act, self.logp[states, act]
+
+    def psi(self, obs: np.ndarray) -> np.ndarray:
+        """The critic's psi (n, k) at one-hot observations (n, S)."""
+        return self.psi_table[obs.argmax(axis=1)]
+
+
 class SuccessorCritic(nn.Module):
     """psi(s): the k discounted feature sums from s, so V_i(s) = psi(s) . w_i for every i."""
 

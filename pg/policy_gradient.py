@@ -52,6 +52,7 @@ from pg.core import (
     CategoricalActor,
     GaussianActor,
     ObservationNormalizer,
+    StateTables,
     SuccessorCritic,
     TransitionCounts,
     all_action_policy_loss,
@@ -303,17 +304,35 @@ def collect(envs, actor, critic, config: Config, epoch: int, k: int) -> dict:
     running_true, lengths = np.zeros(E), np.zeros(E, dtype=int)
     episodes = {"features": [], "true_return": [], "length": []}
 
-    def psi_of(x):  # x: a float32 tensor of observations
+    # one-hot states: both networks as (S, .) tables, each step a numpy lookup
+    tables = None
+    if getattr(envs, "one_hot_observations", False) and isinstance(actor, CategoricalActor):
+        rng = np.random.default_rng(np.random.SeedSequence(seeds).spawn(1)[0])
+        tables = StateTables(actor, critic, obs.shape[-1], k, rng)
+        as_input, join = np.asarray, np.concatenate
+    else:
+        def as_input(x):
+            return torch.as_tensor(x, dtype=torch.float32)
+        join = torch.cat
+
+    def psi_of(x):  # x: observations as as_input makes them
+        if tables is not None:
+            return tables.psi(x)
         if critic is None:
             return np.zeros((len(x), k))
         return critic(x).numpy()
 
-    obs_t = torch.as_tensor(obs, dtype=torch.float32)
+    def sample(x):
+        if tables is not None:
+            return tables.sample(x)
+        act, logp = actor.sample(x)
+        return act.numpy(), logp.numpy()
+
+    obs_t = as_input(obs)
     with torch.no_grad():
         values = psi_of(obs_t)
         for _ in range(T):
-            act, logp = actor.sample(obs_t)
-            act_np = act.numpy()
+            act_np, logp = sample(obs_t)
             env_act = np.clip(act_np, space.low, space.high) if isinstance(
                 space, gym.spaces.Box) else act_np
             next_obs, _, terminated, truncated, info = envs.step(env_act)
@@ -321,18 +340,17 @@ def collect(envs, actor, critic, config: Config, epoch: int, k: int) -> dict:
             any_done = bool(done.any())
             phi = step_features(info, done)
             true_r = step_features(info, done, "true_reward")
-            next_obs_t = torch.as_tensor(next_obs, dtype=torch.float32)
+            next_obs_t = as_input(next_obs)
             # psi(s_{t+1}) (after a reset, of the new start), and for the episodes that
             # ended, psi of their true final state: one critic call for both
             if any_done:
-                final_t = torch.as_tensor(np.stack(info["final_obs"][done]),
-                                          dtype=torch.float32)
-                both = psi_of(torch.cat([next_obs_t, final_t]))
+                final_t = as_input(np.stack(info["final_obs"][done]))
+                both = psi_of(join([next_obs_t, final_t]))
                 upcoming, next_values = both[:E], both[:E].copy()
                 next_values[done] = both[E:]
             else:
                 upcoming = next_values = psi_of(next_obs_t)
-            for name, value in (("obs", obs), ("act", act_np), ("logp", logp.numpy()),
+            for name, value in (("obs", obs), ("act", act_np), ("logp", logp),
                                 ("features", phi), ("values", values),
                                 ("next_values", next_values),
                                 ("terminated", terminated.astype(float)),

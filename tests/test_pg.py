@@ -15,6 +15,8 @@ from pg import Config, evaluate, train
 from pg.core import (
     CategoricalActor,
     GaussianActor,
+    StateTables,
+    SuccessorCritic,
     all_action_policy_loss,
     broil_advantage,
     broil_step_weights,
@@ -95,6 +97,34 @@ def test_actor_sample_draws_what_the_distribution_draws(make):
         assert torch.equal(act, expected)
         assert torch.equal(logp, actor.log_prob(dist, expected))
         assert logp.shape == (64,)
+
+
+def test_state_tables_draw_the_actor_softmax_and_look_up_the_critic():
+    """On one-hot observations the roll-out's numpy tables give the actor's softmax (its
+    log-probabilities to float32 rounding, frequencies within 4 standard errors) and the
+    critic's psi; an action of probability 0 is never drawn."""
+    n_states, n_actions, k = 3, 4, 2
+    actor = CategoricalActor(n_states, n_actions, hidden=())
+    critic = SuccessorCritic(n_states, k, hidden=())
+    logits = np.array([[0.0, 1.0, -1.0, 0.5], [2.0, 0.0, 0.0, -200.0], [0.0, 0.0, 0.0, 0.0]])
+    with torch.no_grad():
+        actor.logits[0].weight.copy_(torch.as_tensor(logits.T, dtype=torch.float32))
+        actor.logits[0].bias.zero_()
+    tables = StateTables(actor, critic, n_states, k, np.random.default_rng(0))
+    expected = logits - np.log(np.exp(logits).sum(1, keepdims=True))
+    np.testing.assert_allclose(tables.logp, expected, rtol=1e-6, atol=1e-6)
+    states = np.repeat(np.arange(n_states), 20_000)
+    act, logp = tables.sample(np.eye(n_states, dtype=np.float32)[states])
+    assert act.dtype == np.int64 and logp.dtype == np.float32
+    np.testing.assert_array_equal(logp, tables.logp[states, act])
+    for s in range(n_states):
+        p = np.exp(expected[s])
+        freq = np.bincount(act[states == s], minlength=n_actions) / 20_000
+        assert np.all(np.abs(freq - p) <= 4 * np.sqrt(p * (1 - p) / 20_000) + 1e-12)
+    assert not np.any(act[states == 1] == 3)
+    obs = np.eye(n_states, dtype=np.float32)[[2, 0, 2]]
+    with torch.no_grad():
+        np.testing.assert_array_equal(tables.psi(obs), critic(torch.as_tensor(obs)).numpy())
 
 
 def test_categorical_entropy_hand_computed():

@@ -123,6 +123,8 @@ class TabularVectorEnv(gym.vector.VectorEnv):
     """
 
     metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+    # every observation is a row of the identity: a policy may be a table over states
+    one_hot_observations = True
 
     def __init__(self, mdp: TabularMDP, num_envs: int, horizon: int = 1000):
         if int(num_envs) < 1:
