@@ -292,7 +292,11 @@ def collect(envs, actor, critic, config: Config, epoch: int, k: int) -> dict:
     each step's time t in its episode) and ``episodes``: the
     discounted feature sums of every episode the window started (``features``; the ones
     still open at its end bootstrapped by the critic) and the true return and length of
-    the finished ones (``true_return``, ``length``: what the metrics report)."""
+    the finished ones (``true_return``, ``length``: what the metrics report). On an
+    environment whose observations are one-hot states (``envs.one_hot_observations``,
+    ``TabularVectorEnv``) with a ``CategoricalActor``, the actor and critic are evaluated
+    once for the epoch and looked up per step (``pg.core.StateTables``; the actions'
+    generator is spawned from the epoch's environment seeds)."""
     E, T = config.n_envs, config.steps_per_epoch // config.n_envs
     seeds = [config.seed * 1_000_003 + epoch * E + e for e in range(E)]
     obs, _ = envs.reset(seed=seeds)

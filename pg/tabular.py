@@ -10,7 +10,8 @@
 * ``method="ppo" | "vpg" | "rtg"``: the very same estimator code as on gymnasium
   environments (``pg.policy_gradient.train``), on ``TabularVectorEnv`` (numpy over all
   the environments; ``vectorized=False``: a ``SyncVectorEnv`` of ``TabularGymEnv``, the
-  same episodes in distribution): one-hot observations,
+  same episodes in distribution; on ``TabularVectorEnv`` the roll-out draws the actions
+  from the actor's (S, A) table, ``pg.core.StateTables``): one-hot observations,
   the features of each step in ``info``, and the MDP's own discount in the algorithm, so
   the discounted feature sums of sampled episodes estimate the LP's discounted return
   without bias (episodes end in absorbing zero-feature states, or are truncated after
