@@ -65,6 +65,16 @@ def test_a_second_writer_is_refused_with_the_holders_name(tmp_path):
     assert not (tmp_path / HOLDER_NAME).exists()
 
 
+def test_a_second_agreement_table_on_one_folder_is_refused(tmp_path):
+    from broil.app.agreement import agreement_table
+
+    with exclusive_directory(tmp_path):  # the first table's lock
+        with pytest.raises(DirectoryBusy, match="in use by another writer"):
+            agreement_table(tmp_path, envs=("lava",), methods=("ppo",), alphas=(0.5,),
+                            lams=(1.0,), log=lambda *a: None)
+    assert not list(tmp_path.glob("lava-*"))  # refused before any work
+
+
 def test_two_broil_pg_on_one_directory(tmp_path):
     out = tmp_path / "run"
     first = subprocess.Popen(BROIL + ["pg", "--env", "CartPole-v1", "--epochs", "200",

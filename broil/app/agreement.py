@@ -24,7 +24,7 @@ import numpy as np
 
 from broil.envs import make_tabular, random_mdp
 from broil.evaluation import evaluate_policy
-from broil.io import write_json
+from broil.io import exclusive_directory, write_json
 from lp import solve_broil
 from pg import tabular
 
@@ -165,8 +165,15 @@ def agreement_table(root, envs=ENVS, methods=SAMPLED_METHODS, alphas=ALPHAS, lam
     ``pg.tabular.SAMPLED_DEFAULTS`` with ``options``, ``pg.Config`` fields, over them);
     each folder then gets its ``agreement.json`` (``markdown_summary`` reads them). The MDP
     is the same for every seed (the random MDP is ``broil.envs.random_mdp(seed=0)``); the
-    seed is the training seed."""
-    options = dict(options or {})
+    seed is the training seed. ``root`` is held exclusively while the table runs (a second
+    table on it raises ``broil.io.DirectoryBusy``, a ``ValueError``, before any work)."""
+    with exclusive_directory(root):
+        return _agreement_table(Path(root), envs, methods, alphas, lams, seeds, epochs,
+                                workers, log, dict(options or {}))
+
+
+def _agreement_table(root, envs, methods, alphas, lams, seeds, epochs, workers, log,
+                     options):
     jobs, folders = [], []
     for env_name in envs:
         for method in methods:
