@@ -43,14 +43,14 @@ def check_probabilities(probs, name: str, size: int | None = None) -> np.ndarray
 
 
 def check_alpha(alpha) -> float:
-    alpha = _as_scalar(alpha, "alpha")
+    alpha = as_scalar(alpha, "alpha")
     if not 0.0 <= alpha < 1.0:
         raise ValueError(f"alpha (the CVaR tail level) must be in [0, 1), got {alpha}")
     return alpha
 
 
 def check_lam(lam) -> float:
-    lam = _as_scalar(lam, "lam")
+    lam = as_scalar(lam, "lam")
     if not 0.0 <= lam <= 1.0:
         raise ValueError(
             f"lam must be in [0, 1] (1 = risk-neutral, 0 = pure CVaR), got {lam}"
@@ -59,13 +59,13 @@ def check_lam(lam) -> float:
 
 
 def check_gamma(gamma) -> float:
-    gamma = _as_scalar(gamma, "gamma")
+    gamma = as_scalar(gamma, "gamma")
     if not 0.0 <= gamma < 1.0:
         raise ValueError(f"gamma (the discount) must be in [0, 1), got {gamma}")
     return gamma
 
 
-def _as_scalar(value, name: str) -> float:
+def as_scalar(value, name: str) -> float:
     if isinstance(value, str | bytes):  # float("0.5") would pass: a string is not a number
         raise ValueError(f"{name} must be a number, got {value!r}")
     try:
@@ -91,7 +91,7 @@ def plain(value):
 
 def check_positive(value, name: str) -> float:
     """A finite number > 0 (a learning rate, a step size, a clip range)."""
-    out = _as_scalar(value, name)
+    out = as_scalar(value, name)
     if not out > 0:
         raise ValueError(f"{name} must be positive, got {out}")
     return out

@@ -133,26 +133,21 @@ class GaussianActor(nn.Module):
 
 
 class StateTables:
-    """The actor's action distribution and the critic's psi at every state, for an
-    environment whose observations are the rows of the identity (one-hot states: an
-    environment with ``one_hot_observations = True``, as ``TabularVectorEnv``).
+    """An agent's action distribution and its critic's successor features at every state,
+    for an environment whose observations are the rows of the identity (one-hot states:
+    an environment with ``one_hot_observations = True``, as ``TabularVectorEnv``).
 
     Both networks are fixed while an epoch is rolled out, so they are evaluated once, at
     the S one-hot observations, and each roll-out step is a numpy lookup and one draw:
-    the same distribution as ``CategoricalActor.sample`` and the critic at that step's
-    observation, without the per-step torch calls (multinomial, logsumexp, linear: 0.3 ms
-    a step, most of a tabular epoch). ``rng`` draws the actions (inverse CDF of one
-    uniform each). ``critic`` None: ``psi`` is zeros (reward-to-go has none).
+    the same distribution as ``CategoricalActor.sample``, without the per-step torch
+    calls (multinomial, logsumexp, linear: 0.3 ms a step, most of a tabular epoch).
+    ``logits`` (S, A) and ``successor`` (S, k) are the networks at the S states (zeros
+    without a critic); ``rng`` draws the actions (inverse CDF of one uniform each).
     """
 
-    def __init__(self, actor: CategoricalActor, critic, n_states: int, k: int,
-                 rng: np.random.Generator):
-        eye = torch.eye(n_states)
-        with torch.no_grad():
-            logits = actor.logits(actor.obs_norm(eye))
-            self.logp = (logits - logits.logsumexp(dim=-1, keepdim=True)).numpy()  # (S, A)
-            self.psi_table = (critic(eye).numpy() if critic is not None
-                              else np.zeros((n_states, k), dtype=np.float32))  # (S, k)
+    def __init__(self, logits: torch.Tensor, successor: np.ndarray, rng: np.random.Generator):
+        self.logp = (logits - logits.logsumexp(dim=-1, keepdim=True)).numpy()  # (S, A)
+        self.successor_table = successor  # (S, k)
         cum = np.cumsum(np.exp(self.logp.astype(np.float64)), axis=1)
         self.cum = cum / cum[:, -1:]  # (S, A); the last column is exactly 1 > any uniform
         self.rng = rng
@@ -165,13 +160,14 @@ class StateTables:
         act = (self.cum[states] <= u[:, None]).sum(axis=1)
         return act, self.logp[states, act]
 
-    def psi(self, obs: np.ndarray) -> np.ndarray:
-        """The critic's psi (n, k) at one-hot observations (n, S)."""
-        return self.psi_table[obs.argmax(axis=1)]
+    def successor(self, obs: np.ndarray) -> np.ndarray:
+        """The critic's successor features (n, k) at one-hot observations (n, S)."""
+        return self.successor_table[obs.argmax(axis=1)]
 
 
 class SuccessorCritic(nn.Module):
-    """psi(s): the k discounted feature sums from s, so V_i(s) = psi(s) . w_i for every i."""
+    """The successor features of s: the k discounted feature sums from s, so that
+    V_i(s) = successor(s) . w_i for every hypothesis i."""
 
     def __init__(self, obs_dim: int, k: int, hidden=(64, 64), obs_norm=None):
         super().__init__()
@@ -179,29 +175,31 @@ class SuccessorCritic(nn.Module):
         self.obs_norm = obs_norm if obs_norm is not None else nn.Identity()
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        """psi at observations (..., obs_dim): shape (..., k)."""
+        """The successor features at observations (..., obs_dim): shape (..., k)."""
         return self.net(self.obs_norm(obs))
 
 
 # ----------------------------------------------------------------- advantages
-def feature_gae(features, values, next_values, terminated, done, gamma: float, lam: float):
-    """GAE(lambda) of the feature stream, vectorised over environments and features.
+def feature_gae(features, successor, next_successor, terminated, done, gamma: float,
+                gae_lambda: float):
+    """GAE(``gae_lambda``) of the feature stream, vectorised over environments and features.
 
-    features (T, E, k): phi of step t; values (T, E, k): psi(s_t); next_values (T, E, k):
-    psi of the state after step t (the true final state when an episode was truncated);
+    features (T, E, k): phi of step t; successor (T, E, k): the critic's successor features
+    at s_t; next_successor (T, E, k): at the state after step t (the true final state when
+    an episode was truncated);
     terminated (T, E): the episode ended in a terminal state (no bootstrap); done (T, E):
     the episode ended for any reason (GAE does not run across it).
     Returns (advantages, returns), both (T, E, k); returns are the critic's targets.
     """
     not_terminal = (1.0 - terminated)[..., None]
-    deltas = features + gamma * not_terminal * next_values - values
+    deltas = features + gamma * not_terminal * next_successor - successor
     carry = (1.0 - done)[..., None]
     adv = np.zeros_like(deltas)
     last = np.zeros_like(deltas[0])
     for t in range(len(deltas) - 1, -1, -1):
-        last = deltas[t] + gamma * lam * carry[t] * last
+        last = deltas[t] + gamma * gae_lambda * carry[t] * last
         adv[t] = last
-    return adv, adv + values
+    return adv, adv + successor
 
 
 def reward_to_go(features, done, gamma: float):
@@ -223,7 +221,7 @@ def feature_advantages(batch: dict, gamma: float, gae_lambda: float = 0.97,
     """The advantage of every feature channel at every step, and the critic's targets.
 
     ``batch`` holds ``features`` (T, E, k) and ``done`` (T, E); for ``estimator="gae"``
-    also ``values`` and ``next_values`` (T, E, k) and ``terminated`` (T, E), as
+    also ``successor`` and ``next_successor`` (T, E, k) and ``terminated`` (T, E), as
     ``feature_gae`` takes them. ``"gae"``: the feature GAE(``gae_lambda``) with the
     successor-feature critic; ``"rtg"``: the discounted feature reward-to-go (no critic).
     Returns ``(feature advantages (T, E, k), targets (T, E, k) or None for rtg)``.
@@ -237,10 +235,11 @@ def feature_advantages(batch: dict, gamma: float, gae_lambda: float = 0.97,
     done = _batch_array(batch, "done", shape=(T, E))
     if estimator == "rtg":
         return reward_to_go(features, done, gamma), None
-    values = _batch_array(batch, "values", shape=(T, E, k))
-    next_values = _batch_array(batch, "next_values", shape=(T, E, k))
+    successor = _batch_array(batch, "successor", shape=(T, E, k))
+    next_successor = _batch_array(batch, "next_successor", shape=(T, E, k))
     terminated = _batch_array(batch, "terminated", shape=(T, E))
-    return feature_gae(features, values, next_values, terminated, done, gamma, gae_lambda)
+    return feature_gae(features, successor, next_successor, terminated, done, gamma,
+                       gae_lambda)
 
 
 def broil_advantage(batch: dict, w_bar, gamma: float, gae_lambda: float = 0.97,
@@ -293,7 +292,7 @@ def scale_all_action_advantages(adv: np.ndarray, probs: np.ndarray,
     """The all-action advantages (N, A) of a batch's states, scaled as
     ``scale_advantages`` scales the sampled ones: ``standardize`` divides by their
     standard deviation under the policy ``probs`` (N, A), ``sqrt(mean_n sum_a pi A^2)``
-    (their mean under it is 0 already: ``A = Q - psi``; ``weights`` (N,), summing to 1,
+    (their mean under it is 0 already: ``A = Q - V``; ``weights`` (N,), summing to 1,
     replace the mean by a weighted sum); ``center`` and ``none`` leave them as they are.
     ``ValueError`` for an unknown ``scaling``."""
     if scaling not in ADVANTAGE_SCALINGS:
@@ -440,7 +439,7 @@ class TransitionCounts:
         if S != self.n_states or not np.all((obs == 0) | (obs == 1)) or not np.all(
                 obs.sum(-1) == 1):
             raise ValueError(f"batch['obs'] must be one-hot of {self.n_states} states "
-                             f"(psi_estimator='counts' is for tabular environments), got "
+                             f"(the count model is for tabular environments), got "
                              f"shape {obs.shape}")
         act = _batch_array(batch, "act", shape=(T, E))
         if not np.all((act == np.round(act)) & (act >= 0) & (act < self.n_actions)):
@@ -486,8 +485,9 @@ class TransitionCounts:
         return self.starts @ successor / self.starts.sum()
 
     def action_advantages(self, policy, gamma: float) -> np.ndarray:
-        """The feature advantages ``Q(s, a) - psi(s)`` (S, A, k) of ``policy`` (S, A)
-        under the counted model, with ``psi(s) = sum_a pi(a | s) Q(s, a)``; 0 for a
+        """The feature advantages ``Q(s, a) - V(s)`` (S, A, k) of ``policy`` (S, A)
+        under the counted model, with ``V(s) = sum_a pi(a | s) Q(s, a)`` (the successor
+        features); 0 for a
         (s, a) never sampled (nothing is known of it, so it pushes the policy neither
         way). ``ValueError`` as ``expected_features``."""
         return self.evaluate(policy, gamma)[1]

@@ -4,7 +4,7 @@
 ``pg.core``, or ``TabularPolicy`` for an (S, A) table on ``TabularGymEnv``) in a
 ``FeatureReward`` environment, seeded: the same seed gives the same episodes, action sampling
 included (drawn from a forked torch generator, so the caller's random state is untouched).
-``evaluate`` reopens a run directory (``pg.policy_gradient.load_run``) and summarises its
+``evaluate`` reopens a run directory (``pg.trainer.load_run``) and summarises its
 episodes: the true return and, under the run's own posterior, the expected return, CVaR,
 VaR and objective of the undiscounted (``episode_*``) and the discounted
 (``discounted_*``, what training optimises) feature sums.
@@ -23,8 +23,8 @@ from broil.envs.wrappers import PosteriorSpec
 from broil.posterior import RewardPosterior
 from broil.risk import summary
 from pg.core import CategoricalActor
-from pg.policy_gradient import load_run, make_env
 from pg.threads import DEFAULT_THREADS, check_threads, torch_threads
+from pg.trainer import load_run, make_feature_env
 
 
 class TabularPolicy:
@@ -133,7 +133,7 @@ def run_policy(path, episodes: int = 20, seed: int = 12345, spec: PosteriorSpec 
     check_threads(threads)
     actor, config, spec = load_run(path, spec)
     env_config = config if env_id is None else dataclasses.replace(config, env=env_id)
-    env = make_env(env_config, spec, env_fn)
+    env = make_feature_env(env_config, spec, env_fn)
     try:
         with torch_threads(threads):
             eps = run_episodes(actor, env, episodes, seed=seed, gamma=config.gamma,

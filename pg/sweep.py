@@ -34,11 +34,12 @@ from broil._validation import check_alpha, check_env_id, check_int, check_lam
 from broil.envs.wrappers import get_posterior
 from broil.io import exclusive_directory, write_json
 from broil.processes import worker_pool
-from pg.batched import train_batch
+from pg.config import ALGOS, Config
 from pg.evaluation import evaluate
-from pg.policy_gradient import ALGOS, Config, train
+from pg.trainer import train_batch
 
-BACKENDS = ("local", "ray")
+#: where a sweep's processes run (``sweep(..., backend=...)``)
+SWEEP_BACKENDS = ("local", "ray")
 
 
 @dataclass
@@ -121,30 +122,18 @@ def run_name(alpha: float, lam: float, seed: int) -> str:
     return f"a{alpha:g}-l{lam:g}-s{seed}"
 
 
-def run_one(spec: SweepSpec, root: str, alpha: float, lam: float, seed: int) -> dict:
-    """Train (or resume) one run and evaluate it; returns the result row."""
-    run_dir = Path(root) / run_name(alpha, lam, seed)
-    config = spec.config_for(alpha, lam, seed)
-    start = time.perf_counter()
-    if not (run_dir / "policy.pt").exists():
-        train(config, run_dir=run_dir, progress=False,  # one thread: one run per core
-              resume=(run_dir / "checkpoint.pt").exists(), threads=1)
-    ev = evaluate(run_dir, episodes=spec.eval_episodes, threads=1)
-    return {"alpha": alpha, "lam": lam, "seed": seed, "run_dir": str(run_dir)} | {
-        key: ev[key] for key in RESULT_KEYS} | {"seconds": time.perf_counter() - start}
-
-
 #: what a sweep keeps of each run's evaluation (``pg.evaluate``): episode returns
 RESULT_KEYS = ("true_return", "true_return_std", "episode_expected_return", "episode_cvar",
                "episode_var", "episode_objective")
 
 
-def run_batch(spec: SweepSpec, root: str, keys: list[tuple[float, float, int]]
-              ) -> list[dict]:
+def run_runs(spec: SweepSpec, root: str, keys: list[tuple[float, float, int]]
+             ) -> list[dict]:
     """Train (or resume) the runs ``keys`` as one batch of agents in this process
-    (``pg.batched.train_batch``: one vector environment and stacked networks for all) and
-    evaluate each; returns their result rows in order. Each run's directory, checkpoints
-    and policy are the ones ``run_one`` would write, so either resumes the other's."""
+    (``pg.train_batch``: one vector environment and stacked networks for all; one run is
+    K = 1) and evaluate each; returns their result rows in order. A run's directory,
+    checkpoints and policy are the same whatever batch trained it, so any batch resumes
+    any other's."""
     run_dirs = [Path(root) / run_name(*key) for key in keys]
     start = time.perf_counter()
     todo = [i for i, run_dir in enumerate(run_dirs) if not (run_dir / "policy.pt").exists()]
@@ -175,15 +164,12 @@ def batches(todo: list, agents_per_process: int) -> list[list]:
     return out
 
 
-def run_runs(spec: SweepSpec, root: str, keys: list[tuple[float, float, int]]
-             ) -> list[dict]:
-    """One worker's share: ``run_one`` for a single run, else ``run_batch``."""
-    if len(keys) == 1:  # one agent: pg.train itself
-        return [run_one(spec, root, *keys[0])]
-    return run_batch(spec, root, keys)
+def run_one(spec: SweepSpec, root: str, alpha: float, lam: float, seed: int) -> dict:
+    """``run_runs`` of the one run (alpha, lam, seed): its result row."""
+    return run_runs(spec, root, [(alpha, lam, seed)])[0]
 
 
-#: runs trained as one batch per process by default (``pg.batched``): HalfCheetah and
+#: runs trained as one batch per process by default (``pg.train_batch``): HalfCheetah and
 #: CartPole epochs gain 1.2-1.4x at K = 4-8 (benchmarks/batched_speed.py); 4 keeps a kill
 #: from costing more than 4 runs' last ``checkpoint_every`` epochs
 AGENTS_PER_PROCESS = 4
@@ -194,13 +180,13 @@ def sweep(spec: SweepSpec, root, backend: str = "local", workers: int | None = N
           agents_per_process: int = AGENTS_PER_PROCESS) -> list[dict]:
     """Run every (alpha, lam, seed) not finished yet; returns all result rows. The runs
     left are split into batches of at most ``agents_per_process`` (as even as can be),
-    each trained in one process as one batch of agents (``pg.batched.train_batch``; 1:
+    each trained in one process as one batch of agents (``pg.train_batch``; 1:
     one ``pg.train`` per run); the results are the same runs either way. ``root`` is held
     exclusively (a second sweep on it raises ``broil.io.DirectoryBusy``, a
     ``ValueError``). ``ValueError`` also for an unknown ``backend`` or
     ``agents_per_process`` < 1."""
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend not in SWEEP_BACKENDS:
+        raise ValueError(f"backend must be one of {SWEEP_BACKENDS}, got {backend!r}")
     agents_per_process = check_int(agents_per_process, "agents_per_process", minimum=1)
     with exclusive_directory(root):
         return _sweep(spec, Path(root), backend, workers, address, log, agents_per_process)

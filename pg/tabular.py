@@ -33,6 +33,7 @@ policy; ``estimate_gradient(..., estimator=...)`` is what the project's estimato
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -54,10 +55,27 @@ from broil.envs.tabular_gym import (
 )
 from broil.evaluation import evaluate_policy
 from broil.risk import broil_mixture, broil_weights, project_to_envelope
-from pg.core import feature_advantages
-from pg.policy_gradient import Config
-from pg.policy_gradient import train as pg_train
+from pg.agents import StackedAgents, agent_major
+from pg.config import Config
+from pg.core import (
+    TransitionCounts,
+    all_action_policy_loss,
+    broil_step_weights,
+    feature_advantages,
+    scale_advantages,
+    scale_all_action_advantages,
+    surrogate_feature_change,
+    surrogate_step_weights,
+)
+from pg.estimators import (
+    Estimator,
+    PolicyObjective,
+    SampledActions,
+    Steps,
+    batch_feature_advantages,
+)
 from pg.reference import paper_weights
+from pg.trainer import train as pg_train
 
 METHODS = ("exact", "ppo", "vpg", "rtg")
 
@@ -124,7 +142,9 @@ GRADIENT_ESTIMATORS = ("rtg", "gae", "paper", "all-actions")
 def sample_episodes(mdp: TabularMDP, policy, episodes: int, rng: np.random.Generator,
                     horizon: int | None = None) -> dict:
     """``episodes`` episodes of ``policy`` (S, A) from ``mdp.initial``, all advancing
-    together as numpy arrays (``TransitionSampler``). An episode ends on entering a
+    together as numpy arrays (``TransitionSampler``): the gradient check's sampler, not
+    the training roll-out, since it needs thousands of whole episodes of a fixed table at
+    once, with no network and no vector environment. An episode ends on entering a
     terminal state (``terminal_states``) or after ``horizon`` steps (default
     ``default_horizon(gamma)``); the arrays are (T, N) with T the longest episode, and
     ``alive`` (T, N) marks the steps that belong to an episode. ``ValueError`` as
@@ -167,7 +187,8 @@ def estimate_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: float,
     (``pg.reference.paper_weights``), which over-weight the boundary atom; ``"all-actions"``
     the all-action (expected) gradient ``sum_t gamma^t sum_a pi(a|s_t) A(s_t, a) grad log
     pi(a|s_t)`` with the exact advantage of every action, so the action draws add no noise
-    (what ``pg.Config.all_actions`` does in training with the count model's advantages).
+    (what ``CountModel(all_actions=True)`` does in training with the count model's
+    advantages).
     The estimate is ``mean over episodes of sum_t gamma^t A_t grad log pi(a_t|s_t)``: the
     gradient of the discounted objective; ``discount_states=False`` drops gamma^t (common
     practice, a bias).
@@ -240,8 +261,8 @@ def estimate_gradients(mdp: TabularMDP, posterior: RewardPosterior, alpha: float
         batch = {"features": features, "done": (done | ~alive).astype(float),
                  "terminated": (ep["terminated"] | ~alive).astype(float)}
         if critic is not None:
-            batch["values"] = critic[s] * alive[..., None]
-            batch["next_values"] = critic[ep["next_states"]] * alive[..., None]
+            batch["successor"] = critic[s] * alive[..., None]
+            batch["next_successor"] = critic[ep["next_states"]] * alive[..., None]
         index, states = (s * A + a).reshape(-1), s.reshape(-1)
         for discounted in visits:
             weight = (discount if discounted else 1.0) * alive
@@ -338,92 +359,29 @@ def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
     return best
 
 
-#: what ``train`` sets for the sampled methods unless given (``pg.Config`` fields; no
-#: per-setting tuning). Measured on 19 settings of the four agreement environments
-#: (50 epochs, seed 0), against the (64, 64) tanh networks and rates of before (PPO
-#: 3e-4 annealed, VPG / RTG 1e-2), settings within target:
-#:
-#: * ``hidden=()``: a linear policy and critic on one-hot observations, i.e. the
-#:   tabular softmax that ``exact_gradient`` differentiates and a tabular critic. The
-#:   MLP couples the states through shared hidden units and saturated: on the random MDP
-#:   at lam = 1 it committed to the wrong action in state 1 (probability of the right
-#:   one below 1e-3), gap 0.026 at every risk-neutral setting; linear: 4e-4. Epochs ~2x
-#:   faster.
-#: * its rates: a one-hot linear policy moves only its own state's logits, so it takes
-#:   larger steps (PPO 1e-2: 12 / 19 settings, 3e-2: 13 / 19; VPG 3e-2: 3, 1e-1: 12;
-#:   RTG 1e-1: 16 of 19 against 13 before).
-#: * PPO's ``anneal_lr``: its 80 Adam steps per epoch keep circling where the batch's CVaR
-#:   weights jump; decaying the step to 0 settles it (with the MLP: 6 of 8 failing
-#:   settings smaller, e.g. 0.127 -> 0.023). VPG's single steps gained nothing from it.
-#: * PPO's ``ent_coef=0.01`` (decayed to 0 with the epochs) keeps early updates from
-#:   committing before the other actions were tried: 13 of 19 with or without it, but
-#:   smaller gaps where it failed (random MDP (0.5, 0.5) 0.14 -> 0.029, (0.99, 0.25) 0.14
-#:   -> 0.083; gridworld (0.5, 0.5) 0.016 -> 0.011; PointBot grid (0.95, 0) 0.017 ->
-#:   0.020); for VPG it lost as much as it won (10 of 17 against 12 of 19): none there.
-#:
-#: Third round (the whole table, seed 0: PPO 76 -> 80, VPG 75 -> 80, reward-to-go 83 ->
-#: 86 of 100; docs/lp-vs-pg.md, docs/agreement/remedies/):
-#:
-#: * ``n_envs=16``: the epoch's 4,000 steps in a quarter of the roll-out loop's Python
-#:   iterations (a 50-epoch PPO setting 19 s -> 10 s), which pays for 100 epochs (from
-#:   50): more data where the batch's tail weights jump (PPO gridworld (0.99, 0) 0.065
-#:   -> 0.014, PointBot grid (0.95, 0) 0.016 -> 0.008).
-#: * VPG's and reward-to-go's ``average_last=0.2``: their constant-rate steps keep
-#:   bouncing around the optimum, the mean of the last iterates sits nearer it (VPG
-#:   gridworld (0.95, 0) 0.024 -> 0.010, (0.99, 0.25) 0.029 -> 0.013); neutral for PPO,
-#:   whose rate decays to 0.
-#:
-#: Fourth round (PPO only, seeds 0 / 1 / 2: 80 / 78 / 80 -> 87 / 85 / 87 of 100;
-#: docs/lp-vs-pg.md, docs/agreement/v4/): ``surrogate_weights=True``, the BROIL weights c
-#: re-computed before every PPO step at the first-order surrogate returns, so the steps
-#: stop where tied hypotheses balance instead of pushing one epoch's tail past the kink
-#: (gridworld (0.99, 0.75) 0.038 -> 0.013, random MDP (0.95, 0.25) 0.126 -> 0.009).
-#:
-#: Sixth round (all three methods; docs/lp-vs-pg.md, docs/agreement/v6/):
-#: ``psi_estimator="counts"``, psi from the count model of every transition sampled so
-#: far (``pg.core.TransitionCounts``) instead of the batch's episode mean. Where all ten
-#: hypotheses tie at the random MDP's optimum the gap follows the error of psi, and one
-#: batch knows psi to about 0.27; the pooled model to about 0.013 after 100 epochs,
-#: without lagging the policy (PPO, seed 0, random MDP (0.9, 0) 0.213 -> 0.012, (0.5, 0)
-#: 0.145 -> 0.014; VPG (0.9, 0) 0.126 -> 0.058; reward-to-go (0.99, 0) 0.134 -> 0.053).
-#:
-#: Seventh round (VPG and reward-to-go; docs/lp-vs-pg.md, docs/agreement/v7/): more,
-#: smaller epochs. Their one gradient step per epoch was the limit, not the noise (psi is
-#: counted): at the random MDP's optima, where all ten hypotheses tie, 100 steps left VPG
-#: at 0.022-0.101. VPG takes 800 epochs of 500 steps at rate 5e-2, with a critic of 10
-#: steps per epoch at 5e-2 (80 steps were 2/3 of its time); seed 0, random MDP (0.9, 0.25)
-#: 0.098 -> 0.009, (0.9, 0.5) 0.101 -> 0.008. Reward-to-go takes 400 epochs of 1,000. A
-#: window that cuts an episode leaves reward-to-go without its tail and VPG with a
-#: bootstrap from a critic of few steps, so the windows must outlast most episodes: 4
-#: environments (125 and 250 steps each). 16 environments' 31-step windows took
-#: reward-to-go on the gridworld from 24 to 10 of 25 and VPG on the PointBot grid (0.99,
-#: 0) from 0.002 to 0.208.
-#:
-#: Tenth round (VPG and PPO; docs/lp-vs-pg.md, docs/agreement/v10/): ``all_actions=True``,
-#: the all-action policy gradient, every action's advantage from the same count model
-#: (``pg.core.TransitionCounts.action_advantages``) instead of the one sampled action's.
-#: The gridworld's plateaus at (0.5, 0.5) and (0.5, 0.25), where 11 of 15 runs stopped at
-#: 0.12-0.13 whatever else was tried, were the action draws' noise: seeds 0-3, VPG (0.5,
-#: 0.5) 0.123 / 0.123 / 0.123 / 0.124 -> 0.0006-0.0011, PPO 0.121 / 0.123 / 0.005 / 0.122
-#: -> 0.0001-0.0004. No learned critic then: the critic's settings (vf_lr,
-#: train_v_iters) stay for ``all_actions=False``.
-#:
-#: Eleventh round (PPO; docs/lp-vs-pg.md, docs/agreement/v11/): half as many epochs of
-#: twice the steps, the same 400,000 steps. Where the random MDP's hypotheses tie at the
-#: optimum, all-action PPO wandered 0.001-0.04 from epoch to epoch and stopped at up to
-#: 0.026; 50 epochs of 8,000 steps (500-step windows) over training seeds 0 / 1 / 2 there:
-#: worst 0.026 / 0.009 / 0.021 -> 0.013 / 0.009 / 0.011, median 0.012 / 0.005 / 0.005 ->
-#: 0.0018 / 0.0006 / 0.0050, in about the same time.
+#: what ``train`` sets for the sampled methods unless given: ``pg.Config`` fields, and the
+#: options of their ``CountModel`` estimator (every method takes psi from the count model).
+#: Chosen on the agreement table's four environments at training seed 0 and checked at
+#: seeds 1-5 (docs/lp-vs-pg.md gives each choice's measurements): a linear softmax and
+#: critic on one-hot observations (the tabular policy ``exact_gradient`` differentiates);
+#: PPO with annealed rates, a decaying entropy bonus and surrogate weights; VPG and
+#: reward-to-go with more, smaller epochs and iterate averaging, their windows long enough
+#: to outlast most episodes; VPG and PPO with the all-action gradient, so no critic.
 SAMPLED_DEFAULTS = {
     "ppo": {"epochs": 50, "steps_per_epoch": 8000, "hidden": (), "pi_lr": 3e-2,
-            "vf_lr": 3e-2, "anneal_lr": True, "ent_coef": 0.01, "n_envs": 16,
-            "surrogate_weights": True, "psi_estimator": "counts", "all_actions": True},
+            "vf_lr": 3e-2, "anneal_lr": True, "ent_coef": 0.01, "n_envs": 16},
     "vpg": {"epochs": 800, "steps_per_epoch": 500, "hidden": (), "pi_lr": 5e-2,
-            "vf_lr": 5e-2, "train_v_iters": 10, "n_envs": 4, "average_last": 0.2,
-            "psi_estimator": "counts", "all_actions": True},
+            "vf_lr": 5e-2, "train_v_iters": 10, "n_envs": 4},
     "rtg": {"epochs": 400, "steps_per_epoch": 1000, "hidden": (), "pi_lr": 5e-2,
-            "n_envs": 4, "average_last": 0.2, "psi_estimator": "counts"},
+            "n_envs": 4},
 }
+ESTIMATOR_DEFAULTS = {
+    "ppo": {"all_actions": True, "surrogate_weights": True},
+    "vpg": {"all_actions": True, "average_last": 0.2},
+    "rtg": {"average_last": 0.2},
+}
+#: the options of ``train`` that go to its ``CountModel``, not to ``pg.Config``
+ESTIMATOR_OPTIONS = ("all_actions", "surrogate_weights", "average_last")
 
 
 def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
@@ -434,14 +392,15 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
     """A BROIL policy (S, A) for a tabular MDP; see the module docstring for the methods.
 
     ``options`` go to ``exact_natural_gradient`` (iterations; step_size and
-    adversary_step, else each pair of ``EXACT_STEPS`` is run and the best kept) or to
-    ``pg.policy_gradient.Config`` (pi_lr, n_envs, ...; unless given, the sampled methods
-    take ``SAMPLED_DEFAULTS``, ``epochs`` and ``steps_per_epoch`` included: VPG and
-    reward-to-go take more, smaller epochs than PPO). ``history``, a list, receives the
-    exact objective after every iteration (exact) or epoch (sampled methods). The
-    sampled methods run on ``threads`` torch threads (``pg.threads``). ``ValueError`` for
-    an unknown ``method``, alpha or lam out of range, a posterior whose features do not
-    fit the MDP, or a bad ``pg.Config`` option.
+    adversary_step, else each pair of ``EXACT_STEPS`` is run and the best kept), or for
+    the sampled methods to their ``CountModel`` (``ESTIMATOR_OPTIONS``) and to
+    ``pg.Config`` (pi_lr, n_envs, ...); unless given, the sampled methods take
+    ``SAMPLED_DEFAULTS`` and ``ESTIMATOR_DEFAULTS``, ``epochs`` and ``steps_per_epoch``
+    included (VPG and reward-to-go take more, smaller epochs than PPO). ``history``, a
+    list, receives the exact objective after every iteration (exact) or epoch (sampled
+    methods). The sampled methods run on ``threads`` torch threads (``pg.threads``).
+    ``ValueError`` for an unknown ``method``, alpha or lam out of range, a posterior whose
+    features do not fit the MDP, or a bad ``pg.Config`` or ``CountModel`` option.
     """
     alpha, lam = check_alpha(alpha), check_lam(lam)
     if method not in METHODS:
@@ -454,6 +413,8 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
         return _best_of_step_sizes(mdp, posterior, alpha, lam, history, options)
 
     budget = {"epochs": epochs, "steps_per_epoch": steps_per_epoch}
+    estimator = CountModel(**ESTIMATOR_DEFAULTS[method] | {
+        name: options.pop(name) for name in ESTIMATOR_OPTIONS if name in options})
     options = SAMPLED_DEFAULTS[method] | {name: value for name, value in budget.items()
                                           if value is not None} | options
     horizon = horizon or default_horizon(mdp.gamma)
@@ -466,11 +427,11 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
             history.append(evaluate_policy(mdp, posterior, policy_table(actor, mdp), alpha,
                                            lam).objective)
     if vectorized:
-        envs = {"vector_env_fn": lambda: TabularVectorEnv(mdp, config.n_envs, horizon)}
+        envs = {"vector_env_fn": lambda n_envs: TabularVectorEnv(mdp, n_envs, horizon)}
     else:
         envs = {"env_fn": lambda: TabularGymEnv(mdp, horizon)}
     result = pg_train(config, spec=spec, progress=False, epoch_callback=callback,
-                      threads=threads, **envs)
+                      threads=threads, estimator=estimator, **envs)
     return policy_table(result.actor, mdp)
 
 
@@ -479,3 +440,186 @@ def policy_table(actor, mdp: TabularMDP) -> np.ndarray:
     with torch.no_grad():
         dist = actor.distribution(torch.eye(mdp.n_states, dtype=torch.float32))
         return dist.probs.double().numpy()
+
+
+# ----------------------------------------------------------------- the count model plug-in
+class CountModel(Estimator):
+    """The tabular estimator plug-in of ``pg.train`` (``pg.estimators``): psi, the return
+    under each hypothesis, is the current policy evaluated exactly on the count model of
+    every transition sampled so far (off-policy LSTD-Q, ``pg.core.TransitionCounts``), not
+    the batch's episode mean, whose noise is larger than the ties of a CVaR optimum can
+    bear. For environments with one-hot observations and discrete actions.
+
+    * ``all_actions`` (vpg, ppo): the all-action (expected) policy gradient, every sampled
+      state's step summing over all actions with their advantages under the count model
+      (``TransitionCounts.action_advantages``, ``pg.core.all_action_policy_loss``), so
+      the action draws add no noise; no learned critic.
+    * ``surrogate_weights`` (ppo): the BROIL weights c re-computed before every policy
+      step at the returns the policy has moved to by then, to first order
+      (``pg.core.surrogate_feature_change``): at a kink of the CVaR objective a fixed c
+      points past the optimum for the whole epoch.
+    * ``average_last``: iterate averaging, as ``Estimator``'s.
+
+    ``ValueError`` (from ``start``) for an environment without discrete actions, and for
+    ``all_actions`` with reward-to-go or ``surrogate_weights`` with other than PPO.
+    """
+
+    def __init__(self, all_actions: bool = False, surrogate_weights: bool = False,
+                 average_last: float = 0.0):
+        super().__init__(average_last)
+        self.all_actions = check_bool(all_actions, "all_actions")
+        self.surrogate_weights = check_bool(surrogate_weights, "surrogate_weights")
+
+    def learned_critic(self, config) -> bool:
+        return config.algo != "rtg" and not self.all_actions
+
+    def start(self, configs, envs, posterior: RewardPosterior) -> None:
+        super().start(configs, envs, posterior)
+        algo = configs[0].algo
+        if self.all_actions and algo == "rtg":
+            raise ValueError("all_actions needs algo 'vpg' or 'ppo' (reward-to-go has no "
+                             "advantages to sum over actions)")
+        if self.surrogate_weights and algo != "ppo":
+            raise ValueError(f"surrogate_weights needs algo='ppo' (the only method with "
+                             f"several policy steps per epoch), got {algo!r}")
+        space = envs.single_action_space
+        if not isinstance(space, gym.spaces.Discrete):
+            raise ValueError(f"the count model needs discrete actions (a tabular "
+                             f"environment), got {space}")
+        self.n_states = int(np.prod(envs.single_observation_space.shape))
+        self.counts = [TransitionCounts(self.n_states, int(space.n), posterior.k)
+                       for _ in configs]
+        self.action_advantages = [None] * len(configs)
+
+    def record(self) -> dict:
+        return super().record() | {"all_actions": self.all_actions,
+                                   "surrogate_weights": self.surrogate_weights}
+
+    def state(self, i: int) -> dict:
+        return super().state(i) | {"counts": self.counts[i].state()}
+
+    def load(self, i: int, state: dict | None) -> None:
+        super().load(i, state)
+        if state is not None:
+            self.counts[i].load(state.get("counts"))
+
+    def returns(self, batch: dict, agents: StackedAgents) -> list[dict]:
+        """Per agent: count its transitions, then ``broil_step_weights`` of its policy's
+        discounted feature sums on the model of all transitions so far."""
+        stats = []
+        eye = torch.eye(self.n_states)
+        for i, config in enumerate(self.configs):
+            self.counts[i].add({name: batch[name][:, i] for name in
+                                ("obs", "act", "features", "terminated", "done")})
+            with torch.no_grad():
+                probs = agents.agent_distribution(i, eye).probs.double().numpy()
+            if self.all_actions:
+                mu, self.action_advantages[i] = self.counts[i].evaluate(probs, config.gamma)
+            else:
+                mu = self.counts[i].expected_features(probs, config.gamma)
+            stats.append(broil_step_weights(mu[None, :], self.posterior, config.alpha,
+                                            config.lam))
+        return stats
+
+    def objective(self, batch: dict, steps: Steps, stats: list[dict],
+                  agents: StackedAgents) -> PolicyObjective:
+        if self.all_actions:
+            return AllActions(agents, steps, batch, stats, self.action_advantages,
+                              self.configs, self.posterior, self.surrogate_weights)
+        if self.surrogate_weights:
+            return SurrogateSampledActions(agents, steps, batch, stats, self.configs,
+                                           self.posterior)
+        return super().objective(batch, steps, stats, agents)
+
+
+class SurrogateSampledActions(SampledActions):
+    """PPO's clipped surrogate of the sampled actions, each step's advantage projected on
+    the ``w_bar`` of ``pg.core.surrogate_step_weights`` at that step's policy."""
+
+    def __init__(self, agents, steps, batch, stats, configs, posterior):
+        config = configs[0]
+        feature_adv, targets = batch_feature_advantages(
+            batch, config.gamma, config.gae_lambda, "rtg" if config.algo == "rtg" else "gae")
+        super().__init__(agents, steps, np.zeros(feature_adv.shape[:2]), config.clip_ratio,
+                         targets)
+        self.feature_adv, self.stats, self.configs = feature_adv, stats, configs
+        self.posterior = posterior
+        self.step_discount = agent_major(batch["discount"])
+        self.n_episodes = [len(eps["features"]) for eps in batch["episodes"]]
+
+    def __call__(self, with_entropy: bool):
+        dist, logp = self.log_prob()
+        ratio = torch.exp(logp.detach() - self.steps.logp_old).double().numpy()
+        adv = []
+        for i, config in enumerate(self.configs):
+            moved = surrogate_feature_change(ratio[i], self.feature_adv[i],
+                                             self.step_discount[i], self.n_episodes[i])
+            w_bar = surrogate_step_weights(self.stats[i], moved, self.posterior,
+                                           config.alpha, config.lam)["w_bar"]
+            adv.append(scale_advantages(self.feature_adv[i] @ w_bar,
+                                        config.advantage_scaling))
+        loss, kl = self.loss(logp, torch.as_tensor(np.stack(adv), dtype=torch.float32))
+        return loss, kl, self.agents.entropy(dist) if with_entropy else None
+
+
+class AllActions(PolicyObjective):
+    """The all-action policy gradient (``pg.core.all_action_policy_loss``) of each agent's
+    visited states, every action's advantage from the count model, a state weighted by
+    its share of the agent's steps; with ``surrogate`` (PPO) the advantages re-projected
+    before every step on the ``w_bar`` of ``pg.core.surrogate_step_weights``."""
+
+    def __init__(self, agents, steps, batch, stats, action_advantages, configs, posterior,
+                 surrogate: bool):
+        self.agents, self.stats, self.configs, self.posterior = agents, stats, configs, posterior
+        self.surrogate = surrogate
+        self.clip = configs[0].clip_ratio if configs[0].algo == "ppo" else None
+        self.per_agent = []
+        for i, config in enumerate(configs):
+            states = agent_major(batch["obs"])[i].argmax(-1)
+            # every step in a state adds the same terms to the loss: one row per visited
+            # state, weighted by its share of the steps, is the same loss in far fewer rows
+            visited, first, visits = np.unique(states, return_index=True, return_counts=True)
+            share = torch.as_tensor(visits / len(states))
+            feature_adv = action_advantages[i][visited]  # (U, A, k)
+            step_discount = agent_major(batch["discount"])[i]
+            # sum_t gamma^t over each state's steps, for the surrogate returns
+            state_discount = np.bincount(np.searchsorted(visited, states), step_discount,
+                                         minlength=len(visited))
+            policy_obs = steps.obs[i][torch.as_tensor(first)]
+            with torch.no_grad():
+                probs_old = agents.agent_distribution(i, policy_obs).probs
+            weights_old = probs_old.double().numpy()
+            adv = torch.as_tensor(scale_all_action_advantages(
+                feature_adv @ stats[i]["w_bar"], weights_old, config.advantage_scaling,
+                share.numpy()), dtype=torch.float32)
+            self.per_agent.append({
+                "obs": policy_obs, "share": share.float(), "feature_adv": feature_adv,
+                "probs_old": probs_old, "weights_old": weights_old, "adv": adv,
+                "state_discount": state_discount,
+                # every episode starts at gamma^0
+                "n_episodes": int((step_discount == 1.0).sum())})
+
+    def __call__(self, with_entropy: bool):
+        losses, kls, entropies = [], [], []
+        for i, (config, mine) in enumerate(zip(self.configs, self.per_agent, strict=True)):
+            dist = self.agents.agent_distribution(i, mine["obs"])
+            adv = mine["adv"]
+            if self.surrogate:
+                moved_probs = dist.probs.detach().double().numpy() - mine["weights_old"]
+                moved = (mine["state_discount"] @ np.einsum("ua,uak->uk", moved_probs,
+                                                            mine["feature_adv"])
+                         / mine["n_episodes"])
+                w_bar = surrogate_step_weights(self.stats[i], moved, self.posterior,
+                                               config.alpha, config.lam)["w_bar"]
+                adv = torch.as_tensor(scale_all_action_advantages(
+                    mine["feature_adv"] @ w_bar, mine["weights_old"],
+                    config.advantage_scaling, mine["share"].double().numpy()),
+                    dtype=torch.float32)
+            loss, kl = all_action_policy_loss(dist.probs, mine["probs_old"], adv, self.clip,
+                                              mine["share"])
+            losses.append(loss)
+            kls.append(kl)
+            if with_entropy:
+                entropies.append(self.agents.entropy(dist, mine["share"]))
+        return (torch.stack(losses), torch.stack(kls),
+                torch.stack(entropies) if with_entropy else None)

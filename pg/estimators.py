@@ -1,0 +1,221 @@
+"""What the training loop asks of an estimator: the plug-in interface of ``pg.train``.
+
+Each epoch ``pg.trainer`` rolls out the K agents, then calls its estimator:
+
+1. ``returns(batch, agents)``: per agent, psi (m,), the return under each hypothesis, and
+   the BROIL weights c and ``w_bar = W^T c`` (``pg.core.broil_step_weights``' dict);
+2. ``objective(batch, steps, stats, agents)``: a ``PolicyObjective``, the policy loss the loop
+   steps on (once for VPG and reward-to-go, up to ``train_pi_iters`` times for PPO) and
+   the successor-feature critic's targets;
+3. ``after_update(agents, epoch)`` once the policy and critic moved; ``finish(agents)``
+   after the last epoch.
+
+``Estimator`` is the general one: psi from the batch's episodes (Eq. 8), the sampled
+action's advantage (feature GAE with the learned critic, or the feature reward-to-go), and
+optionally iterate averaging (``average_last``). ``pg.tabular.CountModel`` is the tabular
+one (a count model of the sampled transitions, the all-action gradient, surrogate weights).
+An estimator's per-agent state goes into each checkpoint (``state``, ``load``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from broil._validation import as_scalar
+from broil.posterior import RewardPosterior
+from pg.agents import StackedAgents, agent_major
+from pg.core import broil_step_weights, feature_advantages, scale_advantages
+
+
+@dataclass
+class Steps:
+    """The sampled steps of an epoch, agent-major: ``obs`` (K, N, obs_dim) float32,
+    ``act`` (K, N) or (K, N, act_dim), ``logp_old`` (K, N) under the policy that collected
+    them."""
+
+    obs: torch.Tensor
+    act: torch.Tensor
+    logp_old: torch.Tensor
+
+    @classmethod
+    def of(cls, batch: dict) -> Steps:
+        """The steps of ``pg.trainer.collect``'s (T, K, E, ...) batch."""
+        return cls(torch.as_tensor(agent_major(batch["obs"]), dtype=torch.float32),
+                   torch.as_tensor(agent_major(batch["act"])),
+                   torch.as_tensor(agent_major(batch["logp"])))
+
+
+class PolicyObjective:
+    """The policy loss of one epoch for K agents.
+
+    ``self(with_entropy)`` -> ``(loss (K,), kl (K,) or None, entropy (K,) or None)``:
+    each agent's loss to minimise at the current weights, PPO's KL estimate to the policy
+    that collected the batch (None without clipping), and the mean entropy of the rows the
+    loss is taken over (when asked). ``targets`` (K, N, k): the critic's regression
+    targets (None: no learned critic)."""
+
+    targets: torch.Tensor | None = None
+
+    def __call__(self, with_entropy: bool):
+        raise NotImplementedError
+
+
+class SampledActions(PolicyObjective):
+    """The sampled action's policy gradient: ``-mean logp * A`` (VPG, reward-to-go) or
+    PPO's clipped surrogate (``clip`` a number), A the BROIL advantages (K, N) of each
+    agent's steps (already scaled)."""
+
+    def __init__(self, agents: StackedAgents, steps: Steps, adv: np.ndarray,
+                 clip: float | None, targets=None):
+        self.agents, self.steps, self.clip = agents, steps, clip
+        self.adv = torch.as_tensor(adv, dtype=torch.float32)
+        self.targets = None if targets is None else torch.as_tensor(targets,
+                                                                    dtype=torch.float32)
+
+    def log_prob(self):
+        """The distribution of every row and the log-probability of its action."""
+        dist = self.agents.distribution(self.steps.obs)
+        return dist, self.agents.log_prob(dist, self.steps.act)
+
+    def loss(self, logp, adv):
+        if self.clip is None:
+            return -(logp * adv).mean(-1), None
+        ratio = torch.exp(logp - self.steps.logp_old)
+        clipped = torch.clamp(ratio, 1 - self.clip, 1 + self.clip) * adv
+        return (-torch.min(ratio * adv, clipped).mean(-1),
+                (self.steps.logp_old - logp).mean(-1))
+
+    def __call__(self, with_entropy: bool):
+        dist, logp = self.log_prob()
+        loss, kl = self.loss(logp, self.adv)
+        return loss, kl, self.agents.entropy(dist) if with_entropy else None
+
+
+def batch_feature_advantages(batch: dict, gamma: float, gae_lambda: float, estimator: str):
+    """``pg.core.feature_advantages`` of a (T, K, E, ...) batch, all K * E environments in
+    one pass: (feature advantages (K, N, k), critic targets (K, N, k) or None), N = T * E
+    in each agent's time-major order."""
+    T, K, E = batch["done"].shape
+    flat = {name: batch[name].reshape(T, K * E, *batch[name].shape[3:])
+            for name in ("features", "successor", "next_successor", "terminated", "done")
+            if name in batch}
+    feature_adv, targets = feature_advantages(flat, gamma, gae_lambda, estimator)
+    shape = (T, K, E, -1)
+    return (agent_major(feature_adv.reshape(shape)),
+            None if targets is None else agent_major(targets.reshape(shape)))
+
+
+class Estimator:
+    """The general estimator (module docstring). ``average_last`` in [0, 1): the fraction
+    of the epochs, the last ones, whose policy weights are averaged into the returned
+    policy (Polyak-Ruppert averaging: a constant-step sampled gradient keeps bouncing
+    around the optimum, and the mean of its iterates sits nearer it); 0 returns the last
+    epoch's policy. ``ValueError`` for an ``average_last`` outside [0, 1)."""
+
+    def __init__(self, average_last: float = 0.0):
+        self.average_last = as_scalar(average_last, "average_last")
+        if not 0.0 <= self.average_last < 1.0:
+            raise ValueError(f"average_last must be in [0, 1), got {self.average_last}")
+
+    # ------------------------------------------------------------- set-up
+    def learned_critic(self, config) -> bool:
+        """Whether the loop trains a successor-feature critic for ``config``."""
+        return config.algo != "rtg"
+
+    def start(self, configs, envs, posterior: RewardPosterior) -> None:
+        """Called once before the first epoch with the K configs, the environments (their
+        spaces) and the posterior. ``ValueError`` for environments it cannot work with."""
+        self.configs, self.posterior = configs, posterior
+        self.averages = [PolicyAverage(self.average_last, c.epochs) for c in configs]
+
+    def record(self) -> dict:
+        """The estimator's settings, as plain data: stored with every checkpoint, which
+        resumes only under the same estimator."""
+        return {"estimator": type(self).__name__, "average_last": self.average_last}
+
+    def state(self, i: int) -> dict:
+        """Agent i's state for its checkpoint (``load`` restores it)."""
+        return {"average": self.averages[i].state()}
+
+    def load(self, i: int, state: dict | None) -> None:
+        """Go on from agent i's ``state()`` (None: from the start)."""
+        if state is not None:
+            self.averages[i].load(state.get("average"))
+
+    # ------------------------------------------------------------- every epoch
+    def returns(self, batch: dict, agents: StackedAgents) -> list[dict]:
+        """Per agent, ``broil_step_weights`` of the discounted feature sums of the batch's
+        episodes (``batch["episodes"][i]["features"]``)."""
+        return [broil_step_weights(eps["features"], self.posterior, c.alpha, c.lam)
+                for c, eps in zip(self.configs, batch["episodes"], strict=True)]
+
+    def objective(self, batch: dict, steps: Steps, stats: list[dict],
+                  agents: StackedAgents) -> PolicyObjective:
+        """The sampled action's BROIL advantage, ``A_phi . w_bar`` of each agent's own
+        ``w_bar`` (``pg.core.broil_advantage``), scaled over that agent's steps."""
+        config = self.configs[0]
+        estimator = "rtg" if config.algo == "rtg" else "gae"
+        feature_adv, targets = batch_feature_advantages(batch, config.gamma,
+                                                        config.gae_lambda, estimator)
+        adv = np.stack([feature_adv[i] @ s["w_bar"] for i, s in enumerate(stats)])
+        adv = scale_advantages(adv, config.advantage_scaling, axis=1)
+        return SampledActions(agents, steps, adv,
+                              config.clip_ratio if config.algo == "ppo" else None, targets)
+
+    def after_update(self, agents: StackedAgents, epoch: int) -> None:
+        """After epoch ``epoch``'s (0-based) update: fold the weights into the averages."""
+        if any(a.first_epoch <= epoch for a in self.averages):
+            agents.write_back()
+            for actor, average in zip(agents.actors, self.averages, strict=True):
+                average.add(actor, epoch)
+
+    def finish(self, agents: StackedAgents) -> None:
+        """After the last epoch, the modules written back: give each actor its averaged
+        weights (nothing without averaging)."""
+        for actor, average in zip(agents.actors, self.averages, strict=True):
+            average.apply(actor)
+
+
+class PolicyAverage:
+    """The running mean of an actor's weights (its parameters; the observation
+    normaliser's statistics are the last epoch's) over the last ``fraction`` of ``epochs``
+    epochs, at least one epoch when ``fraction`` is above 0."""
+
+    def __init__(self, fraction: float, epochs: int):
+        window = max(1, round(fraction * epochs)) if fraction else 0
+        self.first_epoch = epochs - window  # 0-based epochs from here on are averaged
+        self.sums: dict | None = None
+        self.count = 0
+
+    def add(self, actor, epoch: int) -> None:
+        """Fold the actor's weights after ``epoch``'s (0-based) update in, if it is in the
+        window."""
+        if epoch < self.first_epoch:
+            return
+        weights = {name: p.detach().clone() for name, p in actor.named_parameters()}
+        if self.sums is None:
+            self.sums = weights
+        else:
+            for name, value in weights.items():
+                self.sums[name] += value
+        self.count += 1
+
+    def apply(self, actor) -> None:
+        """Give ``actor`` the averaged weights (nothing when no epoch was averaged)."""
+        if not self.count:
+            return
+        with torch.no_grad():
+            for name, p in actor.named_parameters():
+                p.copy_(self.sums[name] / self.count)
+
+    def state(self) -> dict:
+        """The running sum and count, as checkpoints store them."""
+        return {"sums": self.sums, "count": self.count}
+
+    def load(self, state: dict | None) -> None:
+        """Go on from ``state`` (``state()`` of a checkpoint; None: nothing averaged yet)."""
+        if state is not None:
+            self.sums, self.count = state["sums"], int(state["count"])
