@@ -2,7 +2,7 @@
 
 One setting of each (environment, sampled method) at ``pg.tabular.train``'s defaults
 (``broil.app.agreement.measure_setting``, as ``broil validate --all`` runs it), with the
-roll-out (``pg.policy_gradient.collect``), the update and the rest (psi from the count
+roll-out (``pg.trainer.collect``), the update and the rest (psi from the count
 model, the exact evaluation after every epoch) timed separately; then the whole table's
 time on ``--workers`` processes if every setting took as long as this one.
 
@@ -17,7 +17,7 @@ import argparse
 
 from timing import timed
 
-import pg.policy_gradient as pg_module
+import pg.trainer as pg_module
 from broil.app.agreement import ENVS, SAMPLED_METHODS, make_env, measure_setting
 from pg import tabular
 

@@ -1,7 +1,7 @@
-"""What the all-action policy gradient (``pg.Config.all_actions``, the default of
-``pg.tabular``'s VPG and PPO since the tenth round) costs per setting of the agreement
-table, against the sampled action's advantage with its learned critic
-(``all_actions=False``, the ninth round's defaults otherwise).
+"""What the all-action policy gradient (``pg.tabular.CountModel(all_actions=True)``, the
+default of ``pg.tabular``'s VPG and PPO) costs per setting of the agreement table,
+against the sampled action's advantage with its learned critic
+(``all_actions=False``, the other defaults unchanged).
 
 One setting of each (environment, VPG / PPO) at ``pg.tabular.train``'s defaults
 (``broil.app.agreement.measure_setting``, as ``broil validate --all`` runs it), the two

@@ -2,9 +2,9 @@
 
 1. The forward pass of K actors ((64, 64) tanh) on one step's observations (E = 4 each):
    K separate modules, ``torch.func.stack_module_state`` + ``vmap(functional_call)``, and
-   ``pg.batched.StackedMLP`` (one ``torch.baddbmm`` per layer), in microseconds per call.
+   ``pg.agents.StackedMLP`` (one ``torch.baddbmm`` per layer), in microseconds per call.
 2. Aggregate environment steps per second of K agents (different alpha, lam and seed):
-   ``pg.batched.train_batch`` against K ``pg.train`` runs one after another, in the same
+   ``pg.train_batch`` against K ``pg.train`` runs one after another, in the same
    process, wall time of the whole calls (set-up included), on CartPole-v1 and, when
    MuJoCo is importable, HalfCheetah-v5 (observations normalised, as its runs are).
 
@@ -24,8 +24,8 @@ import time
 
 import torch
 
-from pg import Config, train
-from pg.batched import StackedMLP, train_batch
+from pg import Config, train, train_batch
+from pg.agents import StackedMLP
 from pg.core import mlp
 
 ALPHAS = (0.0, 0.3, 0.5, 0.8, 0.9, 0.95, 0.99)

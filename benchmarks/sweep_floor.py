@@ -1,7 +1,7 @@
 """Where a batched Figure 12 epoch spends its time, and what that bounds (issue 15).
 
 One process trains ``--agents`` HalfCheetah agents of Figure 12's grid as one batch
-(``pg.batched.train_batch``, the direct-MuJoCo path, PPO at the paper's settings: (64, 64),
+(``pg.train_batch``, the direct-MuJoCo path, PPO at the paper's settings: (64, 64),
 4,000 steps per agent per epoch, 80 + 80 full-batch updates) for ``--epochs`` epochs, with
 the roll-out, the environment step and the update timed separately:
 
@@ -32,7 +32,7 @@ import time
 
 from timing import timed
 
-import pg.batched as batched
+import pg.trainer as trainer
 from pg import Config
 
 ALPHAS = (0.0, 0.3, 0.5, 0.8, 0.9, 0.95, 0.99)
@@ -139,18 +139,18 @@ def main() -> None:
                       epochs=args.epochs, normalize_obs=True, env_backend="direct-mujoco")
                for a, lam in grid]
     totals: dict[str, float] = {}
-    make_env = batched.make_batch_env
+    make_env = trainer.make_vector_env
 
     def make_timed_env(*a, **kw):
         envs = make_env(*a, **kw)
         envs.step = timed(envs.step, totals, "env step")
         return envs
 
-    batched.make_batch_env = make_timed_env
-    batched.collect_batch = timed(batched.collect_batch, totals, "roll-out")
-    batched.update_batch = timed(batched.update_batch, totals, "update")
+    trainer.make_vector_env = make_timed_env
+    trainer.collect = timed(trainer.collect, totals, "roll-out")
+    trainer.update = timed(trainer.update, totals, "update")
     start = time.perf_counter()
-    results = batched.train_batch(configs, threads=1)
+    results = trainer.train_batch(configs, threads=1)
     wall = time.perf_counter() - start
     agent_epochs = len(configs) * args.epochs
     parts = {"update": totals["update"], "env step": totals["env step"],

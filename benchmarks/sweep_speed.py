@@ -6,10 +6,10 @@ PPO with the paper's settings ((64, 64), 4,000 steps per epoch, 80 + 80 updates,
 observations normalised), ``--epochs`` epochs per agent (default 2). Training time only
 (no evaluation), wall clock from the first process starting to the last finishing:
 
-* ``process pool``: today's ``broil sweep --agents-per-process 1``: one ``pg.train`` per
-  run, ``--workers`` processes;
+* ``process pool``: ``broil sweep --agents-per-process 1``: one ``pg.train`` per run,
+  ``--workers`` processes;
 * ``batched``: ``--workers`` processes, each training its share of the 21 agents as one
-  batch (``pg.batched.train_batch``), gymnasium environments;
+  batch (``pg.train_batch``), gymnasium environments;
 * ``batched, direct-mujoco``: the same on ``env_backend="direct-mujoco"`` (bit-identical
   steps, tested);
 * ``SB3 PPO``: Stable-Baselines3 PPO with the same network, batch and updates, 21 runs on a
@@ -28,8 +28,7 @@ import importlib.util
 import time
 from concurrent.futures import ProcessPoolExecutor
 
-from pg import Config, train
-from pg.batched import train_batch
+from pg import Config, train, train_batch
 from pg.sweep import batches
 
 ALPHAS = (0.0, 0.3, 0.5, 0.8, 0.9, 0.95, 0.99)

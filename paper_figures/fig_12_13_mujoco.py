@@ -28,7 +28,7 @@ import numpy as np
 
 from broil.io import read_json, write_json
 from broil.plots import save_figure, subplots
-from pg.policy_gradient import BACKENDS, DIRECT_MUJOCO_ENVS
+from pg.config import DIRECT_MUJOCO_ENVS, ENV_BACKENDS
 from pg.sweep import AGENTS_PER_PROCESS, SweepSpec, aggregate, sweep
 
 ALPHAS = (0.0, 0.3, 0.5, 0.8, 0.9, 0.95, 0.99)
@@ -49,9 +49,9 @@ def main(argv=None):
     parser.add_argument("--backend", default="local", choices=["local", "ray"])
     parser.add_argument("--address", default=None, help="Ray cluster address")
     parser.add_argument("--agents-per-process", type=int, default=AGENTS_PER_PROCESS,
-                        help="runs trained as one batch per process (pg.batched; default "
+                        help="runs trained as one batch per process (pg.train_batch; default "
                              "%(default)s)")
-    parser.add_argument("--env-backend", default="gymnasium", choices=BACKENDS,
+    parser.add_argument("--env-backend", default="gymnasium", choices=ENV_BACKENDS,
                         help="how the environments are stepped (direct-mujoco: the same "
                              "steps of HalfCheetah-v5 and Ant-v5, faster; default "
                              "%(default)s)")

@@ -24,10 +24,16 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from broil._validation import as_scalar
+from broil._validation import as_scalar, check_bool
 from broil.posterior import RewardPosterior
 from pg.agents import StackedAgents, agent_major
-from pg.core import broil_step_weights, feature_advantages, scale_advantages
+from pg.core import (
+    broil_step_weights,
+    feature_advantages,
+    scale_advantages,
+    surrogate_feature_change,
+    surrogate_step_weights,
+)
 
 
 @dataclass
@@ -94,6 +100,37 @@ class SampledActions(PolicyObjective):
         return loss, kl, self.agents.entropy(dist) if with_entropy else None
 
 
+class SurrogateSampledActions(SampledActions):
+    """PPO's clipped surrogate of the sampled actions, each step's advantage projected on
+    the ``w_bar`` of ``pg.core.surrogate_step_weights`` at that step's policy."""
+
+    def __init__(self, agents, steps, batch, stats, configs, posterior):
+        config = configs[0]
+        feature_adv, targets = batch_feature_advantages(
+            batch, config.gamma, config.gae_lambda, "rtg" if config.algo == "rtg" else "gae")
+        super().__init__(agents, steps, np.zeros(feature_adv.shape[:2]), config.clip_ratio,
+                         targets)
+        self.feature_adv, self.stats, self.configs = feature_adv, stats, configs
+        self.posterior = posterior
+        self.step_discount = agent_major(batch["discount"])
+        self.n_episodes = [len(eps["features"]) for eps in batch["episodes"]]
+
+    def __call__(self, with_entropy: bool):
+        dist, logp = self.log_prob()
+        ratio = torch.exp(logp.detach() - self.steps.logp_old).double().numpy()
+        adv = []
+        for i, config in enumerate(self.configs):
+            moved = surrogate_feature_change(ratio[i], self.feature_adv[i],
+                                             self.step_discount[i], self.n_episodes[i])
+            w_bar = surrogate_step_weights(self.stats[i], moved, self.posterior,
+                                           config.alpha, config.lam)["w_bar"]
+            adv.append(scale_advantages(self.feature_adv[i] @ w_bar,
+                                        config.advantage_scaling))
+        loss, kl = self.loss(logp, torch.as_tensor(np.stack(adv), dtype=torch.float32))
+        return loss, kl, self.agents.entropy(dist) if with_entropy else None
+
+
+
 def batch_feature_advantages(batch: dict, gamma: float, gae_lambda: float, estimator: str):
     """``pg.core.feature_advantages`` of a (T, K, E, ...) batch, all K * E environments in
     one pass: (feature advantages (K, N, k), critic targets (K, N, k) or None), N = T * E
@@ -109,32 +146,50 @@ def batch_feature_advantages(batch: dict, gamma: float, gae_lambda: float, estim
 
 
 class Estimator:
-    """The general estimator (module docstring). ``average_last`` in [0, 1): the fraction
-    of the epochs, the last ones, whose policy weights are averaged into the returned
-    policy (Polyak-Ruppert averaging: a constant-step sampled gradient keeps bouncing
-    around the optimum, and the mean of its iterates sits nearer it); 0 returns the last
-    epoch's policy. ``ValueError`` for an ``average_last`` outside [0, 1)."""
+    """The general estimator (module docstring), with two options:
 
-    def __init__(self, average_last: float = 0.0):
+    * ``average_last`` in [0, 1): the fraction of the epochs, the last ones, whose policy
+      weights are averaged into the returned policy (Polyak-Ruppert averaging: a
+      constant-step sampled gradient keeps bouncing around the optimum, and the mean of
+      its iterates sits nearer it); 0 returns the last epoch's policy.
+    * ``surrogate_weights`` (PPO): recompute the BROIL weights c before every policy step,
+      at the returns the policy has moved to by then, estimated from the batch to first
+      order (``pg.core.surrogate_feature_change``); False keeps the epoch's c. At a kink of
+      the CVaR objective a fixed c points past the optimum for the whole epoch and the tail
+      flips the next; re-weighting stops the steps where the hypotheses balance.
+
+    ``ValueError`` for an ``average_last`` outside [0, 1) or a ``surrogate_weights`` that
+    is not a bool, and (from ``check``) for ``surrogate_weights`` with other than PPO."""
+
+    def __init__(self, average_last: float = 0.0, surrogate_weights: bool = False):
         self.average_last = as_scalar(average_last, "average_last")
         if not 0.0 <= self.average_last < 1.0:
             raise ValueError(f"average_last must be in [0, 1), got {self.average_last}")
+        self.surrogate_weights = check_bool(surrogate_weights, "surrogate_weights")
 
     # ------------------------------------------------------------- set-up
     def learned_critic(self, config) -> bool:
         """Whether the loop trains a successor-feature critic for ``config``."""
         return config.algo != "rtg"
 
+    def check(self, config, envs) -> None:
+        """``ValueError`` when the estimator cannot train ``config`` on ``envs``: called
+        before anything is written."""
+        if self.surrogate_weights and config.algo != "ppo":
+            raise ValueError(f"surrogate_weights needs algo='ppo' (the only method with "
+                             f"several policy steps per epoch), got {config.algo!r}")
+
     def start(self, configs, envs, posterior: RewardPosterior) -> None:
-        """Called once before the first epoch with the K configs, the environments (their
-        spaces) and the posterior. ``ValueError`` for environments it cannot work with."""
+        """Called before the first epoch with the K configs, the environments (their
+        spaces) and the posterior."""
         self.configs, self.posterior = configs, posterior
         self.averages = [PolicyAverage(self.average_last, c.epochs) for c in configs]
 
     def record(self) -> dict:
         """The estimator's settings, as plain data: stored with every checkpoint, which
         resumes only under the same estimator."""
-        return {"estimator": type(self).__name__, "average_last": self.average_last}
+        return {"estimator": type(self).__name__, "average_last": self.average_last,
+                "surrogate_weights": self.surrogate_weights}
 
     def state(self, i: int) -> dict:
         """Agent i's state for its checkpoint (``load`` restores it)."""
@@ -155,7 +210,11 @@ class Estimator:
     def objective(self, batch: dict, steps: Steps, stats: list[dict],
                   agents: StackedAgents) -> PolicyObjective:
         """The sampled action's BROIL advantage, ``A_phi . w_bar`` of each agent's own
-        ``w_bar`` (``pg.core.broil_advantage``), scaled over that agent's steps."""
+        ``w_bar`` (``pg.core.broil_advantage``), scaled over that agent's steps; with
+        ``surrogate_weights``, ``w_bar`` recomputed before every step."""
+        if self.surrogate_weights:
+            return SurrogateSampledActions(agents, steps, batch, stats, self.configs,
+                                           self.posterior)
         config = self.configs[0]
         estimator = "rtg" if config.algo == "rtg" else "gae"
         feature_adv, targets = batch_feature_advantages(batch, config.gamma,

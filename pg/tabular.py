@@ -7,23 +7,16 @@
   policy is the advantage ``A(s, a)`` of the reward ``phi . (W^T c)`` (Kakade 2001; no
   sampling), against CVaR weights that move by optimistic projected gradient steps so the
   iterates settle at kinks of the objective (``exact_natural_gradient``).
-* ``method="ppo" | "vpg" | "rtg"``: the very same estimator code as on gymnasium
-  environments (``pg.policy_gradient.train``), on ``TabularVectorEnv`` (numpy over all
-  the environments; ``vectorized=False``: a ``SyncVectorEnv`` of ``TabularGymEnv``, the
-  same episodes in distribution; on ``TabularVectorEnv`` the roll-out draws the actions
-  from the actor's (S, A) table, ``pg.core.StateTables``): one-hot observations,
-  the features of each step in ``info``, and the MDP's own discount in the algorithm, so
-  the discounted feature sums of sampled episodes estimate the LP's discounted return
-  without bias (episodes end in absorbing zero-feature states, or are truncated after
-  ``horizon`` steps, where gamma^horizon is negligible, and bootstrapped by the critic).
-  Two defaults differ from the gymnasium path's, both possible because the observations
-  are one-hot states: psi, the return under each hypothesis that the BROIL weights c
-  come from, is the policy evaluated on the count model of every transition sampled so
-  far (``psi_estimator="counts"``, ``pg.core.TransitionCounts``), not the batch's episode
-  mean, whose noise is larger than the ties of a CVaR optimum can bear; and VPG and PPO
-  take every action's advantage from that model (``all_actions=True``, the all-action
-  policy gradient), not the one sampled action's, whose noise held the gridworld on
-  plateaus the exact ascent leaves.
+* ``method="ppo" | "vpg" | "rtg"``: ``pg.train``, the loop of the gymnasium path, with
+  the ``CountModel`` estimator plug-in, on ``TabularVectorEnv`` (one-hot observations, the
+  step's features in ``info``, the MDP's own discount; ``vectorized=False``: a
+  ``SyncVectorEnv`` of ``TabularGymEnv``, the same episodes in distribution). Episodes end
+  in absorbing zero-feature states or are truncated after ``horizon`` steps, where
+  gamma^horizon is negligible, so the sampled discounted feature sums estimate the LP's
+  discounted return without bias. Because the observations are one-hot states, psi, the
+  return under each hypothesis that the BROIL weights c come from, is the policy
+  evaluated on the count model of every transition sampled so far, and VPG and PPO take
+  every action's advantage from that model (the all-action gradient).
 
 The gradient check: ``exact_gradient(mdp, posterior, alpha, lam, logits)`` is the exact
 (super)gradient of the discounted BROIL objective with respect to the logits of a softmax
@@ -62,17 +55,13 @@ from pg.core import (
     all_action_policy_loss,
     broil_step_weights,
     feature_advantages,
-    scale_advantages,
     scale_all_action_advantages,
-    surrogate_feature_change,
     surrogate_step_weights,
 )
 from pg.estimators import (
     Estimator,
     PolicyObjective,
-    SampledActions,
     Steps,
-    batch_feature_advantages,
 )
 from pg.reference import paper_weights
 from pg.trainer import train as pg_train
@@ -454,46 +443,40 @@ class CountModel(Estimator):
       state's step summing over all actions with their advantages under the count model
       (``TransitionCounts.action_advantages``, ``pg.core.all_action_policy_loss``), so
       the action draws add no noise; no learned critic.
-    * ``surrogate_weights`` (ppo): the BROIL weights c re-computed before every policy
-      step at the returns the policy has moved to by then, to first order
-      (``pg.core.surrogate_feature_change``): at a kink of the CVaR objective a fixed c
-      points past the optimum for the whole epoch.
-    * ``average_last``: iterate averaging, as ``Estimator``'s.
+    * ``surrogate_weights`` (ppo) and ``average_last``: as ``Estimator``'s (with
+      ``all_actions``, the surrogate returns move with every action's probability).
 
-    ``ValueError`` (from ``start``) for an environment without discrete actions, and for
+    ``ValueError`` (from ``check``) for an environment without discrete actions, and for
     ``all_actions`` with reward-to-go or ``surrogate_weights`` with other than PPO.
     """
 
     def __init__(self, all_actions: bool = False, surrogate_weights: bool = False,
                  average_last: float = 0.0):
-        super().__init__(average_last)
+        super().__init__(average_last, surrogate_weights)
         self.all_actions = check_bool(all_actions, "all_actions")
-        self.surrogate_weights = check_bool(surrogate_weights, "surrogate_weights")
 
     def learned_critic(self, config) -> bool:
         return config.algo != "rtg" and not self.all_actions
 
-    def start(self, configs, envs, posterior: RewardPosterior) -> None:
-        super().start(configs, envs, posterior)
-        algo = configs[0].algo
-        if self.all_actions and algo == "rtg":
+    def check(self, config, envs) -> None:
+        super().check(config, envs)
+        if self.all_actions and config.algo == "rtg":
             raise ValueError("all_actions needs algo 'vpg' or 'ppo' (reward-to-go has no "
                              "advantages to sum over actions)")
-        if self.surrogate_weights and algo != "ppo":
-            raise ValueError(f"surrogate_weights needs algo='ppo' (the only method with "
-                             f"several policy steps per epoch), got {algo!r}")
-        space = envs.single_action_space
-        if not isinstance(space, gym.spaces.Discrete):
+        if not isinstance(envs.single_action_space, gym.spaces.Discrete):
             raise ValueError(f"the count model needs discrete actions (a tabular "
-                             f"environment), got {space}")
+                             f"environment), got {envs.single_action_space}")
+
+    def start(self, configs, envs, posterior: RewardPosterior) -> None:
+        super().start(configs, envs, posterior)
+        space = envs.single_action_space
         self.n_states = int(np.prod(envs.single_observation_space.shape))
         self.counts = [TransitionCounts(self.n_states, int(space.n), posterior.k)
                        for _ in configs]
         self.action_advantages = [None] * len(configs)
 
     def record(self) -> dict:
-        return super().record() | {"all_actions": self.all_actions,
-                                   "surrogate_weights": self.surrogate_weights}
+        return super().record() | {"all_actions": self.all_actions}
 
     def state(self, i: int) -> dict:
         return super().state(i) | {"counts": self.counts[i].state()}
@@ -526,40 +509,7 @@ class CountModel(Estimator):
         if self.all_actions:
             return AllActions(agents, steps, batch, stats, self.action_advantages,
                               self.configs, self.posterior, self.surrogate_weights)
-        if self.surrogate_weights:
-            return SurrogateSampledActions(agents, steps, batch, stats, self.configs,
-                                           self.posterior)
         return super().objective(batch, steps, stats, agents)
-
-
-class SurrogateSampledActions(SampledActions):
-    """PPO's clipped surrogate of the sampled actions, each step's advantage projected on
-    the ``w_bar`` of ``pg.core.surrogate_step_weights`` at that step's policy."""
-
-    def __init__(self, agents, steps, batch, stats, configs, posterior):
-        config = configs[0]
-        feature_adv, targets = batch_feature_advantages(
-            batch, config.gamma, config.gae_lambda, "rtg" if config.algo == "rtg" else "gae")
-        super().__init__(agents, steps, np.zeros(feature_adv.shape[:2]), config.clip_ratio,
-                         targets)
-        self.feature_adv, self.stats, self.configs = feature_adv, stats, configs
-        self.posterior = posterior
-        self.step_discount = agent_major(batch["discount"])
-        self.n_episodes = [len(eps["features"]) for eps in batch["episodes"]]
-
-    def __call__(self, with_entropy: bool):
-        dist, logp = self.log_prob()
-        ratio = torch.exp(logp.detach() - self.steps.logp_old).double().numpy()
-        adv = []
-        for i, config in enumerate(self.configs):
-            moved = surrogate_feature_change(ratio[i], self.feature_adv[i],
-                                             self.step_discount[i], self.n_episodes[i])
-            w_bar = surrogate_step_weights(self.stats[i], moved, self.posterior,
-                                           config.alpha, config.lam)["w_bar"]
-            adv.append(scale_advantages(self.feature_adv[i] @ w_bar,
-                                        config.advantage_scaling))
-        loss, kl = self.loss(logp, torch.as_tensor(np.stack(adv), dtype=torch.float32))
-        return loss, kl, self.agents.entropy(dist) if with_entropy else None
 
 
 class AllActions(PolicyObjective):

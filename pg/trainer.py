@@ -457,6 +457,7 @@ def train_batch(configs: list[Config], run_dirs=None, spec: PosteriorSpec | None
             raise ValueError(f"vector_env_fn made {envs.num_envs} environments, "
                              f"config.n_envs is {configs[0].n_envs}")
         check_features(envs, spec)
+        estimator.check(configs[0], envs)
         for run_dir in run_dirs:
             if run_dir is not None:
                 held.enter_context(exclusive_directory(run_dir))

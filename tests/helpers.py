@@ -41,3 +41,18 @@ def group_processes(group: int) -> list[int]:
             if fields is not None and fields[0] != "Z" and int(fields[2]) == group:
                 out.append(int(entry.name))
     return out
+
+
+def collect_one(envs, actor, critic, config, epoch: int, k: int) -> dict:
+    """``pg.trainer.collect`` of one agent (``actor``, ``critic`` or None) with the agent
+    axis taken out: arrays (T, E, ...) and ``episodes`` the agent's dict."""
+    import torch
+
+    from pg.agents import StackedAgents
+    from pg.trainer import collect
+
+    agents = StackedAgents([actor], None if critic is None else [critic])
+    generator = torch.Generator().set_state(torch.get_rng_state())
+    batch = collect(envs, agents, [generator], [config], epoch, k)
+    episodes = batch.pop("episodes")[0]
+    return {name: value[:, 0] for name, value in batch.items()} | {"episodes": episodes}

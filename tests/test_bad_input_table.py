@@ -18,7 +18,7 @@ from broil.app import cli
 from broil.brex import check_preferences, sample_posterior, to_posterior
 from broil.envs.wrappers import CARTPOLE, POINTBOT, FeatureReward, info_phi_features
 from broil.posterior import RewardPosterior
-from pg import Config, policy_gradient, train
+from pg import Config, train, trainer
 from pg.sweep import SweepSpec
 
 FEATURES = np.array([[0.0, 1.0], [1.0, 0.0], [2.0, 2.0]])
@@ -166,7 +166,7 @@ def test_bad_input(call, expected, fragment, monkeypatch, capsys, tmp_path):
         for name in ("sample_posterior", "demo_set", "run_pipeline", "sweep"):
             monkeypatch.setattr(cli, name, _never)
         # pg.train looks its names up first, then hands over to _train, which does the work
-        monkeypatch.setattr(policy_gradient, "_train", _never)
+        monkeypatch.setattr(trainer, "_train", _never)
         with pytest.raises(SystemExit) as info:
             cli.main(call + ["--out", str(tmp_path / "out")])
         message = capsys.readouterr().err

@@ -1,5 +1,6 @@
-"""Many agents in one process (pg.batched): K = 1 is pg.train, agents are independent,
-only alpha / lam / seed may differ, and every agent's run directory is a pg.train one."""
+"""Many agents in one loop (pg.train_batch): an agent inside a batch is its own run,
+agents are independent, only alpha / lam / seed may differ, and every agent's run
+directory is the one a run of its own writes."""
 
 import dataclasses
 
@@ -7,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from pg import Config, evaluate, load_run, train
-from pg.batched import StackedAdam, train_batch
+from pg import Config, evaluate, load_run, train, train_batch
+from pg.agents import StackedAdam
 from pg.runs import read_config, read_metrics
 
 #: the metrics that are counts or come from the discrete trajectory: equal exactly
@@ -42,14 +43,16 @@ def assert_same_run(single, batched, exact=EXACT, weights_atol=1e-6):
                                    atol=weights_atol, err_msg=key)
 
 
-# ----------------------------------------------------------------- K = 1 is pg.train
+# ----------------------------------------------------------------- inside a batch
 @pytest.mark.parametrize("changes", [{}, {"normalize_obs": True}, {"algo": "vpg"},
                                      {"algo": "rtg"}, {"ent_coef": 0.05, "hidden": ()}],
                          ids=["ppo", "ppo-normalize-obs", "vpg", "rtg", "ppo-entropy-linear"])
-def test_one_agent_is_pg_train(changes):
+def test_an_agent_inside_a_batch_is_its_own_run(changes):
+    """The second of two agents trains as it does alone (K = 1: the modules' own
+    operations; K = 2: a batched matrix product), to float32 round-off."""
     config = dataclasses.replace(SMALL, **changes)
     single = train(config, progress=False)
-    [batched] = train_batch([config])
+    batched = train_batch([dataclasses.replace(config, alpha=0.5, seed=8), config])[1]
     assert_same_run(single, batched)
     if single.critic is not None:
         for key, value in single.critic.state_dict().items():
@@ -57,7 +60,7 @@ def test_one_agent_is_pg_train(changes):
                                        value.numpy(), rtol=0, atol=1e-6, err_msg=key)
 
 
-def test_one_gaussian_agent_has_pg_trains_first_epoch():
+def test_a_gaussian_agent_inside_a_batch_has_its_own_runs_first_epoch():
     # continuous actions: the first epoch (the initial weights) draws its actions from the
     # same random numbers, to float round-off (the returns too, so they are compared to a
     # tolerance); later epochs start from weights ~1e-8 apart, which the dynamics (of
@@ -65,7 +68,7 @@ def test_one_gaussian_agent_has_pg_trains_first_epoch():
     config = Config(env="Pendulum-v1", posterior="env", epochs=1, steps_per_epoch=400,
                     max_episode_steps=100, normalize_obs=True, seed=1)
     single = train(config, progress=False)
-    [batched] = train_batch([config])
+    batched = train_batch([dataclasses.replace(config, seed=4), config])[1]
     assert_same_run(single, batched, exact=("epoch", "steps", "episodes", "episode_length",
                                             "pi_iters"))
 
@@ -95,7 +98,7 @@ def test_agents_are_independent():
     # KL early stopping stops the agents at different iterations: the masking is exercised
     iters = [[r["pi_iters"] for r in result.history] for result in first]
     assert any(len({agent[e] for agent in iters}) > 1 for e in range(SMALL.epochs))
-    # and an agent that stopped early is still pg.train's run (its break, not ours)
+    # and an agent that stopped early is still its own run (its break, not another's)
     assert min(iters[1]) < SMALL.train_pi_iters
     assert_same_run(train(configs[1], progress=False), first[1])
 
@@ -116,14 +119,14 @@ def test_agents_may_differ_only_in_alpha_lam_and_seed(field, value):
     ([SMALL, SMALL], ["a"], "one directory per agent"),
     ([SMALL, SMALL], "a", "list of 2 directories"),
     ([SMALL, SMALL], ["a", "a"], "all be different"),
-    ([dataclasses.replace(SMALL, average_last=0.5)], None, "average_last"),
-    ([dataclasses.replace(SMALL, surrogate_weights=True)], None, "surrogate_weights"),
-    ([dataclasses.replace(SMALL, psi_estimator="counts")], None, "psi_estimator"),
+    ([SMALL, SMALL], None, "vector_env_fn builds one agent's"),
+    ([dataclasses.replace(SMALL, tensorboard=True)] * 2, None, "tensorboard=True needs"),
 ])
 def test_bad_batches_are_refused(configs, run_dirs, match, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
+    vector_env_fn = (lambda n: None) if match.startswith("vector_env_fn") else None
     with pytest.raises(ValueError, match=match):
-        train_batch(configs, run_dirs)
+        train_batch(configs, run_dirs, vector_env_fn=vector_env_fn)
     assert not list(tmp_path.iterdir())  # refused before anything was written
 
 
@@ -176,9 +179,9 @@ class Killed(Exception):
 
 
 def kill_at(monkeypatch, module, epoch):
-    """Make ``module.update*`` raise in ``epoch`` (0-based), after the checkpoints of the
+    """Make ``module.update`` raise in ``epoch`` (0-based), after the checkpoints of the
     epochs before it were written."""
-    name = "update_batch" if module.__name__ == "pg.batched" else "update"
+    name = "update"
     original = getattr(module, name)
 
     def update(*args, **kwargs):
@@ -218,23 +221,24 @@ def load_checkpoint(run_dir):
 
 
 @pytest.mark.parametrize("algo", ["ppo", "rtg"])
-def test_a_batch_checkpoint_is_a_pg_train_checkpoint(algo, tmp_path):
+def test_a_batch_checkpoint_is_a_single_runs_checkpoint(algo, tmp_path):
     config = dataclasses.replace(RESUMABLE, algo=algo, epochs=2, anneal_lr=True)
     train(config, run_dir=tmp_path / "single", progress=False)
-    train_batch([config], [tmp_path / "batched"])
+    train_batch([dataclasses.replace(config, seed=5), config],
+                [tmp_path / "other", tmp_path / "batched"])
     assert_same_checkpoint(load_checkpoint(tmp_path / "single"),
                            load_checkpoint(tmp_path / "batched"))
 
 
 def test_a_killed_batch_resumes_as_if_it_had_not_stopped(tmp_path, monkeypatch):
-    import pg.batched
+    import pg.trainer
 
     configs = [dataclasses.replace(RESUMABLE, alpha=0.5, seed=1),
                dataclasses.replace(RESUMABLE, alpha=0.95, lam=0.8, seed=2)]
     whole = train_batch(configs, [tmp_path / "whole-a", tmp_path / "whole-b"])
     run_dirs = [tmp_path / "a", tmp_path / "b"]
     with monkeypatch.context() as patch:
-        kill_at(patch, pg.batched, epoch=2)
+        kill_at(patch, pg.trainer, epoch=2)
         with pytest.raises(Killed):
             train_batch(configs, run_dirs)
     assert [load_checkpoint(d)["epoch"] for d in run_dirs] == [2, 2]
@@ -248,17 +252,17 @@ def test_agents_that_stopped_at_different_epochs_resume_each_from_its_own(tmp_pa
                                                                          monkeypatch):
     """A kill between two agents' checkpoints: one is an epoch ahead; a third never
     wrote one. Each goes on from where it stopped, as if it had not."""
-    import pg.batched
+    import pg.trainer
 
     configs = [dataclasses.replace(RESUMABLE, seed=s) for s in (1, 2, 3)]
     whole = train_batch(configs)
     run_dirs = [tmp_path / "a", tmp_path / "b", tmp_path / "c"]
     with monkeypatch.context() as patch:
-        kill_at(patch, pg.batched, epoch=1)
+        kill_at(patch, pg.trainer, epoch=1)
         with pytest.raises(Killed):
             train_batch(configs[:2], run_dirs[:2])
     with monkeypatch.context() as patch:
-        kill_at(patch, pg.batched, epoch=2)
+        kill_at(patch, pg.trainer, epoch=2)
         with pytest.raises(Killed):
             train_batch(configs[1:2], [tmp_path / "ahead"])
     (tmp_path / "ahead" / "checkpoint.pt").replace(run_dirs[1] / "checkpoint.pt")
@@ -268,22 +272,24 @@ def test_agents_that_stopped_at_different_epochs_resume_each_from_its_own(tmp_pa
         assert_same_run(a, b)
 
 
-def test_pg_train_resumes_a_batch_and_a_batch_resumes_pg_train(tmp_path, monkeypatch):
-    import pg.batched
-    import pg.policy_gradient
+def test_a_single_run_resumes_a_batch_and_a_batch_resumes_a_single_run(tmp_path,
+                                                                         monkeypatch):
+    import pg.trainer
 
     whole = train(RESUMABLE, progress=False)
+    other = dataclasses.replace(RESUMABLE, seed=5)
     with monkeypatch.context() as patch:
-        kill_at(patch, pg.batched, epoch=1)
+        kill_at(patch, pg.trainer, epoch=1)
         with pytest.raises(Killed):
-            train_batch([RESUMABLE], [tmp_path / "from-batch"])
+            train_batch([other, RESUMABLE], [tmp_path / "other", tmp_path / "from-batch"])
     assert_same_run(whole, train(RESUMABLE, run_dir=tmp_path / "from-batch", resume=True,
                                  progress=False))
     with monkeypatch.context() as patch:
-        kill_at(patch, pg.policy_gradient, epoch=1)
+        kill_at(patch, pg.trainer, epoch=1)
         with pytest.raises(Killed):
             train(RESUMABLE, run_dir=tmp_path / "from-single", progress=False)
-    [resumed] = train_batch([RESUMABLE], [tmp_path / "from-single"], resume=True)
+    resumed = train_batch([other, RESUMABLE], [tmp_path / "other-2", tmp_path / "from-single"],
+                          resume=True)[1]
     assert_same_run(whole, resumed)
 
 

@@ -129,8 +129,7 @@ def test_pg_train_on_the_direct_path_is_the_same_run_to_the_last_bit(env):
 def test_a_batch_on_the_direct_path_is_the_same_batch():
     import dataclasses
 
-    from pg import Config
-    from pg.batched import train_batch
+    from pg import Config, train_batch
 
     configs = [Config(**TINY, alpha=0.5, seed=1), Config(**TINY, alpha=0.95, lam=0.2, seed=2)]
     gym_runs = train_batch(configs)

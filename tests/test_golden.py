@@ -5,10 +5,10 @@ corridor."""
 
 import dataclasses
 
+import golden
 import numpy as np
 import pytest
 
-import golden
 from pg import train, train_batch
 
 GOLDEN = golden.load()

@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 import torch
 
-import pg.policy_gradient as train_module
+import pg.trainer as train_module
 from broil import RewardPosterior
 from broil.envs.wrappers import CARTPOLE, ENV_REWARD, FeatureReward, PosteriorSpec
 from broil.risk import broil_objective, broil_weights
-from pg import Config, evaluate, train
+from pg import Config, Estimator, evaluate, train
+from pg.agents import StackedAgents
 from pg.core import (
     CategoricalActor,
     GaussianActor,
-    StateTables,
     SuccessorCritic,
     all_action_policy_loss,
     broil_advantage,
@@ -28,6 +28,7 @@ from pg.core import (
 )
 from pg.reference import paper_weights, per_sample_broil_advantage
 from pg.runs import read_metrics
+from pg.trainer import state_tables
 
 
 # ----------------------------------------------------------------- weights and advantages
@@ -42,8 +43,8 @@ def test_broil_weights_are_the_finite_difference_gradient(seed, alpha, lam):
     np.testing.assert_allclose(broil_weights(psi, p, alpha, lam), grad, atol=1e-6)
 
 
-def as_batch(features, values, next_values, terminated, done) -> dict:
-    return {"features": features, "values": values, "next_values": next_values,
+def as_batch(features, successor, next_successor, terminated, done) -> dict:
+    return {"features": features, "successor": successor, "next_successor": next_successor,
             "terminated": terminated, "done": done}
 
 
@@ -102,7 +103,7 @@ def test_actor_sample_draws_what_the_distribution_draws(make):
 def test_state_tables_draw_the_actor_softmax_and_look_up_the_critic():
     """On one-hot observations the roll-out's numpy tables give the actor's softmax (its
     log-probabilities to float32 rounding, frequencies within 4 standard errors) and the
-    critic's psi; an action of probability 0 is never drawn."""
+    critic's successor features; an action of probability 0 is never drawn."""
     n_states, n_actions, k = 3, 4, 2
     actor = CategoricalActor(n_states, n_actions, hidden=())
     critic = SuccessorCritic(n_states, k, hidden=())
@@ -110,7 +111,7 @@ def test_state_tables_draw_the_actor_softmax_and_look_up_the_critic():
     with torch.no_grad():
         actor.logits[0].weight.copy_(torch.as_tensor(logits.T, dtype=torch.float32))
         actor.logits[0].bias.zero_()
-    tables = StateTables(actor, critic, n_states, k, np.random.default_rng(0))
+    [tables] = state_tables(StackedAgents([actor], [critic]), n_states, k, [[0]])
     expected = logits - np.log(np.exp(logits).sum(1, keepdims=True))
     np.testing.assert_allclose(tables.logp, expected, rtol=1e-6, atol=1e-6)
     states = np.repeat(np.arange(n_states), 20_000)
@@ -124,7 +125,8 @@ def test_state_tables_draw_the_actor_softmax_and_look_up_the_critic():
     assert not np.any(act[states == 1] == 3)
     obs = np.eye(n_states, dtype=np.float32)[[2, 0, 2]]
     with torch.no_grad():
-        np.testing.assert_array_equal(tables.psi(obs), critic(torch.as_tensor(obs)).numpy())
+        np.testing.assert_array_equal(tables.successor(obs),
+                                      critic(torch.as_tensor(obs)).numpy())
 
 
 def test_categorical_entropy_hand_computed():
@@ -206,12 +208,20 @@ TINY = dict(epochs=4, steps_per_epoch=400, n_envs=2, train_pi_iters=5, train_v_i
             checkpoint_every=2, hidden=(16, 16))
 
 
-@pytest.mark.parametrize("options", [{}, {"normalize_obs": True}, {"average_last": 0.75},
-                                     {"surrogate_weights": True}])
-def test_resume_after_a_kill_continues_identically(tmp_path, monkeypatch, options):
-    # average_last=0.75 averages epochs 2-4: the epoch-2 checkpoint holds a partial sum
+@pytest.mark.parametrize("options, estimator", [
+    ({}, {}), ({"normalize_obs": True}, {}), ({}, {"average_last": 0.75}),
+    ({}, {"surrogate_weights": True})])
+def test_resume_after_a_kill_continues_identically(tmp_path, monkeypatch, options, estimator):
+    """A run killed mid-epoch and resumed from its checkpoint ends as the run that was not
+    killed: the same metrics and weights, bit for bit (average_last=0.75 averages epochs
+    2-4: the epoch-2 checkpoint holds a partial sum)."""
     config = Config(**TINY, seed=3, **options)
-    full = train(config, run_dir=tmp_path / "full", progress=False)
+
+    def run(run_dir, **kwargs):
+        return train(config, run_dir=run_dir, progress=False,
+                     estimator=Estimator(**estimator), **kwargs)
+
+    full = run(tmp_path / "full")
 
     real_update, calls = train_module.update, {"n": 0}
 
@@ -223,9 +233,9 @@ def test_resume_after_a_kill_continues_identically(tmp_path, monkeypatch, option
 
     monkeypatch.setattr(train_module, "update", dies_in_epoch_four)
     with pytest.raises(KeyboardInterrupt):
-        train(config, run_dir=tmp_path / "killed", progress=False)
+        run(tmp_path / "killed")
     monkeypatch.setattr(train_module, "update", real_update)
-    resumed = train(config, run_dir=tmp_path / "killed", progress=False, resume=True)
+    resumed = run(tmp_path / "killed", resume=True)
 
     drop = {"steps_per_second", "seconds"}
     clean = [{k: v for k, v in row.items() if k not in drop} for row in full.history]
@@ -246,8 +256,8 @@ def test_average_last_returns_the_mean_of_the_last_iterates(algo):
     def record(actor, epoch):
         seen.append({name: p.detach().clone() for name, p in actor.named_parameters()})
 
-    averaged = train(Config(**TINY, algo=algo, average_last=0.5), progress=False,
-                     epoch_callback=record)
+    averaged = train(Config(**TINY, algo=algo), progress=False, epoch_callback=record,
+                     estimator=Estimator(average_last=0.5))
     for name, p in averaged.actor.named_parameters():
         torch.testing.assert_close(p.detach(), (seen[2][name] + seen[3][name]) / 2)
     seen.clear()
@@ -258,19 +268,48 @@ def test_average_last_returns_the_mean_of_the_last_iterates(algo):
 
 
 def test_a_checkpoint_older_than_a_config_field_still_resumes(tmp_path):
-    """A checkpoint written before Config had average_last resumes at its default, and
-    one written with another value of it is refused."""
+    """A checkpoint written before Config had ent_coef resumes at its default, and one
+    written with another value of it is refused."""
     from pg.runs import load_torch, save_torch
 
     config = Config(**TINY)
     train(config, run_dir=tmp_path, progress=False)
     path = tmp_path / "checkpoint.pt"
     state = load_torch(path, train_module.CHECKPOINT, train_module.CHECKPOINT_FIX)
-    del state["config"]["average_last"]
+    del state["config"]["ent_coef"]
     save_torch(path, state)
     assert train_module.read_checkpoint(path, config)["epoch"] == 4
     with pytest.raises(ValueError, match="config differs"):
-        train_module.read_checkpoint(path, dataclasses.replace(config, average_last=0.5))
+        train_module.read_checkpoint(path, dataclasses.replace(config, ent_coef=0.5))
+
+
+def test_a_run_written_with_the_retired_config_fields_still_reads(tmp_path):
+    """Runs written when Config had the estimators' options (average_last,
+    surrogate_weights, psi_estimator, all_actions) read and resume where those were off;
+    one trained with such an option on is refused with a message naming it, and so is a
+    checkpoint written under another estimator."""
+    from pg import load_run
+    from pg.runs import load_torch, save_torch
+
+    config = Config(**TINY)
+    train(config, run_dir=tmp_path, progress=False)
+    retired = {"average_last": 0.0, "surrogate_weights": False, "psi_estimator": "episodes",
+               "all_actions": False}
+    for name in ("checkpoint.pt", "policy.pt"):
+        state = load_torch(tmp_path / name, train_module.CHECKPOINT)
+        state["config"] |= retired
+        state.pop("estimator_record", None)
+        save_torch(tmp_path / name, state)
+    assert train_module.read_checkpoint(tmp_path / "checkpoint.pt", config)["epoch"] == 4
+    assert load_run(tmp_path)[1] == config
+    with pytest.raises(ValueError, match="cannot resume .* estimator"):
+        train_module.read_checkpoint(tmp_path / "checkpoint.pt", config,
+                                     Estimator(average_last=0.5))
+    state = load_torch(tmp_path / "policy.pt", train_module.POLICY)
+    state["config"]["average_last"] = 0.2
+    save_torch(tmp_path / "policy.pt", state)
+    with pytest.raises(ValueError, match="average_last=0.2, an option pg.Config no longer"):
+        load_run(tmp_path)
 
 
 def test_resume_needs_a_checkpoint(tmp_path):
@@ -297,12 +336,26 @@ def test_non_finite_loss_stops_the_run(tmp_path):
 @pytest.mark.parametrize("kwargs, match", [
     (dict(alpha=1.0), "alpha"), (dict(lam=2.0), "lam"), (dict(algo="sac"), "algo"),
     (dict(epochs=0), "epochs"), (dict(steps_per_epoch=1, n_envs=4), "steps_per_epoch"),
-    (dict(average_last=1.0), "average_last"), (dict(average_last=-0.1), "average_last"),
-    (dict(algo="vpg", surrogate_weights=True), "surrogate_weights"),
 ])
 def test_bad_config(kwargs, match):
     with pytest.raises(ValueError, match=match):
         Config(**kwargs)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(average_last=1.0), "average_last"), (dict(average_last=-0.1), "average_last"),
+    (dict(surrogate_weights="yes"), "surrogate_weights"),
+])
+def test_bad_estimator(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        Estimator(**kwargs)
+
+
+def test_surrogate_weights_need_ppo(tmp_path):
+    with pytest.raises(ValueError, match="surrogate_weights needs algo='ppo'"):
+        train(Config(**TINY, algo="vpg"), run_dir=tmp_path / "run", progress=False,
+              estimator=Estimator(surrogate_weights=True))
+    assert not (tmp_path / "run").exists()
 
 
 def test_bad_posterior_name():
@@ -414,11 +467,13 @@ def test_scale_all_action_advantages_hand_computed():
         scale_all_action_advantages(adv, probs, "whiten")
 
 
-def test_all_actions_needs_the_count_model_and_a_critic_method():
+def test_all_actions_needs_a_critic_method():
+    from broil.envs import lava_corridor
+    from pg import tabular
+
+    env = lava_corridor()
     with pytest.raises(ValueError, match="all_actions needs algo 'vpg' or 'ppo'"):
-        Config(algo="rtg", all_actions=True, psi_estimator="counts")
-    with pytest.raises(ValueError, match="psi_estimator 'counts'"):
-        Config(algo="vpg", all_actions=True)
+        tabular.train(env.mdp, env.posterior, method="rtg", epochs=1, all_actions=True)
 
 def test_broil_advantage_reward_to_go_needs_no_critic():
     # one env, one feature 1, 1, 1 then done; gamma 0.5: reward-to-go 1.75, 1.5, 1
@@ -431,7 +486,7 @@ def test_broil_advantage_reward_to_go_needs_no_critic():
 @pytest.mark.parametrize("change, match", [
     (dict(features=np.zeros((30, 3))), "features.*3 dimensions"),
     (dict(done=np.zeros((30, 2))), "done.*shape \\(30, 3\\)"),
-    (dict(values=np.zeros((30, 3, 5))), "values.*shape \\(30, 3, 4\\)"),
+    (dict(successor=np.zeros((30, 3, 5))), "successor.*shape \\(30, 3, 4\\)"),
     (dict(terminated=None), "terminated"),
 ])
 def test_broil_advantage_checks_shapes_on_entry(change, match):

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from helpers import random_instance, random_policy
+from helpers import collect_one, random_instance, random_policy
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -12,7 +12,7 @@ from broil.app.agreement import policy_gap as relative_gap
 from broil.envs import lava_corridor
 from broil.envs.tabular_gym import TabularGymEnv, TabularVectorEnv
 from broil.envs.wrappers import FeatureReward, info_phi_features
-from pg import TabularPolicy, run_episodes, tabular
+from pg import Config, TabularPolicy, run_episodes, tabular, train
 
 
 # derandomized: the same handful of examples on every machine, so CI is reproducible
@@ -193,21 +193,21 @@ def test_psi_from_a_window_is_unbiased_when_episode_lengths_vary():
     would over-represent short episodes, which here are the better ones."""
     import torch
 
-    from pg.core import CategoricalActor
-    from pg.policy_gradient import Config, collect
+    from pg.core import CategoricalActor, SuccessorCritic
 
     mdp = variable_length_mdp()
     exact = mdp.feature_expectations(np.ones((4, 1)))
-    critic = torch.nn.Linear(4, 1, bias=False)
+    critic = SuccessorCritic(4, 1, hidden=())
     with torch.no_grad():
-        critic.weight.copy_(torch.as_tensor(
+        critic.net[0].weight.copy_(torch.as_tensor(
             tabular.successor_features(mdp, np.ones((4, 1))).T, dtype=torch.float32))
+        critic.net[0].bias.zero_()
     actor = CategoricalActor(4, 1, hidden=(4,))
     config = Config(n_envs=16, steps_per_epoch=16 * 30, gamma=mdp.gamma)
     envs = TabularVectorEnv(mdp, 16, horizon=2_000)
     estimates, finished_only = [], []
     for epoch in range(300):
-        batch = collect(envs, actor, critic, config, epoch, k=1)
+        batch = collect_one(envs, actor, critic, config, epoch, k=1)
         sums, n_finished = batch["episodes"]["features"], len(batch["episodes"]["length"])
         estimates.append(sums.mean(axis=0)[0])
         finished_only.append(sums[:n_finished].mean(axis=0)[0])
@@ -222,7 +222,6 @@ def _counted(mdp, epochs, seed=0, n_envs=16, steps=1_600):
     import torch
 
     from pg.core import CategoricalActor, TransitionCounts
-    from pg.policy_gradient import Config, collect
 
     torch.manual_seed(seed)
     actor = CategoricalActor(mdp.n_states, mdp.n_actions, hidden=())
@@ -230,7 +229,7 @@ def _counted(mdp, epochs, seed=0, n_envs=16, steps=1_600):
     envs = TabularVectorEnv(mdp, n_envs, tabular.default_horizon(mdp.gamma))
     counts = TransitionCounts(mdp.n_states, mdp.n_actions, mdp.features.shape[-1])
     for epoch in range(epochs):
-        counts.add(collect(envs, actor, None, config, epoch, mdp.features.shape[-1]))
+        counts.add(collect_one(envs, actor, None, config, epoch, mdp.features.shape[-1]))
     return counts
 
 
@@ -309,12 +308,8 @@ def test_counts_refuse_what_is_not_tabular():
     with pytest.raises(ValueError, match=r"policy must have shape \(3, 2\)"):
         counts.expected_features(np.full((2, 3), 0.5), 0.9)
     with pytest.raises(ValueError, match="discrete actions"):
-        from pg.policy_gradient import Config, train
-
-        train(Config(env="Pendulum-v1", psi_estimator="counts", epochs=1,
-                     steps_per_epoch=8, n_envs=1), progress=False)
-    with pytest.raises(ValueError, match="psi_estimator must be one of"):
-        Config(psi_estimator="critic")
+        train(Config(env="Pendulum-v1", posterior="env", epochs=1, steps_per_epoch=8,
+                     n_envs=1), progress=False, estimator=tabular.CountModel())
 
 
 def test_resume_with_counts_continues_identically(tmp_path, monkeypatch):
@@ -322,16 +317,16 @@ def test_resume_with_counts_continues_identically(tmp_path, monkeypatch):
     and resumed ends with the uninterrupted run's history and weights."""
     import torch
 
-    import pg.policy_gradient as train_module
-    from pg.policy_gradient import Config, train
+    import pg.trainer as train_module
     from pg.tabular import tabular_posterior_spec
 
     mdp, post = make_env("random-mdp")
     config = Config(env="tabular", posterior="tabular", algo="ppo", epochs=4,
                     steps_per_epoch=400, n_envs=4, hidden=(), checkpoint_every=2,
-                    gamma=mdp.gamma, psi_estimator="counts", surrogate_weights=True)
+                    gamma=mdp.gamma)
     kwargs = {"spec": tabular_posterior_spec(post), "progress": False,
-              "vector_env_fn": lambda: TabularVectorEnv(mdp, 4, 100)}
+              "vector_env_fn": lambda n_envs: TabularVectorEnv(mdp, n_envs, 100),
+              "estimator": tabular.CountModel(surrogate_weights=True)}
     full = train(config, run_dir=tmp_path / "full", **kwargs)
     real_update, calls = train_module.update, {"n": 0}
 
@@ -363,7 +358,6 @@ def test_counts_are_consistent_where_episode_lengths_vary():
     import torch
 
     from pg.core import CategoricalActor, TransitionCounts
-    from pg.policy_gradient import Config, collect
 
     torch.manual_seed(0)
     mdp = variable_length_mdp()
@@ -373,7 +367,7 @@ def test_counts_are_consistent_where_episode_lengths_vary():
     envs = TabularVectorEnv(mdp, 16, horizon=2_000)
     pooled, single = TransitionCounts(4, 1, 1), []
     for epoch in range(300):
-        batch = collect(envs, actor, None, config, epoch, k=1)
+        batch = collect_one(envs, actor, None, config, epoch, k=1)
         one = TransitionCounts(4, 1, 1)
         one.add(batch)
         pooled.add(batch)

@@ -308,7 +308,7 @@ def _parser() -> argparse.ArgumentParser:
                       help="local processes (default: the machine's cores)")
     p_sw.add_argument("--agents-per-process", type=int, default=AGENTS_PER_PROCESS,
                       help="runs trained as one batch of agents in each process "
-                           "(pg.batched; 1: one pg.train per run; default %(default)s)")
+                           "(pg.train_batch; 1: one agent per process; default %(default)s)")
     p_sw.add_argument("--address", default=None,
                       help="Ray cluster address (default: start a local Ray)")
     p_sw.add_argument("--out", type=Path, default=None,

@@ -22,7 +22,7 @@ every stage after it):
      with the true return on training and held-out trajectories, the hypotheses' returns
      of forward and backward running), ``reward_fit.png``;
   5. ``pg``: BROIL-PPO on the learned posterior at ``alpha`` for every lam of ``lams``
-     (one batch, ``pg.batched``) and PPO on the MAP reward: ``pg/``, ``pg_summary.json``;
+     (one batch, ``pg.train_batch``) and PPO on the MAP reward: ``pg/``, ``pg_summary.json``;
   6. ``report``: ``summary.json``, ``report.md``, ``pg.png``.
 
 Like ``broil.app.pipeline`` it composes ``broil`` and ``pg``.
@@ -56,11 +56,11 @@ from broil.plots import save_figure, subplots
 from broil.posterior import RewardPosterior
 from broil.risk import cvar
 from pg import Config, train
-from pg.batched import train_batch
+from pg.config import DIRECT_MUJOCO_ENVS
 from pg.evaluation import run_policy, summarize_episodes
-from pg.policy_gradient import DIRECT_MUJOCO_ENVS, load_run
 from pg.runs import load_torch, save_torch
 from pg.threads import check_threads, torch_threads
+from pg.trainer import load_run, train_batch
 
 STAGES = ("policies", "demos", "features", "brex", "pg", "report")
 #: the environments this pipeline knows (its features of running backwards need
