@@ -18,7 +18,8 @@ import argparse
 from timing import timed
 
 import pg.trainer as pg_module
-from broil.app.agreement import ENVS, SAMPLED_METHODS, make_env, measure_setting
+from broil.app.agreement import ENVS, SAMPLED_METHODS, measure_setting
+from broil.envs import mdp_and_posterior
 from pg import tabular
 
 SETTINGS_PER_CELL = 25  # 5 alphas x 5 lams
@@ -37,7 +38,7 @@ def main() -> None:
           "roll-out, us per loop step |\n|---|---|---|---:|---:|---:|---:|---:|")
     projected = 0.0
     for env in ENVS:
-        mdp, post = make_env(env)
+        mdp, post = mdp_and_posterior(env)
         for method in SAMPLED_METHODS:
             totals: dict[str, float] = {}
             pg_module.collect = timed(collect, totals, "collect")

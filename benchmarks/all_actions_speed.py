@@ -17,7 +17,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from broil.app.agreement import ENVS, make_env, measure_setting
+from broil.app.agreement import ENVS, measure_setting
+from broil.envs import mdp_and_posterior
 
 
 def main() -> None:
@@ -31,7 +32,7 @@ def main() -> None:
     print("| env | method | all actions | sampled action | ratio |\n|---|---|---:|---:|---:|")
     totals = {True: 0.0, False: 0.0}
     for env in ENVS:
-        mdp, post = make_env(env)
+        mdp, post = mdp_and_posterior(env)
         for method in ("vpg", "ppo"):
             best = {True: float("inf"), False: float("inf")}
             for _ in range(args.repeats):

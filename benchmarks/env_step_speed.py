@@ -33,7 +33,8 @@ import numpy as np
 from mujoco import rollout
 
 from broil.envs.direct_mujoco import BATCHES, FRAME_SKIP
-from broil.envs.wrappers import FeatureReward, locomotion_features
+from broil.envs.posteriors import locomotion_features
+from broil.envs.wrappers import FeatureReward
 
 
 def timed(step, n: int, steps: int) -> float:

@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from broil import RewardPosterior
-from broil.envs.wrappers import CARTPOLE, PosteriorSpec
+from broil.envs.posteriors import CARTPOLE, PosteriorSpec
 from pg import Config, train
 
 

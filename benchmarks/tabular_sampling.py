@@ -16,7 +16,8 @@ import time
 import gymnasium as gym
 import numpy as np
 
-from broil.app.agreement import ENVS, make_env
+from broil.app.agreement import ENVS
+from broil.envs import mdp_and_posterior
 from broil.envs.tabular_gym import TabularGymEnv, TabularVectorEnv, tabular_posterior_spec
 from broil.envs.wrappers import FeatureReward
 from pg import tabular
@@ -56,7 +57,7 @@ def main(argv=None):
 
 
 def row(name: str, args) -> str:
-    mdp, post = make_env(name)
+    mdp, post = mdp_and_posterior(name)
     logits = np.zeros((mdp.n_states, mdp.n_actions))
     seconds = best_of(args.repeats, lambda: tabular.estimate_gradient(
         mdp, post, 0.9, 0.5, logits, "gae", episodes=args.episodes, seed=0))

@@ -16,7 +16,7 @@ from pointbot_runs import figure
 from broil.app.pipeline import lp_switch_lam
 from broil.brex import sample_posterior
 from broil.envs.pointbot_demos import demo_set, rank_by_return
-from broil.envs.wrappers import pointbot_brex_spec
+from broil.envs.posteriors import pointbot_brex_spec
 from broil.io import write_json
 
 LAMS, QUICK_LAMS = (0.0, 0.5, 1.0), (0.0, 1.0)

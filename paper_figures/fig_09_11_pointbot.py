@@ -17,7 +17,7 @@ from pointbot_runs import figure, switch_lam
 
 from broil.app.pipeline import lp_switch_lam
 from broil.envs import pointbot_geometry as geo
-from broil.envs.wrappers import POINTBOT
+from broil.envs.posteriors import POINTBOT
 from broil.io import write_json
 
 LAMS = (0.0, 0.04, 0.08, 0.12, 0.16, 0.2, 0.3, 0.4, 0.6, 1.0)

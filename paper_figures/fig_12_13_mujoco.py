@@ -1,5 +1,5 @@
 """Figures 12 and 13 of the paper: BROIL-PPO on HalfCheetah-v5 (12) and Ant-v5 (13) under
-the forward / backward reward posterior (``broil.envs.wrappers.LOCOMOTION_WEIGHTS``: the
+the forward / backward reward posterior (``broil.envs.posteriors.LOCOMOTION_WEIGHTS``: the
 mean prefers running backwards, CVaR forwards): true return and CVaR across alpha for
 each lam, mean and spread over seeds, from a resumable sweep (``pg.sweep``).
 

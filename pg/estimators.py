@@ -87,6 +87,8 @@ class SampledActions(PolicyObjective):
         return dist, self.agents.log_prob(dist, self.steps.act)
 
     def loss(self, logp, adv):
+        """Each agent's loss (K,) at log-probabilities ``logp`` and advantages ``adv``
+        (K, N), and PPO's KL estimate (K,) (None without clipping)."""
         if self.clip is None:
             return -(logp * adv).mean(-1), None
         ratio = torch.exp(logp - self.steps.logp_old)

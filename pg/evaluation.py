@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch.distributions import Categorical
 
-from broil.envs.wrappers import PosteriorSpec
+from broil.envs.posteriors import PosteriorSpec
 from broil.posterior import RewardPosterior
 from broil.risk import summary
 from pg.core import CategoricalActor

@@ -31,7 +31,7 @@ from typing import ClassVar
 import numpy as np
 
 from broil._validation import check_alpha, check_env_id, check_int, check_lam
-from broil.envs.wrappers import get_posterior
+from broil.envs.posteriors import get_posterior
 from broil.io import exclusive_directory, write_json
 from broil.processes import worker_pool
 from pg.config import ALGOS, Config

@@ -42,7 +42,8 @@ import torch
 
 from broil._validation import check_env_id
 from broil.envs.direct_mujoco import DirectMujocoVectorEnv
-from broil.envs.wrappers import FeatureReward, PosteriorSpec, get_posterior
+from broil.envs.posteriors import PosteriorSpec, get_posterior
+from broil.envs.wrappers import FeatureReward
 from broil.io import exclusive_directory, reading
 from pg import runs
 from pg.agents import StackedAdam, StackedAgents
@@ -320,7 +321,7 @@ def update(agents: StackedAgents, pi_opt: StackedAdam, vf_opt: StackedAdam | Non
         if ent_coef:
             loss = loss - ent_coef * entropy
         pi_loss[active] = loss.detach().numpy()[active]
-        check_finite(loss.detach().numpy(), active, "policy loss", epoch)
+        stop_if_not_finite(loss.detach().numpy(), active, "policy loss", epoch)
         pi_opt.zero_grad()
         loss.sum().backward()  # disjoint parameters: agent i's gradient is its loss's
         pi_opt.step(active)
@@ -336,7 +337,7 @@ def update(agents: StackedAgents, pi_opt: StackedAdam, vf_opt: StackedAdam | Non
         for _ in range(config.train_v_iters):
             loss = ((agents.values(steps.obs) - objective.targets) ** 2).mean((1, 2))
             v_loss = loss.detach().numpy()
-            check_finite(v_loss, everyone, "value loss", epoch)
+            stop_if_not_finite(v_loss, everyone, "value loss", epoch)
             vf_opt.zero_grad()
             loss.sum().backward()
             vf_opt.step(everyone)
@@ -349,7 +350,7 @@ def entropy_coefficient(config: Config, epoch: int) -> float:
     return config.ent_coef * (1.0 - epoch / config.epochs)
 
 
-def check_finite(losses: np.ndarray, active: np.ndarray, what: str, epoch: int) -> None:
+def stop_if_not_finite(losses: np.ndarray, active: np.ndarray, what: str, epoch: int) -> None:
     """``FloatingPointError`` naming the agents whose loss is not finite."""
     bad = np.flatnonzero(active & ~np.isfinite(losses))
     if bad.size:

@@ -16,7 +16,8 @@ import pytest
 
 from broil.app import cli
 from broil.brex import check_preferences, sample_posterior, to_posterior
-from broil.envs.wrappers import CARTPOLE, POINTBOT, FeatureReward, info_phi_features
+from broil.envs.posteriors import CARTPOLE, POINTBOT, info_phi_features
+from broil.envs.wrappers import FeatureReward
 from broil.posterior import RewardPosterior
 from pg import Config, train, trainer
 from pg.sweep import SweepSpec

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from broil.envs.direct_mujoco import BATCHES, AntBatch, HalfCheetahBatch
-from broil.envs.wrappers import ANT, CHEETAH
+from broil.envs.posteriors import ANT, CHEETAH
 
 SPECS = {"HalfCheetah-v5": CHEETAH, "Ant-v5": ANT}
 

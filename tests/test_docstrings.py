@@ -26,8 +26,6 @@ import pkgutil
 import re
 import warnings
 
-import pytest
-
 PACKAGES = ("broil", "lp", "pg")
 
 #: argument names that hold arrays: their docstring must give a shape (generic names such
@@ -36,7 +34,7 @@ ARRAY_ARGUMENTS = {
     "values", "probs", "weights", "features", "policy", "logits", "occupancy", "reward",
     "transitions", "initial", "samples", "chains", "preferences", "feature_expectations",
     "psi", "actions", "cell_types", "step_features", "bounds", "lams", "advantages",
-    "obs", "init", "next_values", "terminated", "done", "mu",
+    "obs", "init", "successor", "next_successor", "terminated", "done", "mu",
 }
 SHAPE = re.compile(r"shape|\([^()]*,[^()]*\)")
 VALIDATES = re.compile(r"raise ValueError|\bcheck_\w+\(|as_finite_array\(")
@@ -113,16 +111,20 @@ def test_the_walk_finds_the_api():
     # a smoke check that the walk sees what docs/design.md lists
     for name in ("broil.TabularMDP", "broil.RewardPosterior.returns", "broil.risk.cvar",
                  "broil.brex.sample_posterior", "broil.envs.lava_corridor", "lp.solve_broil",
-                 "lp.Frontier.cvars", "pg.train", "pg.tabular.exact_gradient",
-                 "pg.broil_advantage", "pg.core.feature_advantages"):
+                 "lp.Frontier.cvars", "pg.train", "pg.train_batch",
+                 "pg.tabular.exact_gradient", "pg.core.broil_advantage",
+                 "pg.core.feature_advantages"):
         assert name in PUBLIC, name
     assert len(PUBLIC) > 200
 
 
-@pytest.mark.parametrize("name", sorted(set(PUBLIC) - set(KNOWN_GAPS)))
-def test_public_docstring(name):
-    missing = problems(PUBLIC[name])
-    assert not missing, f"{name}: the docstring lacks {' and '.join(missing)}"
+def test_every_public_name_is_documented():
+    """Every public name's docstring passes the three checks; a failure lists every gap
+    at once, one line per name."""
+    gaps = {name: problems(PUBLIC[name]) for name in sorted(set(PUBLIC) - set(KNOWN_GAPS))}
+    gaps = {name: missing for name, missing in gaps.items() if missing}
+    assert not gaps, f"{len(gaps)} public names lack documentation:\n" + "\n".join(
+        f"  {name}: the docstring lacks {' and '.join(missing)}" for name, missing in gaps.items())
 
 
 def test_known_gaps_are_listed_exactly():

@@ -10,8 +10,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from broil import RewardPosterior, TabularMDP
-from broil.app.agreement import make_env
-from broil.envs import lava_corridor
+from broil.envs import lava_corridor, mdp_and_posterior
 from broil.risk import broil_objective
 from pg import tabular
 from pg.core import broil_step_weights, surrogate_feature_change, surrogate_step_weights
@@ -187,7 +186,7 @@ def test_surrogate_feature_change_is_the_first_order_change_of_mu():
     """Sampled episodes of pi, ratios to a nearby pi', the exact feature advantages: the
     estimate is unbiased for the performance-difference lemma's first-order change,
     which in turn is mu(pi') - mu(pi) up to second order (both computed exactly)."""
-    mdp, _ = make_env("random-mdp")
+    mdp, _ = mdp_and_posterior("random-mdp")
     rng = np.random.default_rng(0)
     logits = rng.normal(size=(mdp.n_states, mdp.n_actions))
     pi = tabular.softmax(logits)
@@ -214,7 +213,7 @@ def test_surrogate_feature_change_is_the_first_order_change_of_mu():
 
 
 def test_surrogate_step_weights_at_no_change_are_the_batch_weights():
-    mdp, post = make_env("random-mdp")
+    mdp, post = mdp_and_posterior("random-mdp")
     mu = mdp.feature_expectations(np.full((mdp.n_states, mdp.n_actions), 1 / mdp.n_actions))
     stats = broil_step_weights(mu[None], post, 0.9, 0.5)
     moved = surrogate_step_weights(stats, np.zeros(mdp.k), post, 0.9, 0.5)

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from broil.demos import Demonstrations, checkpoint_demos, noise_injection, preferences_by_noise
-from broil.envs.wrappers import FeatureReward, PosteriorSpec, get_posterior, learned_spec
+from broil.envs.posteriors import PosteriorSpec, get_posterior, learned_spec
+from broil.envs.wrappers import FeatureReward
 from broil.learned import (
     HEADS,
     FeatureConfig,
@@ -203,9 +204,9 @@ def test_learned_posterior_features_are_the_encoders(tmp_path):
     features.scale = features.scale * 2
     features.save(folder / "encoder.npz")
     record["features"] = record["features"].replace(str(folder), str(folder))
-    from broil.envs import wrappers
+    from broil.envs import posteriors
 
-    del wrappers.FEATURES[record["features"]]  # as a fresh process would see it
+    del posteriors.FEATURES[record["features"]]  # as a fresh process would see it
     with pytest.raises(ValueError, match="the file there now is another one"):
         PosteriorSpec.from_record(record, where="the run")
 

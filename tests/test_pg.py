@@ -9,7 +9,8 @@ import torch
 
 import pg.trainer as train_module
 from broil import RewardPosterior
-from broil.envs.wrappers import CARTPOLE, ENV_REWARD, FeatureReward, PosteriorSpec
+from broil.envs.posteriors import CARTPOLE, ENV_REWARD, PosteriorSpec
+from broil.envs.wrappers import FeatureReward
 from broil.risk import broil_objective, broil_weights
 from pg import Config, Estimator, evaluate, train
 from pg.agents import StackedAgents
@@ -383,7 +384,7 @@ def test_config_round_trips():
 
 
 def test_gaussian_policy_on_a_continuous_env(tmp_path):
-    from broil.envs.wrappers import ENV_REWARD
+    from broil.envs.posteriors import ENV_REWARD
 
     config = Config(**TINY, env="Pendulum-v1", posterior="env", lam=1.0)
     res = train(config, run_dir=tmp_path, spec=ENV_REWARD, progress=False)

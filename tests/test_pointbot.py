@@ -11,7 +11,7 @@ from broil import RewardPosterior
 from broil.envs import pointbot_geometry as geo
 from broil.envs import pointbot_grid
 from broil.envs.pointbot import PointBotEnv
-from broil.envs.wrappers import POINTBOT, pointbot_brex_spec, pointbot_collision_spec
+from broil.envs.posteriors import POINTBOT, pointbot_brex_spec, pointbot_collision_spec
 from pg.core import ObservationNormalizer
 
 

@@ -11,10 +11,9 @@ import numpy as np
 import pytest
 
 import broil.plots as plots
-from broil.app.agreement import make_env
 from broil.app.cli import _parser, print_table
 from broil.app.pipeline import PipelineConfig, _report, plot_trajectories
-from broil.envs import make_tabular
+from broil.envs import make_tabular, mdp_and_posterior
 from broil.evaluation import evaluate_policy
 from lp import DENSE_LAMS, Frontier, exact_frontier, frontier
 
@@ -156,7 +155,8 @@ def _random_policies(mdp, n, seed=0):
 
 @pytest.fixture(scope="module")
 def random_mdp():
-    return make_env("random-mdp", 0)  # the agreement grid's: its PPO point sat above 3 lams
+    # the agreement grid's random MDP: its PPO point sat above 3 lams
+    return mdp_and_posterior("random-mdp", 0)
 
 
 def test_exact_frontier_is_drawn_from_the_dense_lams(random_mdp):

@@ -12,7 +12,7 @@ import pytest
 from broil import RewardPosterior
 from broil.app.cli import main
 from broil.app.pipeline import PipelineConfig, rollouts, run_pipeline, train_pointbot
-from broil.envs.wrappers import (
+from broil.envs.posteriors import (
     CARTPOLE,
     FEATURES,
     POINTBOT,

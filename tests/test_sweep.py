@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from helpers import group_processes
 
-from broil.envs.wrappers import ANT, CHEETAH, FeatureReward, locomotion_features
+from broil.envs.posteriors import ANT, CHEETAH, locomotion_features
+from broil.envs.wrappers import FeatureReward
 from broil.risk import cvar
 from pg.sweep import SweepSpec, aggregate, sweep
 

@@ -7,11 +7,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from broil import TabularMDP
-from broil.app.agreement import make_env
 from broil.app.agreement import policy_gap as relative_gap
-from broil.envs import lava_corridor
+from broil.envs import lava_corridor, mdp_and_posterior
+from broil.envs.posteriors import info_phi_features
 from broil.envs.tabular_gym import TabularGymEnv, TabularVectorEnv
-from broil.envs.wrappers import FeatureReward, info_phi_features
+from broil.envs.wrappers import FeatureReward
 from pg import Config, TabularPolicy, run_episodes, tabular, train
 
 
@@ -43,7 +43,7 @@ TARGET = {"ppo": 0.02, "vpg": 0.02, "rtg": 0.05}
     (*setting, method) for setting in CONVERGING for method in TARGET
     if method != "rtg" or setting[0] in ("lava", "random-mdp")])
 def test_sampled_methods_reach_the_lp_optimum(env_name, alpha, lam, budget, method):
-    mdp, post = make_env(env_name)
+    mdp, post = mdp_and_posterior(env_name)
     epochs = round(budget * tabular.SAMPLED_DEFAULTS[method]["epochs"])
     policy = tabular.train(mdp, post, alpha, lam, method=method, seed=0, epochs=epochs)
     assert relative_gap(mdp, post, policy, alpha, lam) < TARGET[method]
@@ -54,7 +54,7 @@ def test_ppo_surrogate_weights_settle_a_tail_of_half_a_hypothesis():
     changes inside an epoch's PPO steps. With the epoch's c kept fixed (the third round's
     defaults) PPO stopped at 0.038; re-weighting before every step gets within target
     (docs/lp-vs-pg.md)."""
-    mdp, post = make_env("gridworld")
+    mdp, post = mdp_and_posterior("gridworld")
     policy = tabular.train(mdp, post, 0.99, 0.75, method="ppo", seed=0)
     assert relative_gap(mdp, post, policy, 0.99, 0.75) < TARGET["ppo"]
 
@@ -64,7 +64,7 @@ def test_ppo_reaches_a_tied_optimum_with_counted_psi():
     follows the error of psi. With each batch's episode mean (error about 0.27) PPO
     stopped at 0.213; psi from the count model of all epochs (``psi_estimator="counts"``,
     the default) gets within target (docs/lp-vs-pg.md, sixth round)."""
-    mdp, post = make_env("random-mdp")
+    mdp, post = mdp_and_posterior("random-mdp")
     policy = tabular.train(mdp, post, 0.9, 0.0, method="ppo", seed=0)
     assert relative_gap(mdp, post, policy, 0.9, 0.0) < TARGET["ppo"]
 
@@ -74,7 +74,7 @@ def test_ppo_settles_where_the_hypotheses_tie_with_fewer_larger_epochs():
     wandered 0.001-0.04 between epochs and stopped at 0.026 after 100 epochs of 4,000
     steps; the same steps in 50 epochs of 8,000 (the default since the eleventh round)
     get within target (docs/lp-vs-pg.md)."""
-    mdp, post = make_env("random-mdp")
+    mdp, post = mdp_and_posterior("random-mdp")
     policy = tabular.train(mdp, post, 0.9, 0.75, method="ppo", seed=0)
     assert relative_gap(mdp, post, policy, 0.9, 0.75) < TARGET["ppo"]
 
@@ -83,7 +83,7 @@ def test_vpg_reaches_a_tied_optimum_with_more_smaller_epochs():
     """Random MDP (0.9, 0.25), all ten hypotheses tied at the optimum: VPG's one step per
     epoch stopped at 0.098 in 100 epochs of 4,000 steps (sixth round); the same steps in
     800 epochs of 500 (the default since the seventh round) get within target."""
-    mdp, post = make_env("random-mdp")
+    mdp, post = mdp_and_posterior("random-mdp")
     policy = tabular.train(mdp, post, 0.9, 0.25, method="vpg", seed=0)
     assert relative_gap(mdp, post, policy, 0.9, 0.25) < TARGET["vpg"]
 
@@ -96,7 +96,7 @@ def test_all_actions_leave_the_gridworld_plateau(method):
     though the exact gradient there is not small. Every action's advantage from the count
     model (``all_actions=True``, the default since the tenth round) removes the action
     draws' noise and gets within target (docs/lp-vs-pg.md, tenth round)."""
-    mdp, post = make_env("gridworld")
+    mdp, post = mdp_and_posterior("gridworld")
     policy = tabular.train(mdp, post, 0.5, 0.5, method=method, seed=1)
     assert relative_gap(mdp, post, policy, 0.5, 0.5) < TARGET[method]
 
@@ -320,7 +320,7 @@ def test_resume_with_counts_continues_identically(tmp_path, monkeypatch):
     import pg.trainer as train_module
     from pg.tabular import tabular_posterior_spec
 
-    mdp, post = make_env("random-mdp")
+    mdp, post = mdp_and_posterior("random-mdp")
     config = Config(env="tabular", posterior="tabular", algo="ppo", epochs=4,
                     steps_per_epoch=400, n_envs=4, hidden=(), checkpoint_every=2,
                     gamma=mdp.gamma)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from broil.envs import make_tabular, random_mdp
+from broil.envs import MDP_NAMES, mdp_and_posterior
 from broil.evaluation import evaluate_policy
 from broil.io import exclusive_directory, write_json
 from broil.processes import worker_pool
@@ -30,20 +30,7 @@ from pg import tabular
 
 ALPHAS = (0.0, 0.5, 0.9, 0.95, 0.99)
 LAMS = (0.0, 0.25, 0.5, 0.75, 1.0)
-ENVS = ("lava", "gridworld", "pointbot-grid", "random-mdp")
-
-
-def make_env(name: str, seed: int = 0):
-    """(mdp, posterior) for the agreement grid; ``random-mdp`` is ``broil.envs.random_mdp``
-    (6 states, 3 actions, 3 features, 10 hypotheses) drawn with ``seed``, the others
-    ``broil.envs.make_tabular(name)`` (``seed`` unused). ``ValueError`` for a name not in
-    ``ENVS``."""
-    if name not in ENVS:
-        raise ValueError(f"env must be one of {ENVS}, got {name!r}")
-    if name == "random-mdp":
-        return random_mdp(seed=seed)
-    env = make_tabular(name)
-    return env.mdp, env.posterior
+ENVS = MDP_NAMES
 
 
 def relative_gap(best: float, uniform: float, value: float) -> float:
@@ -105,7 +92,7 @@ def measure(env_name: str, method: str, alphas=ALPHAS, lams=LAMS, seed: int = 0,
             epochs: int | None = None, progress=None, **options) -> list[dict]:
     """One row per (alpha, lam) (``measure_setting``); ``random-mdp`` is the one of
     ``seed``."""
-    mdp, post = make_env(env_name, seed)
+    mdp, post = mdp_and_posterior(env_name, seed)
     rows = []
     for alpha in alphas:
         for lam in lams:
@@ -122,7 +109,7 @@ SAMPLED_METHODS = ("ppo", "vpg", "rtg")
 
 @cache
 def _instance(env_name: str):
-    return make_env(env_name, 0)
+    return mdp_and_posterior(env_name, 0)
 
 
 def _setting_job(job) -> dict:
@@ -239,7 +226,7 @@ def gradient_errors(env_name: str, alpha: float = 0.9, lam: float = 0.5,
     ``pg.tabular.exact_gradient``, one row per (policy, variant, episodes, seed). The
     variants share their sampled episodes (``estimate_gradients``); ``progress(rows)`` is
     called after each (policy, episodes, seed), and the ones in ``skip`` are not run."""
-    mdp, post = make_env(env_name)
+    mdp, post = mdp_and_posterior(env_name)
     rows = []
     for policy in policies:
         logits = gradient_policy(policy, mdp, post, alpha, lam)

@@ -27,7 +27,6 @@ from broil.app.agreement import (
     agreement_table,
     gradient_errors,
     gradient_summary,
-    make_env,
     markdown_summary,
     measure,
 )
@@ -36,7 +35,7 @@ from broil.app.learned_pipeline import QUICK as QUICK_LEARNED_PIPELINE
 from broil.app.learned_pipeline import LearnedPipelineConfig, run_learned_pipeline
 from broil.app.pipeline import PipelineConfig, run_pipeline
 from broil.brex import check_sampler_settings, sample_posterior
-from broil.envs import TABULAR_ENVS, make_tabular
+from broil.envs import TABULAR_ENVS, make_tabular, mdp_and_posterior
 from broil.envs.pointbot_demos import demo_set, rank_by_return
 from broil.io import read_npz, reading, write_json
 from broil.plots import (
@@ -50,7 +49,7 @@ from broil.plots import (
     snap,
 )
 from lp import DEFAULT_LAMS, baselines, exact_frontier, frontier, solve_broil
-from pg import Config, evaluate, tabular, train
+from pg import Config, Estimator, evaluate, tabular, train
 from pg.core import ADVANTAGE_SCALINGS
 from pg.sweep import AGENTS_PER_PROCESS, SweepSpec, aggregate, sweep
 from pg.threads import DEFAULT_THREADS
@@ -188,6 +187,15 @@ def _parser() -> argparse.ArgumentParser:
                     "config.json, metrics.csv (per epoch), checkpoint.pt and policy.pt.")
     add_dataclass_flags(p_pg.add_argument_group("training settings (pg.Config)"), Config,
                         PG_FIELDS)
+    estimator = p_pg.add_argument_group("estimator options (pg.Estimator)")
+    estimator.add_argument("--average-last", type=float, default=0.0,
+                           help="fraction in [0, 1) of the epochs, the last ones, whose "
+                                "policy weights are averaged into the returned policy "
+                                "(default %(default)s: the last epoch's)")
+    estimator.add_argument("--surrogate-weights", action=argparse.BooleanOptionalAction,
+                           default=False,
+                           help="PPO: recompute the BROIL weights before every policy step "
+                                "at the first-order surrogate returns (default %(default)s)")
     _threads_flag(p_pg)
     p_pg.add_argument("--resume", action="store_true",
                       help="continue the run in --out from its last checkpoint")
@@ -529,8 +537,10 @@ def cmd_pg(args) -> int:
         f"{args.env}-{args.posterior}-{args.algo}-a{args.alpha:g}-l{args.lam:g}-s{args.seed}")
     if not args.resume and (out / "checkpoint.pt").exists():
         raise ValueError(f"{out} already holds a run: pass --resume to continue it, or --out")
+    estimator = Estimator(average_last=args.average_last,
+                          surrogate_weights=args.surrogate_weights)
     result = train(config, run_dir=out, progress=not args.no_progress, resume=args.resume,
-                   threads=args.threads)
+                   threads=args.threads, estimator=estimator)
     columns = ["epoch", "true_return", "discounted_expected_return", "discounted_cvar",
                "discounted_var", "kl", "entropy", "steps_per_second"]
     print_table([result.history[-1]], columns)
@@ -585,7 +595,7 @@ def cmd_validate(args) -> int:
     print(f"{n_ok} of {len(rows)} settings within the target; worst gap "
           f"{max(r['gap'] for r in rows):.2e}")
     write_json(out / "agreement.json", rows)
-    mdp, post = make_env(args.env, args.seed)
+    mdp, post = mdp_and_posterior(args.env, args.seed)
     plot_alpha = 0.95 if 0.95 in alphas else alphas[-1]
     front = exact_frontier(mdp, post, plot_alpha, sorted(set(lams) | {0.0, 0.5, 1.0}))
     plot_agreement_frontier(front, rows, out / "frontier.png",

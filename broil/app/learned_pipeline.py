@@ -43,7 +43,7 @@ from broil._validation import as_finite_array, check_alpha, check_int, check_lam
 from broil.app.pipeline import Stages, _file_record, _timing
 from broil.brex import sample_posterior
 from broil.demos import NOISE_LEVELS, Demonstrations, checkpoint_demos, noise_injection
-from broil.envs.wrappers import (
+from broil.envs.posteriors import (
     LEARNED_ENCODER,
     LEARNED_POSTERIOR,
     PosteriorSpec,

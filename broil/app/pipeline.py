@@ -42,7 +42,7 @@ from broil.brex import BrexResult, sample_posterior
 from broil.envs import pointbot_geometry as geo
 from broil.envs import pointbot_grid
 from broil.envs.pointbot_demos import demo_set, rank_by_return
-from broil.envs.wrappers import pointbot_brex_spec
+from broil.envs.posteriors import pointbot_brex_spec
 from broil.io import (
     exclusive_directory,
     read_json,

@@ -2,12 +2,14 @@
 
 from broil.envs import pointbot, pointbot_geometry
 from broil.envs.tabular import (
+    MDP_NAMES,
     TABULAR_ENVS,
-    TabularEnv,
+    TabularProblem,
     grid_transitions,
     gridworld,
     lava_corridor,
     make_tabular,
+    mdp_and_posterior,
     pointbot_grid,
     pointbot_posterior,
     random_gridworld,
@@ -15,7 +17,8 @@ from broil.envs.tabular import (
 )
 
 __all__ = [
-    "TabularEnv", "TABULAR_ENVS", "make_tabular", "grid_transitions", "gridworld",
+    "TabularProblem", "TABULAR_ENVS", "MDP_NAMES", "make_tabular", "mdp_and_posterior",
+    "grid_transitions", "gridworld",
     "random_gridworld", "random_mdp", "lava_corridor", "pointbot_grid", "pointbot_posterior",
     "pointbot_geometry", "pointbot",
 ]

@@ -1,6 +1,6 @@
 """Tabular environments: gridworlds, the lava corridor and the discretised PointBot.
 
-Every environment is a ``TabularEnv``: a ``TabularMDP``, a default ``RewardPosterior`` and
+Every environment is a ``TabularProblem``: a ``TabularMDP``, a default ``RewardPosterior`` and
 what a picture needs (the grid shape and each state's position). States are numbered row
 by row: state ``row * n_cols + col``.
 """
@@ -26,8 +26,9 @@ COMPASS_ACTION_NAMES = ("N", "NE", "E", "SE", "S", "SW", "W", "NW")
 
 
 @dataclass(frozen=True)
-class TabularEnv:
-    """A tabular MDP with its default posterior and its layout for plots."""
+class TabularProblem:
+    """A tabular problem: an MDP, its default posterior and its layout for plots (grid
+    shape, state positions, feature and action names)."""
 
     name: str
     mdp: TabularMDP
@@ -88,7 +89,7 @@ def _positions(n_rows, n_cols):
 
 def gridworld(cell_types, n_features: int | None = None, slip: float = 0.0, start=(0, 0),
               goal=None, gamma: float = 0.95, posterior: RewardPosterior | None = None,
-              name: str = "gridworld") -> TabularEnv:
+              name: str = "gridworld") -> TabularProblem:
     """A gridworld whose features are one-hot cell types; the optional goal is absorbing.
 
     ``cell_types`` is an (n_rows, n_cols) integer array of types in ``[0, n_features)``.
@@ -118,7 +119,7 @@ def gridworld(cell_types, n_features: int | None = None, slip: float = 0.0, star
     mdp = TabularMDP(T, initial, gamma, features, n_actions=len(GRID_MOVES))
     if posterior is None:
         posterior = RewardPosterior(np.random.default_rng(0).standard_normal((50, n_features)))
-    return TabularEnv(
+    return TabularProblem(
         name=name, mdp=mdp, posterior=posterior, shape=(n_rows, n_cols),
         positions=_positions(n_rows, n_cols),
         feature_names=tuple(f"type{i}" for i in range(n_features)),
@@ -127,7 +128,7 @@ def gridworld(cell_types, n_features: int | None = None, slip: float = 0.0, star
 
 
 def random_gridworld(n: int = 10, n_features: int = 8, m: int = 50, slip: float = 0.1,
-                     gamma: float = 0.95, seed: int = 0) -> TabularEnv:
+                     gamma: float = 0.95, seed: int = 0) -> TabularProblem:
     """An n x n gridworld of random cell types, start top-left, absorbing goal bottom-right,
     and a posterior of m standard-normal weight vectors (m, n_features).
     ``ValueError`` when n < 2 (or as ``gridworld``)."""
@@ -140,7 +141,7 @@ def random_gridworld(n: int = 10, n_features: int = 8, m: int = 50, slip: float 
                      gamma=gamma, posterior=posterior, name=f"gridworld-{n}x{n}")
 
 
-def lava_corridor(gamma: float = 0.99) -> TabularEnv:
+def lava_corridor(gamma: float = 0.99) -> TabularProblem:
     """The BROIL paper's 3 x 5 lava corridor: features (white, red), red cells in row 1,
     columns 1-4; start at row 1, column 0 (the corridor's mouth); no terminal state.
 
@@ -157,7 +158,7 @@ def lava_corridor(gamma: float = 0.99) -> TabularEnv:
 
 
 def pointbot_grid(cell_size: float = 5.0, obstacles=(geo.OBSTACLE,), gamma: float = 0.99,
-                  slip: float = 0.0, posterior: RewardPosterior | None = None) -> TabularEnv:
+                  slip: float = 0.0, posterior: RewardPosterior | None = None) -> TabularProblem:
     """The PointBot arena on a grid of spacing ``cell_size``, with eight compass moves.
 
     States are grid points of ``geo.ARENA``; start and goal are the grid points nearest
@@ -189,7 +190,7 @@ def pointbot_grid(cell_size: float = 5.0, obstacles=(geo.OBSTACLE,), gamma: floa
     mdp = TabularMDP(T, initial, gamma, features, n_actions=len(COMPASS_MOVES))
     if posterior is None:
         posterior = pointbot_posterior()
-    return TabularEnv(
+    return TabularProblem(
         name="pointbot-grid", mdp=mdp, posterior=posterior, shape=(n_rows, n_cols),
         positions=positions, feature_names=geo.FEATURE_NAMES,
         action_names=COMPASS_ACTION_NAMES, start=start, goal=goal, risk_feature=1,
@@ -249,7 +250,24 @@ TABULAR_ENVS = {
 }
 
 
-def make_tabular(name: str, **kwargs) -> TabularEnv:
+#: the names ``mdp_and_posterior`` takes: the registered environments and a random MDP
+MDP_NAMES = ("lava", "gridworld", "pointbot-grid", "random-mdp")
+
+
+def mdp_and_posterior(name: str, seed: int = 0) -> tuple[TabularMDP, RewardPosterior]:
+    """``(mdp, posterior)`` of a tabular problem by name (``MDP_NAMES``):
+    ``random-mdp`` is ``random_mdp`` (6 states, 3 actions, 3 features, 10 hypotheses)
+    drawn with ``seed``, the others ``make_tabular(name)`` with its default posterior
+    (``seed`` unused). ``ValueError`` for a name not in ``MDP_NAMES``."""
+    if name not in MDP_NAMES:
+        raise ValueError(f"env must be one of {MDP_NAMES}, got {name!r}")
+    if name == "random-mdp":
+        return random_mdp(seed=seed)
+    env = make_tabular(name)
+    return env.mdp, env.posterior
+
+
+def make_tabular(name: str, **kwargs) -> TabularProblem:
     """Build a registered tabular environment by name (see ``TABULAR_ENVS``), passing
     ``kwargs`` to its factory. ``ValueError`` for an unknown name."""
     if name not in TABULAR_ENVS:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from broil.envs.wrappers import PosteriorSpec, info_phi_features
+from broil.envs.posteriors import PosteriorSpec, info_phi_features
 from broil.mdp import TabularMDP
 from broil.posterior import RewardPosterior
 
