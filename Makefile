@@ -7,7 +7,7 @@ PYTHON ?= python3
 # whatever pip picks for this platform. Override with `make TORCH=... test`.
 TORCH  ?= $(if $(wildcard /opt/wheels/torch-2.13.0+cpu-*.whl),torch==2.13.0,torch)
 
-.PHONY: demo test docs lint bench figures gallery clean
+.PHONY: demo test check docs lint bench figures gallery clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,11 @@ test: $(STAMP)  ## the whole test suite
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/lint-imports --no-cache
 	$(PY) -m pytest
+
+check: $(STAMP)  ## the fast tier: lint and every test not marked slow (about 2 minutes)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/lint-imports --no-cache
+	$(PY) -m pytest -m "not slow" tests
 
 docs: $(STAMP)  ## the documentation site into site/: pages, API reference, executed tutorial
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --site-dir site

@@ -274,8 +274,8 @@ def scale_advantages(adv: np.ndarray, scaling: str = "standardize", axis=None) -
 
     ``standardize``: ``(adv - mean) / (std + 1e-8)``, the common practice (Spinning Up,
     CleanRL); ``center``: ``adv - mean``, a constant baseline with the step's scale kept;
-    ``none``: ``adv`` as it is (measured against the LP in docs/lp-vs-pg.md, ninth
-    round). ``ValueError`` for an unknown ``scaling``."""
+    ``none``: ``adv`` as it is (measured against the LP in docs/lp-vs-pg.md).
+    ``ValueError`` for an unknown ``scaling``."""
     if scaling not in ADVANTAGE_SCALINGS:
         raise ValueError(f"scaling must be one of {ADVANTAGE_SCALINGS}, got {scaling!r}")
     if scaling == "none":

@@ -44,6 +44,7 @@ def assert_same_run(single, batched, exact=EXACT, weights_atol=1e-6):
 
 
 # ----------------------------------------------------------------- inside a batch
+@pytest.mark.slow
 @pytest.mark.parametrize("changes", [{}, {"normalize_obs": True}, {"algo": "vpg"},
                                      {"algo": "rtg"}, {"ent_coef": 0.05, "hidden": ()}],
                          ids=["ppo", "ppo-normalize-obs", "vpg", "rtg", "ppo-entropy-linear"])
@@ -81,6 +82,7 @@ def test_the_callers_random_state_is_untouched():
 
 
 # ----------------------------------------------------------------- independent agents
+@pytest.mark.slow
 def test_agents_are_independent():
     configs = [dataclasses.replace(SMALL, alpha=a, lam=lam, seed=s)
                for a, lam, s in ((0.5, 0.3, 1), (0.9, 0.0, 2), (0.95, 0.5, 3))]
@@ -130,6 +132,7 @@ def test_bad_batches_are_refused(configs, run_dirs, match, tmp_path, monkeypatch
     assert not list(tmp_path.iterdir())  # refused before anything was written
 
 
+@pytest.mark.slow
 def test_stacked_adam_is_torch_adam_and_masks_agents():
     torch.manual_seed(0)
     weights = torch.randn(2, 5, 3)
@@ -220,6 +223,7 @@ def load_checkpoint(run_dir):
     return torch.load(run_dir / "checkpoint.pt", weights_only=True)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["ppo", "rtg"])
 def test_a_batch_checkpoint_is_a_single_runs_checkpoint(algo, tmp_path):
     config = dataclasses.replace(RESUMABLE, algo=algo, epochs=2, anneal_lr=True)
@@ -230,6 +234,7 @@ def test_a_batch_checkpoint_is_a_single_runs_checkpoint(algo, tmp_path):
                            load_checkpoint(tmp_path / "batched"))
 
 
+@pytest.mark.slow
 def test_a_killed_batch_resumes_as_if_it_had_not_stopped(tmp_path, monkeypatch):
     import pg.trainer
 
@@ -248,6 +253,7 @@ def test_a_killed_batch_resumes_as_if_it_had_not_stopped(tmp_path, monkeypatch):
         assert [r["epoch"] for r in read_metrics(b.run_dir / "metrics.csv")] == [1, 2, 3]
 
 
+@pytest.mark.slow
 def test_agents_that_stopped_at_different_epochs_resume_each_from_its_own(tmp_path,
                                                                          monkeypatch):
     """A kill between two agents' checkpoints: one is an epoch ahead; a third never
@@ -272,6 +278,7 @@ def test_agents_that_stopped_at_different_epochs_resume_each_from_its_own(tmp_pa
         assert_same_run(a, b)
 
 
+@pytest.mark.slow
 def test_a_single_run_resumes_a_batch_and_a_batch_resumes_a_single_run(tmp_path,
                                                                          monkeypatch):
     import pg.trainer

@@ -94,6 +94,7 @@ def test_adapt_false_is_unchanged():
     assert res.config["adapt"] is False and res.config["target_accept"] == 0.25
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("adapt", [False, True])
 @pytest.mark.parametrize("prefs, beta", [(PREFS_A, 1.0), (PREFS_B, 0.5)])
 def test_mcmc_matches_the_exact_angle_posterior(prefs, beta, adapt):

@@ -94,6 +94,7 @@ def test_method_choice_and_bad_arguments():
         mdp.policy_iteration(mdp.reward(post.weights[0]), initial_actions=[0, 5, 0])
 
 
+@pytest.mark.slow
 def test_large_slippery_gridworld_uses_iterative_solves_and_stays_exact():
     env = random_gridworld(72, n_features=8, m=50, slip=0.1, seed=4)  # 5,184 states
     sol = solve_broil(env.mdp, env.posterior, 0.95, 0.5, method="colgen")

@@ -12,6 +12,7 @@ from broil.envs.posteriors import ANT, CHEETAH
 SPECS = {"HalfCheetah-v5": CHEETAH, "Ant-v5": ANT}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])  # pg's actions are float32
 @pytest.mark.parametrize("env_id", ["HalfCheetah-v5", "Ant-v5"])
 def test_the_direct_path_is_gymnasiums_environment_for_1000_steps(env_id, dtype):

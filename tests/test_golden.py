@@ -33,6 +33,7 @@ def test_one_agent_reproduces_the_golden_history_bit_for_bit(name):
             (GOLDEN["gym"][name].get(net) or {}).get("sha256"), net
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(golden.GYM_CASES))
 def test_an_agent_inside_a_batch_reproduces_the_golden_history(name):
     """The same config as the middle of three agents (the others with other alpha, lam

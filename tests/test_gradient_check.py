@@ -111,6 +111,7 @@ def test_the_paper_weights_are_biased_at_a_boundary_atom():
     assert np.max(np.abs(draws.mean(axis=0) - exact) / (stderr + 1e-12)) > 10
 
 
+@pytest.mark.slow
 def test_dropping_the_discount_of_states_is_a_bias():
     env = lava_corridor()
     logits = np.zeros((env.mdp.n_states, env.mdp.n_actions))

@@ -103,6 +103,7 @@ def test_policy_iteration_beats_every_deterministic_policy():
     assert mdp.policy_iteration(r).value == pytest.approx(best)
 
 
+@pytest.mark.slow
 def test_policy_iteration_at_scale():
     """10^5 states: the sparse solve handles it (one test, a few seconds)."""
     env = random_gridworld(316, 8, m=5, slip=0.1, seed=0)

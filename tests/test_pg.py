@@ -209,6 +209,7 @@ TINY = dict(epochs=4, steps_per_epoch=400, n_envs=2, train_pi_iters=5, train_v_i
             checkpoint_every=2, hidden=(16, 16))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("options, estimator", [
     ({}, {}), ({"normalize_obs": True}, {}), ({}, {"average_last": 0.75}),
     ({}, {"surrogate_weights": True})])
@@ -370,6 +371,7 @@ def test_other_algorithms_run(algo, tmp_path):
     assert len(res.history) == 4 and np.isfinite(res.history[-1]["pi_loss"])
 
 
+@pytest.mark.slow
 def test_cartpole_ppo_learns():
     """Plain PPO (lam = 1, the environment reward as the one hypothesis) on CartPole."""
     config = Config(epochs=12, seed=0, lam=1.0, posterior="env")
@@ -524,3 +526,20 @@ def test_all_action_loss_over_visited_states_equals_the_loss_over_steps():
         assert l1 == pytest.approx(l2) and k1 == pytest.approx(k2)
         np.testing.assert_allclose(g1, g2, atol=1e-12)
         np.testing.assert_allclose(s1, s2)
+
+
+@pytest.mark.parametrize("posterior, match", [
+    ("pointbot", "needs info\\['phi'\\], which environment CartPole-v1 does not provide"),
+    (PosteriorSpec("wide", lambda *a: np.zeros(3), CARTPOLE.posterior, ("a", "b")),
+     "gives 3 features on environment CartPole-v1, the posterior's weights have 2"),
+])
+def test_a_posterior_the_environment_cannot_give_is_refused_before_the_run_dir(
+        posterior, match, tmp_path):
+    """A posterior whose features the environment lacks (PointBot's on CartPole) or gives
+    in another number is refused before the run directory is made."""
+    spec = posterior if isinstance(posterior, PosteriorSpec) else None
+    name = "cartpole" if spec else posterior
+    with pytest.raises(ValueError, match=match):
+        train(Config(**TINY, posterior=name), run_dir=tmp_path / "run", spec=spec,
+              progress=False)
+    assert not (tmp_path / "run").exists()

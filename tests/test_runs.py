@@ -59,6 +59,7 @@ def _runs_of_every_writer(root: Path, monkeypatch) -> dict[str, Path]:
     return runs
 
 
+@pytest.mark.slow
 def test_broil_evaluate_reopens_the_run_of_every_writer(tmp_path, monkeypatch, capsys):
     runs = _runs_of_every_writer(tmp_path, monkeypatch)
     for writer, run_dir in runs.items():

@@ -81,12 +81,14 @@ def test_local_sweep_runs_the_grid_and_skips_finished_runs(tmp_path):
         sweep(spec(eval_episodes=3), tmp_path)
 
 
+@pytest.mark.slow
 def test_ray_backend_on_a_local_ray(tmp_path):
     pytest.importorskip("ray")
     rows = sweep(spec(), tmp_path, backend="ray")
     assert len(rows) == 4 and all(np.isfinite(r["episode_cvar"]) for r in rows)
 
 
+@pytest.mark.slow
 def test_killed_sweep_restarts_without_losing_or_repeating_runs(tmp_path):
     slow = dict(TINY, epochs=6)
     script = (

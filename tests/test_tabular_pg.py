@@ -16,6 +16,7 @@ from pg import Config, TabularPolicy, run_episodes, tabular, train
 
 
 # derandomized: the same handful of examples on every machine, so CI is reproducible
+@pytest.mark.slow
 @settings(max_examples=4, deadline=None, derandomize=True, database=None,
           suppress_health_check=[HealthCheck.too_slow])
 @given(st.integers(0, 10_000), st.sampled_from([0.0, 0.5, 0.9, 0.95]),
@@ -39,6 +40,7 @@ CONVERGING = [("lava", 0.9, 0.0, 0.2), ("lava", 0.95, 0.5, 0.2), ("gridworld", 0
 TARGET = {"ppo": 0.02, "vpg": 0.02, "rtg": 0.05}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_name, alpha, lam, budget, method", [
     (*setting, method) for setting in CONVERGING for method in TARGET
     if method != "rtg" or setting[0] in ("lava", "random-mdp")])
@@ -49,57 +51,61 @@ def test_sampled_methods_reach_the_lp_optimum(env_name, alpha, lam, budget, meth
     assert relative_gap(mdp, post, policy, alpha, lam) < TARGET[method]
 
 
+@pytest.mark.slow
 def test_ppo_surrogate_weights_settle_a_tail_of_half_a_hypothesis():
     """Gridworld alpha 0.99: the tail is half of one of 50 hypotheses, and which one it is
-    changes inside an epoch's PPO steps. With the epoch's c kept fixed (the third round's
-    defaults) PPO stopped at 0.038; re-weighting before every step gets within target
-    (docs/lp-vs-pg.md)."""
+    changes inside an epoch's PPO steps; PPO with the BROIL weights re-computed before
+    every step (surrogate weights, the default) gets within target of the LP (with the
+    epoch's weights kept fixed it stopped at 0.038: docs/lp-vs-pg.md)."""
     mdp, post = mdp_and_posterior("gridworld")
     policy = tabular.train(mdp, post, 0.99, 0.75, method="ppo", seed=0)
     assert relative_gap(mdp, post, policy, 0.99, 0.75) < TARGET["ppo"]
 
 
+@pytest.mark.slow
 def test_ppo_reaches_a_tied_optimum_with_counted_psi():
     """Random MDP (0.9, 0): at the LP optimum all ten hypotheses' returns are 0, so the gap
-    follows the error of psi. With each batch's episode mean (error about 0.27) PPO
-    stopped at 0.213; psi from the count model of all epochs (``psi_estimator="counts"``,
-    the default) gets within target (docs/lp-vs-pg.md, sixth round)."""
+    follows the error of psi; with psi from the count model of all epochs
+    (``CountModel``, the default) PPO gets within target (with each batch's episode mean,
+    error about 0.27, it stopped at 0.213: docs/lp-vs-pg.md)."""
     mdp, post = mdp_and_posterior("random-mdp")
     policy = tabular.train(mdp, post, 0.9, 0.0, method="ppo", seed=0)
     assert relative_gap(mdp, post, policy, 0.9, 0.0) < TARGET["ppo"]
 
 
+@pytest.mark.slow
 def test_ppo_settles_where_the_hypotheses_tie_with_fewer_larger_epochs():
-    """Random MDP (0.9, 0.75), where the hypotheses tie at the optimum: all-action PPO
-    wandered 0.001-0.04 between epochs and stopped at 0.026 after 100 epochs of 4,000
-    steps; the same steps in 50 epochs of 8,000 (the default since the eleventh round)
-    get within target (docs/lp-vs-pg.md)."""
+    """Random MDP (0.9, 0.75), where the hypotheses tie at the optimum: all-action PPO in
+    50 epochs of 8,000 steps (the default) gets within target (in 100 epochs of 4,000 it
+    wandered 0.001-0.04 between epochs and stopped at 0.026: docs/lp-vs-pg.md)."""
     mdp, post = mdp_and_posterior("random-mdp")
     policy = tabular.train(mdp, post, 0.9, 0.75, method="ppo", seed=0)
     assert relative_gap(mdp, post, policy, 0.9, 0.75) < TARGET["ppo"]
 
 
+@pytest.mark.slow
 def test_vpg_reaches_a_tied_optimum_with_more_smaller_epochs():
-    """Random MDP (0.9, 0.25), all ten hypotheses tied at the optimum: VPG's one step per
-    epoch stopped at 0.098 in 100 epochs of 4,000 steps (sixth round); the same steps in
-    800 epochs of 500 (the default since the seventh round) get within target."""
+    """Random MDP (0.9, 0.25), all ten hypotheses tied at the optimum: VPG, one step per
+    epoch, gets within target in 800 epochs of 500 steps (the default; in 100 epochs of
+    4,000 it stopped at 0.098)."""
     mdp, post = mdp_and_posterior("random-mdp")
     policy = tabular.train(mdp, post, 0.9, 0.25, method="vpg", seed=0)
     assert relative_gap(mdp, post, policy, 0.9, 0.25) < TARGET["vpg"]
 
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["vpg", "ppo"])
 def test_all_actions_leave_the_gridworld_plateau(method):
-    """Gridworld (0.5, 0.5), seed 1: with the sampled action's advantage VPG stopped at
-    0.123 and PPO at 0.123, a fixed point most seeds reached whatever else was tried,
-    though the exact gradient there is not small. Every action's advantage from the count
-    model (``all_actions=True``, the default since the tenth round) removes the action
-    draws' noise and gets within target (docs/lp-vs-pg.md, tenth round)."""
+    """Gridworld (0.5, 0.5), seed 1: every action's advantage from the count model
+    (``all_actions=True``, the default) removes the action draws' noise, and VPG and PPO
+    get within target (with the sampled action's advantage both stopped at 0.123, a fixed
+    point most seeds reached though the exact gradient there is not small)."""
     mdp, post = mdp_and_posterior("gridworld")
     policy = tabular.train(mdp, post, 0.5, 0.5, method=method, seed=1)
     assert relative_gap(mdp, post, policy, 0.5, 0.5) < TARGET[method]
 
+@pytest.mark.slow
 def test_gym_view_monte_carlo_return_matches_exact_return():
     """Discounted feature sums of sampled episodes estimate mu of the policy, unbiased
     (episodes played by the shared roll-out loop, ``pg.run_episodes``)."""
@@ -132,6 +138,7 @@ def test_roll_outs_are_reproducible_from_the_seed():
                for a, b in zip(first, other, strict=True))
 
 
+@pytest.mark.slow
 def test_sampled_methods_take_their_own_default_epochs():
     """VPG and reward-to-go take one step per epoch, so their defaults split the budget
     into more epochs than PPO's; ``train`` runs ``SAMPLED_DEFAULTS[method]["epochs"]``
@@ -187,6 +194,7 @@ def test_vector_env_steps_like_the_mdp():
     np.testing.assert_array_equal(again.reset(seed=0)[0], env.reset(seed=0)[0])
 
 
+@pytest.mark.slow
 def test_psi_from_a_window_is_unbiased_when_episode_lengths_vary():
     """Episodes still open at the end of an epoch count, bootstrapped by the critic (here
     the exact successor features): the estimate of mu is unbiased. Only the finished ones
@@ -312,6 +320,7 @@ def test_counts_refuse_what_is_not_tabular():
                      n_envs=1), progress=False, estimator=tabular.CountModel())
 
 
+@pytest.mark.slow
 def test_resume_with_counts_continues_identically(tmp_path, monkeypatch):
     """The counts are part of the checkpoint: a run killed after its epoch-2 checkpoint
     and resumed ends with the uninterrupted run's history and weights."""
@@ -349,6 +358,7 @@ def test_resume_with_counts_continues_identically(tmp_path, monkeypatch):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
 
 
+@pytest.mark.slow
 def test_counts_are_consistent_where_episode_lengths_vary():
     """The count model is a nonlinear function of its counts, so one small batch's
     estimate is biased (here about 3 of its standard errors over 300 batches), but the

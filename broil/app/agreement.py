@@ -81,7 +81,7 @@ def measure_setting(mdp, post, env_name: str, method: str, alpha: float, lam: fl
         "objective": ev.objective, "expected_return": ev.expected_return, "cvar": ev.cvar,
         "gap": relative_gap(best.objective, base, ev.objective), "seconds": seconds,
         # 4 significant digits: a curve to plot, not a result (the gap above is exact);
-        # full precision made a round's rows 6.7 MB
+        # (full precision makes a table's rows megabytes)
         "gap_history": [float(f"{relative_gap(best.objective, base, v):.4g}")
                         for v in history],
         "epochs": epochs,
