@@ -122,9 +122,11 @@ def _setting_job(job) -> dict:
 
 
 def _defaults_record(method: str, options: dict) -> dict:
-    """``pg.tabular.SAMPLED_DEFAULTS[method]`` with ``options`` over them, as JSON reads it
-    back (tuples as lists): the settings a row was trained with."""
-    return json.loads(json.dumps(tabular.SAMPLED_DEFAULTS.get(method, {}) | options))
+    """``pg.tabular.SAMPLED_DEFAULTS[method]`` and ``ESTIMATOR_DEFAULTS[method]`` with
+    ``options`` over them, as JSON reads it back (tuples as lists): the settings a row was
+    trained with."""
+    return json.loads(json.dumps(tabular.SAMPLED_DEFAULTS.get(method, {})
+                                 | tabular.ESTIMATOR_DEFAULTS.get(method, {}) | options))
 
 
 def _row_is_current(path: Path, method: str, epochs: int | None, options: dict) -> bool:
