@@ -503,40 +503,15 @@ def check_features(envs, spec: PosteriorSpec) -> None:
 def _train(configs, run_dirs, spec, envs, progress, states, start_epoch, epoch_callback,
            estimator):
     config = configs[0]  # every field but alpha, lam and seed is the same for all agents
-    K, posterior, k = len(configs), spec.posterior, spec.posterior.k
-    obs_dim = int(np.prod(envs.single_observation_space.shape))
-    estimator.start(configs, envs, posterior)
-    learned_critic = estimator.learned_critic(config)
-    actors, critics, generators = [], [], []
-    with torch.random.fork_rng(devices=[]):  # the caller's random state stays as it was
-        for c in configs:
-            torch.manual_seed(c.seed)  # the actor, then the critic
-            actor = make_actor(envs.single_action_space, obs_dim, c.hidden, c.normalize_obs)
-            actors.append(actor)
-            critics.append(SuccessorCritic(obs_dim, k, c.hidden, actor.obs_norm if
-                                           c.normalize_obs else None)
-                           if learned_critic else None)
-            # the actions are drawn from this agent's stream from here on
-            generators.append(torch.Generator().set_state(torch.get_rng_state()))
-    histories = [[] for _ in range(K)]
-    for i, state in enumerate(states):  # the modules first: the stacks copy them
-        if state is not None:
-            with reading(state[0], CHECKPOINT, CHECKPOINT_FIX):
-                actors[i].load_state_dict(state[1]["actor"])
-                if critics[i] is not None:
-                    critics[i].load_state_dict(state[1]["critic"])
-                generators[i].set_state(state[1]["torch_rng"])
-                histories[i] = list(state[1]["history"])
-                estimator.load(i, state[1].get("estimator"))
-    agents = StackedAgents(actors, critics if learned_critic else None)
+    K, k = len(configs), spec.posterior.k
+    estimator.start(configs, envs, spec.posterior)
+    actors, critics, generators = make_agents(configs, envs, k,
+                                              estimator.learned_critic(config))
+    histories = restore_agents(states, actors, critics, generators, estimator)
+    agents = StackedAgents(actors, None if critics[0] is None else critics)
     pi_opt = StackedAdam(agents.pi_parameters(), lr=config.pi_lr)
     vf_opt = None if agents.vf is None else StackedAdam(agents.vf.parameters(), lr=config.vf_lr)
-    for i, state in enumerate(states):
-        if state is not None:
-            with reading(state[0], CHECKPOINT, CHECKPOINT_FIX):
-                pi_opt.load_agent_state(i, state[1]["pi_opt"], agents.pi_layout(i))
-                if vf_opt is not None:
-                    vf_opt.load_agent_state(i, state[1]["vf_opt"], agents.vf_layout(i))
+    restore_optimizers(states, agents, pi_opt, vf_opt)
     for c, run_dir in zip(configs, run_dirs, strict=True):
         if run_dir is not None:
             runs.write_config(run_dir, dataclasses.asdict(c) | {"posterior_spec":
@@ -544,14 +519,8 @@ def _train(configs, run_dirs, spec, envs, progress, states, start_epoch, epoch_c
     writer_class = tensorboard_writer_class() if config.tensorboard else None
     writers = [writer_class(log_dir=str(d / "tensorboard")) if writer_class else None
                for d in run_dirs]
+    bar = progress_bar(config, K, start_epoch) if progress else None
 
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        who = f"alpha={config.alpha} lam={config.lam}" if K == 1 else f"x {K} agents"
-        bar = tqdm(total=config.epochs, initial=start_epoch, unit="epoch",
-                   desc=f"BROIL-{config.algo.upper()} {who}")
     for epoch in range(start_epoch, config.epochs):
         t0 = time.perf_counter()
         if config.anneal_lr:
@@ -589,27 +558,10 @@ def _train(configs, run_dirs, spec, envs, progress, states, start_epoch, epoch_c
             epoch_callback(actors, epoch + 1)
         if checkpoint_due(config, epoch) and any(d is not None for d in run_dirs):
             agents.write_back()
-            for i, (c, run_dir) in enumerate(zip(configs, run_dirs, strict=True)):
-                if run_dir is not None:
-                    save_checkpoint(
-                        run_dir / "checkpoint.pt", c, epoch + 1, actors[i],
-                        pi_opt.agent_state(i, list(actors[i].parameters()),
-                                           agents.pi_layout(i)),
-                        critics[i] if vf_opt is not None else None,
-                        None if vf_opt is None else vf_opt.agent_state(
-                            i, list(critics[i].parameters()), agents.vf_layout(i)),
-                        generators[i].get_state(), histories[i], estimator.record(),
-                        estimator.state(i))
+            save_checkpoints(configs, run_dirs, epoch + 1, agents, pi_opt, vf_opt,
+                             generators, histories, estimator)
         if bar is not None:
-            bar.update(1)
-            last = [h[-1] for h in histories]
-            if K == 1:
-                bar.set_postfix(true_return=f"{last[0]['true_return']:.1f}",
-                                cvar=f"{last[0]['discounted_cvar']:.2f}",
-                                kl=f"{last[0]['kl']:.4f}")
-            else:
-                bar.set_postfix(true_return=" / ".join(f"{r['true_return']:.0f}"
-                                                       for r in last))
+            show_progress(bar, histories)
     if bar is not None:
         bar.close()
     agents.write_back()
@@ -620,8 +572,100 @@ def _train(configs, run_dirs, spec, envs, progress, states, start_epoch, epoch_c
     for actor, c, run_dir in zip(actors, configs, run_dirs, strict=True):
         if run_dir is not None:
             save_policy(run_dir / "policy.pt", actor, c, spec, envs)
-    return [TrainResult(actors[i], critics[i] if learned_critic else None, histories[i],
-                        run_dirs[i], configs[i]) for i in range(K)]
+    return [TrainResult(actors[i], critics[i], histories[i], run_dirs[i], configs[i])
+            for i in range(K)]
+
+
+def make_agents(configs: list[Config], envs, k: int, learned_critic: bool):
+    """Each agent's actor, critic (None without a learned critic) and action generator:
+    agent i's networks are built right after ``torch.manual_seed(seed_i)``, the actor
+    first, and its generator starts from the random state that follows (a plain run would
+    draw its actions from there). The caller's random state is left as it was."""
+    obs_dim = int(np.prod(envs.single_observation_space.shape))
+    actors, critics, generators = [], [], []
+    with torch.random.fork_rng(devices=[]):
+        for c in configs:
+            torch.manual_seed(c.seed)
+            actor = make_actor(envs.single_action_space, obs_dim, c.hidden, c.normalize_obs)
+            actors.append(actor)
+            # the critic shares the actor's normaliser (one set of statistics)
+            critics.append(SuccessorCritic(obs_dim, k, c.hidden, actor.obs_norm if
+                                           c.normalize_obs else None)
+                           if learned_critic else None)
+            generators.append(torch.Generator().set_state(torch.get_rng_state()))
+    return actors, critics, generators
+
+
+def restore_agents(states, actors, critics, generators, estimator) -> list[list[dict]]:
+    """Load each resumed agent's modules, generator and estimator state from its
+    checkpoint (``states[i]``: (path, state) or None); returns the agents' histories so
+    far. The modules come first: the stacks copy them."""
+    histories = [[] for _ in actors]
+    for i, state in enumerate(states):
+        if state is None:
+            continue
+        path, state = state
+        with reading(path, CHECKPOINT, CHECKPOINT_FIX):
+            actors[i].load_state_dict(state["actor"])
+            if critics[i] is not None:
+                critics[i].load_state_dict(state["critic"])
+            generators[i].set_state(state["torch_rng"])
+            histories[i] = list(state["history"])
+            estimator.load(i, state.get("estimator"))
+    return histories
+
+
+def restore_optimizers(states, agents: StackedAgents, pi_opt: StackedAdam,
+                       vf_opt: StackedAdam | None) -> None:
+    """Load each resumed agent's Adam moments and step counts into the stacked ones."""
+    for i, state in enumerate(states):
+        if state is None:
+            continue
+        path, state = state
+        with reading(path, CHECKPOINT, CHECKPOINT_FIX):
+            pi_opt.load_agent_state(i, state["pi_opt"], agents.pi_layout(i))
+            if vf_opt is not None:
+                vf_opt.load_agent_state(i, state["vf_opt"], agents.vf_layout(i))
+
+
+def save_checkpoints(configs, run_dirs, epochs_done: int, agents: StackedAgents,
+                     pi_opt: StackedAdam, vf_opt: StackedAdam | None, generators,
+                     histories, estimator) -> None:
+    """Every agent's ``checkpoint.pt`` in its run directory (those with one), the modules
+    written back first."""
+    for i, (c, run_dir) in enumerate(zip(configs, run_dirs, strict=True)):
+        if run_dir is None:
+            continue
+        actor = agents.actors[i]
+        critic = None if vf_opt is None else agents.critics[i]
+        save_checkpoint(
+            run_dir / "checkpoint.pt", c, epochs_done, actor,
+            pi_opt.agent_state(i, list(actor.parameters()), agents.pi_layout(i)), critic,
+            None if vf_opt is None else vf_opt.agent_state(
+                i, list(critic.parameters()), agents.vf_layout(i)),
+            generators[i].get_state(), histories[i], estimator.record(), estimator.state(i))
+
+
+def progress_bar(config: Config, n_agents: int, start_epoch: int):
+    """A tqdm bar over the epochs."""
+    from tqdm.auto import tqdm
+
+    who = (f"alpha={config.alpha} lam={config.lam}" if n_agents == 1
+           else f"x {n_agents} agents")
+    return tqdm(total=config.epochs, initial=start_epoch, unit="epoch",
+                desc=f"BROIL-{config.algo.upper()} {who}")
+
+
+def show_progress(bar, histories) -> None:
+    """Advance ``bar`` by an epoch, with the last epoch's true return (and for one agent
+    its discounted CVaR and KL)."""
+    bar.update(1)
+    last = [h[-1] for h in histories]
+    if len(last) == 1:
+        bar.set_postfix(true_return=f"{last[0]['true_return']:.1f}",
+                        cvar=f"{last[0]['discounted_cvar']:.2f}", kl=f"{last[0]['kl']:.4f}")
+    else:
+        bar.set_postfix(true_return=" / ".join(f"{r['true_return']:.0f}" for r in last))
 
 
 def epoch_row(config: Config, epoch: int, eps: dict, stats: dict, losses: dict,
