@@ -305,3 +305,27 @@ def test_a_checkpoint_of_another_config_is_refused(tmp_path):
     with pytest.raises(ValueError, match="config differs from the checkpoint"):
         train_batch([dataclasses.replace(RESUMABLE, epochs=1, seed=9)], [tmp_path / "a"],
                     resume=True)
+
+
+def test_the_epoch_callback_sees_every_agent_after_every_epoch():
+    """``epoch_callback(actors, epoch)`` gets the K actors with their weights after each
+    epoch's update (the last call's are the results'); an ``env_fn`` builds every agent's
+    environments."""
+    import gymnasium as gym
+
+    configs = [dataclasses.replace(SMALL, epochs=2, seed=s) for s in (1, 2)]
+    seen = []
+
+    def record(actors, epoch):
+        seen.append((epoch, [{k: v.clone() for k, v in a.state_dict().items()}
+                             for a in actors]))
+
+    results = train_batch(configs, epoch_callback=record,
+                          env_fn=lambda: gym.make("CartPole-v1"))
+    assert [epoch for epoch, _ in seen] == [1, 2]
+    assert all(len(states) == 2 for _, states in seen)
+    for state, result in zip(seen[-1][1], results, strict=True):
+        for key, value in result.actor.state_dict().items():
+            assert torch.equal(state[key], value), key
+    first, last = seen[0][1][0], seen[1][1][0]
+    assert any(not torch.equal(first[k], last[k]) for k in first)  # the weights moved
