@@ -171,17 +171,24 @@ class StackedAgents:
         """The critic's successor features of every row, (K, N, k)."""
         return self.vf(self.observations(obs))
 
-    def sample(self, dist, generators: list[torch.Generator]) -> torch.Tensor:
-        """One action per row, agent i's drawn from ``generators[i]`` exactly as
-        ``dist.sample()`` draws them (the same calls, so the same random numbers):
-        (K, N) for discrete actions, (K, N, act_dim) for continuous ones."""
+    def sample(self, obs: torch.Tensor, generators: list[torch.Generator]):
+        """One action per row of ``obs`` (K, N, obs_dim) and its log-probability (K, N),
+        agent i's drawn from ``generators[i]`` exactly as ``distribution(obs).sample()``
+        draws them (the same calls, so the same random numbers): actions (K, N) for
+        discrete actions, (K, N, act_dim) for continuous ones. A categorical draw skips
+        the distribution object, whose Python overhead is much of a roll-out step."""
         if self.discrete:
-            probs = dist.probs  # (K, N, n): Categorical.sample's multinomial, per agent
-            return torch.stack([torch.multinomial(p, 1, True, generator=g).T.reshape(-1)
-                                for p, g in zip(probs, generators, strict=True)])
+            logits = self.pi(self.observations(obs))
+            logits = logits - logits.logsumexp(dim=-1, keepdim=True)  # as Categorical's
+            probs = torch.softmax(logits, dim=-1)
+            act = torch.stack([torch.multinomial(p, 1, True, generator=g).T.reshape(-1)
+                               for p, g in zip(probs, generators, strict=True)])
+            return act, logits.gather(-1, act[..., None])[..., 0]
+        dist = self.distribution(obs)
         loc, scale = dist.loc, dist.scale.expand_as(dist.loc)  # Normal.sample, per agent
-        return torch.stack([torch.normal(m, s, generator=g)
-                            for m, s, g in zip(loc, scale, generators, strict=True)])
+        act = torch.stack([torch.normal(m, s, generator=g)
+                           for m, s, g in zip(loc, scale, generators, strict=True)])
+        return act, self.log_prob(dist, act)
 
     def refresh_normalizers(self, batch: dict) -> None:
         """Fold each agent's slice of the batch's observations (T, K, E, obs_dim) into its

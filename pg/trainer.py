@@ -206,9 +206,7 @@ def collect(envs, agents: StackedAgents, generators, configs: list[Config], epoc
             return torch.as_tensor(x, dtype=torch.float32).reshape(K, -1, x.shape[-1])
 
         def sample(x):
-            dist = agents.distribution(stacked(x))
-            act = agents.sample(dist, generators)
-            logp = agents.log_prob(dist, act)
+            act, logp = agents.sample(stacked(x), generators)
             return act.numpy().reshape(K * E, *act.shape[2:]), logp.numpy().reshape(K * E)
 
         def successor_of(x):
@@ -226,17 +224,16 @@ def collect(envs, agents: StackedAgents, generators, configs: list[Config], epoc
             done = terminated | truncated
             phi = step_features(info, done)
             true_r = step_features(info, done, "true_reward")
-            final_obs = next_obs.copy()
+            # the successor features of s_{t+1} (after a reset, of the new start), and
+            # where an episode ended of its true final state: each call of one shape
+            # (every agent's E rows) whatever the other agents' environments did, so agent
+            # i's numbers never depend on theirs
+            upcoming = successor_of(next_obs)
+            next_successor = upcoming
             if done.any():
+                final_obs = next_obs.copy()
                 final_obs[done] = np.stack(info["final_obs"][done])
-            # the successor features of s_{t+1} (after a reset, of the new start) and of
-            # the true final states in one call of one shape at every step, whatever the
-            # other agents' environments did: agent i's numbers never depend on theirs
-            both = successor_of(np.concatenate([next_obs.reshape(K, E, -1),
-                                                final_obs.reshape(K, E, -1)], axis=1)
-                                .reshape(2 * K * E, -1)).reshape(K, 2 * E, k)
-            upcoming = both[:, :E].reshape(K * E, k)
-            next_successor = np.where(done[:, None], both[:, E:].reshape(K * E, k), upcoming)
+                next_successor = np.where(done[:, None], successor_of(final_obs), upcoming)
             for name, value in (("obs", obs), ("act", act_np), ("logp", logp),
                                 ("features", phi), ("successor", successor),
                                 ("next_successor", next_successor),
