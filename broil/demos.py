@@ -189,7 +189,8 @@ def noise_injection(env_id: str, policy, noise_levels=NOISE_LEVELS, episodes_per
 def _roll_out(env_id, policy, noise, seed, max_episode_steps, progress):
     """One episode per entry of ``noise`` (n,), all in one vector environment, episode e
     from ``reset(seed=seed + e)``: observations, actions (lists of n arrays) and true
-    returns (n,)."""
+    returns (n,). Not ``pg``'s roll-out loops: ``broil`` does not import ``pg`` (the layers
+    of docs/design.md), and a demonstrator is a plain function of observations."""
     n = len(noise)
     kwargs = {} if max_episode_steps is None else {"max_episode_steps": int(max_episode_steps)}
     envs = gym.vector.SyncVectorEnv([lambda: gym.make(env_id, **kwargs) for _ in range(n)],

@@ -25,16 +25,19 @@ def paper_weights(psi, probs, alpha: float, lam: float) -> np.ndarray:
     return probs * (lam + (sigma >= psi) * (1 - lam) / (1 - alpha))
 
 
-def per_sample_broil_advantage(features, values, next_values, terminated, done,
-                               posterior: RewardPosterior, psi, alpha, lam, gamma, gae_lam,
-                               exact: bool = True) -> np.ndarray:
-    """sum_i c_i A_GAE,i (Eq. 13), with one scalar GAE per posterior sample; (T, E)."""
+def per_sample_broil_advantage(features, successor, next_successor, terminated, done,
+                               posterior: RewardPosterior, psi, alpha, lam, gamma,
+                               gae_lambda, exact: bool = True) -> np.ndarray:
+    """sum_i c_i A_GAE,i (Eq. 13), with one scalar GAE per posterior sample; (T, E).
+    ``features``, ``successor``, ``next_successor`` (T, E, k), ``terminated`` and ``done``
+    (T, E) as ``pg.core.feature_gae`` takes them; ``psi`` (m,) the returns the weights c
+    come from (exact, or Eq. 9's with ``exact=False``)."""
     c = (broil_weights(psi, posterior.probs, alpha, lam) if exact
          else paper_weights(psi, posterior.probs, alpha, lam))
     total = np.zeros(features.shape[:2])
     for w_i, c_i in zip(posterior.weights, c, strict=True):
-        adv_i, _ = feature_gae((features @ w_i)[..., None], (values @ w_i)[..., None],
-                               (next_values @ w_i)[..., None], terminated, done, gamma,
-                               gae_lam)
+        adv_i, _ = feature_gae((features @ w_i)[..., None], (successor @ w_i)[..., None],
+                               (next_successor @ w_i)[..., None], terminated, done, gamma,
+                               gae_lambda)
         total += c_i * adv_i[..., 0]
     return total
