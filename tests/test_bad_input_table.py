@@ -15,6 +15,10 @@ import numpy as np
 import pytest
 
 from broil.app import cli
+from broil.app.commands import brex as brex_command
+from broil.app.commands import pipeline as pipeline_command
+from broil.app.commands import sweep as sweep_command
+from broil.app.pipeline import PipelineConfig
 from broil.brex import check_preferences, sample_posterior, to_posterior
 from broil.envs.posteriors import CARTPOLE, POINTBOT, info_phi_features
 from broil.envs.wrappers import FeatureReward
@@ -164,8 +168,9 @@ def _never(*args, **kwargs):
 @pytest.mark.parametrize("call, expected, fragment", list(ROWS.values()), ids=list(ROWS))
 def test_bad_input(call, expected, fragment, monkeypatch, capsys, tmp_path):
     if isinstance(call, list):  # the command line, in-process; no stage may start
-        for name in ("sample_posterior", "demo_set", "run_pipeline", "sweep"):
-            monkeypatch.setattr(cli, name, _never)
+        for module, name in ((brex_command, "sample_posterior"), (brex_command, "demo_set"),
+                             (pipeline_command, "run_pipeline"), (sweep_command, "sweep")):
+            monkeypatch.setattr(module, name, _never)
         # pg.train looks its names up first, then hands over to _train, which does the work
         monkeypatch.setattr(trainer, "_train", _never)
         with pytest.raises(SystemExit) as info:
@@ -186,6 +191,7 @@ def test_bad_input(call, expected, fragment, monkeypatch, capsys, tmp_path):
     assert "np." not in message and "\n" not in message.rstrip("\n"), message
 
 
+@pytest.mark.slow
 def test_cli_unknown_env_is_one_line_without_traceback(tmp_path):
     """The real program: one error line on stderr, exit status 2, nothing written."""
     proc = subprocess.run([sys.executable, "-m", "broil.app.cli", "pg", "--env", "Nope-v0",
@@ -207,14 +213,15 @@ def test_pipeline_quick_gives_way_to_explicit_options(monkeypatch, tmp_path):
         return {"pg": {"true_return": 0.0, "episode_expected_return": 0.0,
                        "episode_cvar": 0.0, "through": 0.0}}
 
-    monkeypatch.setattr(cli, "run_pipeline", fake_run_pipeline)
+    monkeypatch.setattr(pipeline_command, "run_pipeline", fake_run_pipeline)
     assert cli.main(["pipeline", "--quick", "--pg-epochs", "7", "--brex-steps", "3000",
                      "--out", str(tmp_path)]) == 0
     config = seen["config"]
     assert config.pg_epochs == 7 and config.brex_steps == 3000  # explicit beats --quick
-    assert config.lp_lams == cli.QUICK_PIPELINE["lp_lams"]  # the rest stays quick
+    quick = pipeline_command.QUICK["PointBot-v0"]
+    assert config.lp_lams == quick["lp_lams"]  # the rest stays quick
     assert cli.main(["pipeline", "--out", str(tmp_path)]) == 0
-    assert seen["config"] == cli.PipelineConfig()  # no flags: PipelineConfig's defaults
+    assert seen["config"] == PipelineConfig()  # no flags: PipelineConfig's defaults
 
 
 def test_internal_names_still_build_a_config():

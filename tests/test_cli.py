@@ -10,7 +10,8 @@ import sys
 
 import pytest
 
-from broil.app.cli import _parser, main, sweep_spec
+from broil.app.cli import build_parser, main
+from broil.app.commands.sweep import sweep_spec
 from pg import Config
 from pg.sweep import SweepSpec
 
@@ -25,6 +26,7 @@ def test_lp_prints_table_and_writes_files(tmp_path, capsys):
     assert (tmp_path / "policy.png").stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_frontier_writes_plot(tmp_path, capsys):
     assert main(["frontier", "--env", "pointbot-grid", "--lams", "0,0.5,1",
                  "--out", str(tmp_path)]) == 0
@@ -37,6 +39,7 @@ def test_frontier_writes_plot(tmp_path, capsys):
     assert (tmp_path / "frontier.png").stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_help_explains_alpha_and_lam():
     out = subprocess.run([sys.executable, "-m", "broil.app.cli", "lp", "--help"],
                          capture_output=True, text=True, check=True).stdout
@@ -117,6 +120,7 @@ def test_pg_and_evaluate(tmp_path, capsys):
     assert "--resume" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_validate_exact_on_lava(tmp_path, capsys):
     assert main(["validate", "--env", "lava", "--method", "exact", "--alphas", "0.9",
                  "--lams", "0,1", "--out", str(tmp_path)]) == 0
@@ -126,6 +130,7 @@ def test_validate_exact_on_lava(tmp_path, capsys):
         assert (tmp_path / name).stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_pipeline_quick_writes_the_report(tmp_path, capsys):
     assert main(["pipeline", "--quick", "--no-progress", "--out", str(tmp_path)]) == 0
     assert "PPO policy: true return" in capsys.readouterr().out
@@ -244,7 +249,7 @@ def test_pg_flags_reach_the_config(tmp_path, capsys):
 
 
 def test_sweep_defaults_are_the_sweep_specs():
-    spec, default = sweep_spec(_parser().parse_args(["sweep"])), SweepSpec()
+    spec, default = sweep_spec(build_parser().parse_args(["sweep"])), SweepSpec()
     for f in dataclasses.fields(SweepSpec):
         if f.name != "config":
             assert getattr(spec, f.name) == getattr(default, f.name), f.name
@@ -252,7 +257,7 @@ def test_sweep_defaults_are_the_sweep_specs():
     # the paper's MuJoCo settings
     assert spec.config["epochs"] == 200 and spec.config["steps_per_epoch"] == 4000
     assert spec.config["normalize_obs"] is True
-    changed = sweep_spec(_parser().parse_args(
+    changed = sweep_spec(build_parser().parse_args(
         ["sweep", "--no-normalize-obs", "--hidden", "8", "--train-v-iters", "5",
          "--alphas", "0,0.5", "--seeds", "2"]))
     assert changed.config["normalize_obs"] is False and changed.config["hidden"] == (8,)
@@ -260,6 +265,7 @@ def test_sweep_defaults_are_the_sweep_specs():
     assert changed.alphas == (0.0, 0.5) and changed.seeds == 2
 
 
+@pytest.mark.slow
 def test_validate_gradient_writes_the_check_and_resumes(tmp_path, capsys):
     args = ["validate", "--gradient", "--env", "random-mdp", "--episodes", "10,1000",
             "--seeds", "2", "--policies", "uniform,random", "--out", str(tmp_path)]
@@ -283,6 +289,7 @@ def test_validate_gradient_writes_the_check_and_resumes(tmp_path, capsys):
         main(args[:-2] + ["--policies", "optimal", "--out", str(tmp_path)])
 
 
+@pytest.mark.slow
 def test_validate_all_runs_the_table_and_resumes(tmp_path, capsys):
     args = ["validate", "--all", "--envs", "lava", "--methods", "rtg", "--alphas", "0.9",
             "--lams", "0,1", "--epochs", "1", "--workers", "1", "--out", str(tmp_path)]

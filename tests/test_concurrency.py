@@ -27,6 +27,7 @@ def test_threads_must_be_a_positive_integer(bad):
         check_threads(bad)
 
 
+@pytest.mark.slow
 def test_training_runs_on_the_threads_asked_for_and_restores_them():
     before = torch.get_num_threads()
     seen = []
@@ -97,6 +98,7 @@ def test_a_lock_outliving_its_holder_says_so(tmp_path):
         assert "has exited" not in str(refused.value)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
 @pytest.mark.parametrize("start_method", ["fork", "spawn", "forkserver"])
 def test_pool_workers_exit_when_their_parent_is_killed(start_method):
@@ -135,6 +137,7 @@ def test_a_second_agreement_table_on_one_folder_is_refused(tmp_path):
     assert not list(tmp_path.glob("lava-*"))  # refused before any work
 
 
+@pytest.mark.slow
 def test_two_broil_pg_on_one_directory(tmp_path):
     out = tmp_path / "run"
     first = subprocess.Popen(BROIL + ["pg", "--env", "CartPole-v1", "--epochs", "200",
@@ -159,6 +162,7 @@ def test_two_broil_pg_on_one_directory(tmp_path):
         first.wait()
 
 
+@pytest.mark.slow
 def test_two_pipelines_with_different_settings_on_one_directory(tmp_path):
     quick = ["--brex-steps", "1000", "--brex-chains", "2", "--lp-lams", "3",
              "--eval-episodes", "2", "--no-progress", "--out", str(tmp_path)]

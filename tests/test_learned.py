@@ -60,6 +60,7 @@ def test_preferences_by_noise_by_hand():
         preferences_by_noise([0.3, 0.3])
 
 
+@pytest.mark.slow
 def test_feature_learning_lowers_each_auxiliary_loss(toy):
     _, features = toy
     history = features.history
@@ -79,6 +80,7 @@ def test_ranking_loss_ranks_held_out_pairs(toy):
         assert predicted[better] > predicted[worse]
 
 
+@pytest.mark.slow
 def test_training_is_deterministic_for_a_seed(toy):
     demos, features = toy
     again = train_features(demos, FeatureConfig(**features.config))
@@ -224,15 +226,17 @@ def test_learned_posterior_bad_folders(tmp_path):
 
 
 # ----------------------------------------------------------------- the pipeline
+@pytest.mark.slow
 def test_quick_halfcheetah_pipeline_writes_everything_and_reuses_it(tmp_path, capsys):
     from broil.app.cli import main
-    from broil.app.learned_pipeline import QUICK, LearnedPipelineConfig, stage_outputs
+    from broil.app.commands.pipeline import QUICK
+    from broil.app.learned_pipeline import LearnedPipelineConfig, stage_outputs
 
     args = ["pipeline", "--env", "HalfCheetah-v5", "--quick", "--no-progress", "--out",
             str(tmp_path)]
     assert main(args) == 0
     first = capsys.readouterr().out
-    outputs_of = stage_outputs(LearnedPipelineConfig(**QUICK))
+    outputs_of = stage_outputs(LearnedPipelineConfig(**QUICK["HalfCheetah-v5"]))
     for outputs in outputs_of.values():
         for name in outputs:
             assert (tmp_path / name).is_file(), name

@@ -116,6 +116,7 @@ def test_observation_normalizer_matches_numpy_over_batches():
     np.testing.assert_allclose(z.mean(0), 0, atol=1e-3)
 
 
+@pytest.mark.slow
 def test_quick_pipeline_writes_every_artefact_and_reuses_them(tmp_path):
     from broil.app.pipeline import PipelineConfig, run_pipeline
 

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 import broil.plots as plots
-from broil.app.cli import _parser, print_table
+from broil.app.cli import build_parser
+from broil.app.commands.common import print_table
 from broil.app.pipeline import PipelineConfig, _report, plot_trajectories
 from broil.envs import make_tabular, mdp_and_posterior
 from broil.evaluation import evaluate_policy
@@ -263,7 +264,7 @@ def test_policy_plot_marks_the_goal(figures):
 
 # ----------------------------------------------------------------- help texts
 def test_every_option_help_shows_its_default():
-    parser = _parser()
+    parser = build_parser()
     sub = next(a for a in parser._actions if a.choices and isinstance(a.choices, dict))
     missing = []
     for name, p in sub.choices.items():
@@ -279,5 +280,5 @@ def test_every_option_help_shows_its_default():
 
 
 def test_pipeline_quick_help_names_its_folder():
-    sub = next(a for a in _parser()._actions if a.choices and isinstance(a.choices, dict))
+    sub = next(a for a in build_parser()._actions if a.choices and isinstance(a.choices, dict))
     assert "results/pipeline-quick" in sub.choices["pipeline"].format_help()

@@ -51,6 +51,7 @@ def saved(tmp_path_factory):
 
 
 # ----------------------------------------------------------------- (a) code is not run
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["policy.pt", "checkpoint.pt"])
 def test_a_crafted_pickle_is_refused_and_not_run(tmp_path, name):
     run, marker = tmp_path / "run", tmp_path / "pwned"
@@ -153,6 +154,7 @@ def test_a_damaged_file_is_one_error_naming_it(saved, tmp_path, name, damage):
     assert ": delete it" in message or ": retrain" in message, message
 
 
+@pytest.mark.slow
 def test_broil_brex_names_a_damaged_demos_file(tmp_path):
     (tmp_path / "demos.npz").write_bytes(b"PK\x03\x04 cut short")
     (tmp_path / "prefs.json").write_text("[[0, 1]]")
@@ -167,6 +169,7 @@ def test_load_torch_says_a_missing_file_is_missing(tmp_path):
 
 
 # ----------------------------------------------------------------- (c) the pipeline
+@pytest.mark.slow
 def test_the_pipeline_redoes_a_stage_whose_output_was_damaged(tmp_path):
     settings = PipelineConfig(brex_steps=1_000, brex_chains=2, lp_lams=2, pg_epochs=1,
                               pg_steps_per_epoch=200, eval_episodes=1)

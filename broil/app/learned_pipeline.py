@@ -1,9 +1,9 @@
 """HalfCheetah end to end with learned features: ranked demonstrations -> robust policy.
 
-``run_learned_pipeline(out)`` (``broil pipeline --env HalfCheetah-v5``) runs six stages with
-the staged, resumable bookkeeping of the PointBot pipeline (``broil.app.pipeline.Stages``:
-a stage reruns when its settings changed or an output is damaged or missing, and so does
-every stage after it):
+``run_learned_pipeline(out)`` (``broil pipeline --env HalfCheetah-v5``) runs six stages on
+the stage mechanism of ``broil.app.stages``, as the PointBot pipeline does (a stage reruns
+when its settings changed or an output is damaged or missing, and so does every stage
+after it):
 
   1. ``policies``: PPO on the environment's own reward (lam = 1; the quality anchor whose
      roll-outs become the demonstrations) and PPO on the reversed speed reward (``-v`` +
@@ -30,9 +30,7 @@ Like ``broil.app.pipeline`` it composes ``broil`` and ``pg``.
 
 from __future__ import annotations
 
-import json
 import shutil
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -40,7 +38,7 @@ import numpy as np
 import torch
 
 from broil._validation import as_finite_array, check_alpha, check_int, check_lam, check_positive
-from broil.app.pipeline import Stages, _file_record, _timing
+from broil.app.stages import Stages, file_record, settings_through, timing_text
 from broil.brex import sample_posterior
 from broil.demos import NOISE_LEVELS, Demonstrations, checkpoint_demos, noise_injection
 from broil.envs.posteriors import (
@@ -62,7 +60,15 @@ from pg.runs import load_torch, save_torch
 from pg.threads import check_threads, torch_threads
 from pg.trainer import load_run, train_batch
 
-STAGES = ("policies", "demos", "features", "brex", "pg", "report")
+#: the settings each stage's output depends on besides every earlier stage's, in stage order
+STAGE_SETTINGS = {"policies": ("env", "seed", "anchor_epochs", "snapshot_epochs",
+                               "backward_epochs", "steps_per_epoch", "max_episode_steps"),
+                  "demos": ("noise_levels", "demo_episodes", "checkpoint_episodes",
+                            "heldout_noise_levels", "heldout_episodes"),
+                  "features": ("k", "encoders", "feature_steps"),
+                  "brex": ("brex_steps", "brex_chains", "brex_beta", "posterior_size"),
+                  "pg": ("alpha", "lams", "pg_epochs", "eval_episodes"),
+                  "report": ()}
 #: the environments this pipeline knows (its features of running backwards need
 #: ``x_velocity`` and ``reward_ctrl`` in ``info``)
 ENVS = ("HalfCheetah-v5",)
@@ -77,7 +83,8 @@ BACKWARD = PosteriorSpec(name="backward", feature_fn=locomotion_features,
 @dataclass
 class LearnedPipelineConfig:
     """Settings of ``broil pipeline --env HalfCheetah-v5`` (one flag per field). The
-    defaults take about 25 minutes on 2 idle CPU cores; ``--quick`` about a minute.
+    defaults take about 25 minutes on 2 idle CPU cores; ``--quick`` about a minute
+    (``broil.app.commands.pipeline.QUICK``).
     ``noise_levels``, ``heldout_noise_levels`` and ``lams`` are tuples of shape (n,) of
     floats. ``ValueError`` naming the first bad setting."""
 
@@ -170,18 +177,7 @@ class LearnedPipelineConfig:
 
     def stage_settings(self, stage: str) -> dict:
         """The settings a stage's output depends on (its own and every earlier stage's)."""
-        keys = {"policies": ("env", "seed", "anchor_epochs", "snapshot_epochs",
-                             "backward_epochs", "steps_per_epoch", "max_episode_steps"),
-                "demos": ("noise_levels", "demo_episodes", "checkpoint_episodes",
-                          "heldout_noise_levels", "heldout_episodes"),
-                "features": ("k", "encoders", "feature_steps"),
-                "brex": ("brex_steps", "brex_chains", "brex_beta", "posterior_size"),
-                "pg": ("alpha", "lams", "pg_epochs", "eval_episodes"),
-                "report": ()}
-        out = {}
-        for name in STAGES[: STAGES.index(stage) + 1]:
-            out |= {k: getattr(self, k) for k in keys[name]}
-        return out
+        return settings_through(self, STAGE_SETTINGS, stage)
 
     def ppo(self, epochs: int, posterior: str, alpha: float = 0.95, lam: float = 1.0) -> Config:
         """The ``pg.Config`` of one PPO run of this pipeline."""
@@ -190,14 +186,6 @@ class LearnedPipelineConfig:
                       epochs=epochs, steps_per_epoch=self.steps_per_epoch, seed=self.seed,
                       normalize_obs=True, max_episode_steps=self.max_episode_steps,
                       env_backend=backend)
-
-
-#: ``--quick``: every stage in about a minute
-QUICK = {"anchor_epochs": 3, "snapshot_epochs": (1, 2), "checkpoint_episodes": 1,
-         "backward_epochs": 2, "steps_per_epoch": 2000,
-         "max_episode_steps": 100, "demo_episodes": 2, "heldout_episodes": 1, "k": 8,
-         "feature_steps": 100, "brex_steps": 5_000, "brex_chains": 2, "posterior_size": 50,
-         "pg_epochs": 2, "eval_episodes": 2}
 
 
 def stage_outputs(config: LearnedPipelineConfig) -> dict[str, tuple[str, ...]]:
@@ -296,245 +284,284 @@ def run_learned_pipeline(out="results/pipeline-halfcheetah",
     pipeline on it). ``ValueError`` from ``LearnedPipelineConfig`` or a damaged input."""
     config = config or LearnedPipelineConfig()
     with exclusive_directory(out), torch_threads(config.threads):
-        return _run(Path(out), config, log, progress)
+        stages = Stages(Path(out), config, log, stage_outputs(config), progress)
+        stages.run("policies", _policies_stage)
+        stages.run("demos", _demos_stage)
+        trajectories = TrajectorySets.load(stages.out)
+        stages.run("features", _features_stage, trajectories.train)
+        encoder = load_features(stages.out / "learned" / LEARNED_ENCODER)
+        stages.run("brex", _brex_stage, encoder, trajectories)
+        spec = learned_spec(stages.out / "learned")
+        stages.run("pg", _pg_stage, spec)
+        summary = _summary(stages, trajectories, _members(encoder))
+        stages.run_always("report", _report_stage, summary)
+        log(f"wrote {stages.out / 'report.md'}")
+        return summary
 
 
-def _run(out: Path, config: LearnedPipelineConfig, log, progress: bool) -> dict:
-    stages = Stages(out, config, log, stage_outputs(config))
-    t_all = time.perf_counter()
-    ran: dict[str, float] = {}
-    reused: list[str] = []
+def _policies_stage(stages: Stages) -> None:
+    """1. The anchor (PPO on the true reward, with its snapshots) and the backward runner."""
+    out, config = stages.out, stages.config
+    for name in ("anchor", "backward"):
+        stages.keep_run_directory(out / name, config.stage_settings("policies"))
+    stages.log(f"[policies] PPO on the true reward, {config.anchor_epochs} epochs x "
+               f"{config.steps_per_epoch} steps")
+    _train_ppo(out / "anchor", config.ppo(config.anchor_epochs, "env"),
+               progress=stages.progress, threads=config.threads,
+               snapshots=config.snapshot_epochs)
+    stages.log(f"[policies] PPO running backwards, {config.backward_epochs} epochs")
+    _train_ppo(out / "backward", config.ppo(config.backward_epochs, "backward"),
+               spec=BACKWARD, progress=stages.progress, threads=config.threads)
 
-    def step(stage: str, body) -> None:
-        t0 = time.perf_counter()
-        if stages.done(stage):
-            reused.append(stage)
-            log(f"[{stage}] reused")
-            return
-        body()
-        ran[stage] = time.perf_counter() - t0
-        stages.finish(stage, ran[stage])
 
-    # 1. the anchor (true reward) and the backward runner
-    def policies():
-        settings = json.loads(json.dumps(config.stage_settings("policies")))
-        for name in ("anchor", "backward"):
-            # keep a run directory (reuse or resume it) only if this stage's settings made
-            # it and its policy is not the damaged output that made the stage rerun
-            made_with = out / name / "pipeline_settings.json"
-            if (out / name).exists() and (not made_with.exists()
-                                          or f"{name}/policy.pt" in stages.damaged
-                                          or read_json(made_with, "settings record")
-                                          != settings):
-                shutil.rmtree(out / name)
-            write_json(made_with, settings)
-        log(f"[policies] PPO on the true reward, {config.anchor_epochs} epochs x "
-            f"{config.steps_per_epoch} steps")
-        _train_ppo(out / "anchor", config.ppo(config.anchor_epochs, "env"),
-                   progress=progress, threads=config.threads,
-                   snapshots=config.snapshot_epochs)
-        log(f"[policies] PPO running backwards, {config.backward_epochs} epochs")
-        _train_ppo(out / "backward", config.ppo(config.backward_epochs, "backward"),
-                   spec=BACKWARD, progress=progress, threads=config.threads)
+def _demos_stage(stages: Stages) -> None:
+    """2. Noise-injection demonstrations (and the anchor's snapshots, ranked by training
+    time), and the held-out trajectories."""
+    out, config = stages.out, stages.config
+    anchor, backward = (policy_function(out / n) for n in ("anchor", "backward"))
+    stages.log(f"[demos] noise injection at {config.noise_levels}, {config.demo_episodes} "
+               "episodes each")
+    kwargs = {"max_episode_steps": config.max_episode_steps, "progress": stages.progress}
+    demos = noise_injection(config.env, anchor, config.noise_levels,
+                            config.demo_episodes, seed=config.seed, **kwargs)
+    if config.checkpoint_episodes:
+        stages.log(f"[demos] anchor snapshots after {config.snapshot_epochs} epochs and the "
+                   f"final policy, {config.checkpoint_episodes} noiseless episodes each, "
+                   "ranked by training time")
+        snapshots = [policy_function(out / "anchor", out / snapshot_path(e))
+                     for e in config.snapshot_epochs] + [anchor]
+        demos = demos.join(checkpoint_demos(config.env, snapshots, config.checkpoint_episodes,
+                                            seed=config.seed + 30_000, **kwargs))
+    demos.save(out / "demos.npz")
+    noise_injection(config.env, anchor, config.heldout_noise_levels,
+                    config.heldout_episodes, seed=config.seed + 10_000,
+                    **kwargs).save(out / "heldout.npz")
+    noise_injection(config.env, backward, (0.0, 0.5), config.heldout_episodes,
+                    seed=config.seed + 20_000, **kwargs).save(out / "backward.npz")
 
-    step("policies", policies)
 
-    # 2. noise-injection demonstrations, and held-out trajectories
-    def demos():
-        anchor, backward = (policy_function(out / n) for n in ("anchor", "backward"))
-        log(f"[demos] noise injection at {config.noise_levels}, {config.demo_episodes} "
-            "episodes each")
-        kwargs = {"max_episode_steps": config.max_episode_steps, "progress": progress}
-        demos = noise_injection(config.env, anchor, config.noise_levels,
-                                config.demo_episodes, seed=config.seed, **kwargs)
-        if config.checkpoint_episodes:
-            log(f"[demos] anchor snapshots after {config.snapshot_epochs} epochs and the "
-                f"final policy, {config.checkpoint_episodes} noiseless episodes each, "
-                "ranked by training time")
-            snapshots = [policy_function(out / "anchor", out / snapshot_path(e))
-                         for e in config.snapshot_epochs] + [anchor]
-            demos = demos.join(checkpoint_demos(config.env, snapshots,
-                                                config.checkpoint_episodes,
-                                                seed=config.seed + 30_000, **kwargs))
-        demos.save(out / "demos.npz")
-        noise_injection(config.env, anchor, config.heldout_noise_levels,
-                        config.heldout_episodes, seed=config.seed + 10_000,
-                        **kwargs).save(out / "heldout.npz")
-        noise_injection(config.env, backward, (0.0, 0.5), config.heldout_episodes,
-                        seed=config.seed + 20_000, **kwargs).save(out / "backward.npz")
+@dataclass
+class TrajectorySets:
+    """The ``demos`` stage's trajectories: the ranked demonstrations B-REX trains on, the
+    anchor at the held-out noise levels, and the backward runner."""
 
-    step("demos", demos)
-    train_set = Demonstrations.load(out / "demos.npz")
-    heldout = Demonstrations.load(out / "heldout.npz")
-    backward = Demonstrations.load(out / "backward.npz")
+    train: Demonstrations
+    """the ranked demonstrations (``demos.npz``)"""
+    heldout: Demonstrations
+    """the anchor at ``heldout_noise_levels`` (``heldout.npz``)"""
+    backward: Demonstrations
+    """the backward runner, noiseless and at noise 0.5 (``backward.npz``)"""
 
-    # 3. the encoder
-    def features():
-        log(f"[features] k = {config.k}, {config.feature_steps} steps on "
-            f"{train_set.lengths.sum():,} transitions, {len(train_set.preferences)} "
-            "preferences")
-        members = [train_features(train_set, FeatureConfig(k=config.k,
-                                                           steps=config.feature_steps,
-                                                           seed=config.seed + e),
-                                  progress=progress) for e in range(config.encoders)]
-        encoder = members[0] if len(members) == 1 else FeatureEnsemble(members)
-        encoder.save(out / "learned" / LEARNED_ENCODER)
-        fig, ax = subplots(figsize=(6, 3.5))
-        for e, member in enumerate(members):
-            for i, head in enumerate(HEADS):
-                values = np.asarray(member.history[head])
-                ax.plot(member.history["step"], values / values[0], "o-", color=f"C{i}",
-                        alpha=1.0 if e == 0 else 0.35, label=head if e == 0 else None)
-        ax.set_yscale("log")
-        ax.set_xlabel("gradient step")
-        ax.set_ylabel("loss / loss before training")
-        ax.set_title(f"feature learning (k = {config.k}, {config.encoders} encoder(s)): "
-                     "held-fixed evaluation batch")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-        save_figure(fig, out / "features.png")
+    @classmethod
+    def load(cls, out: Path) -> TrajectorySets:
+        """The three sets the ``demos`` stage wrote under ``out``; ``ValueError`` naming a
+        damaged or missing file."""
+        return cls(*(Demonstrations.load(out / f"{name}.npz")
+                     for name in ("demos", "heldout", "backward")))
 
-    step("features", features)
-    encoder = load_features(out / "learned" / LEARNED_ENCODER)
-    members = encoder.members if isinstance(encoder, FeatureEnsemble) else [encoder]
-    phi = {name: encoder.trajectory_features(d) for name, d in
-           (("train", train_set), ("heldout", heldout), ("backward", backward))}
+    def named(self) -> dict[str, Demonstrations]:
+        """``{"train", "heldout", "backward"}``: the sets by the names the reports use."""
+        return {"train": self.train, "heldout": self.heldout, "backward": self.backward}
 
-    # 4. B-REX over the last layer
-    def brex():
-        log(f"[brex] {config.brex_steps:,} steps x {config.brex_chains} chains, k = "
-            f"{config.k}, {len(train_set.preferences)} preferences (adapted proposal)")
-        burn_in = min(20_000, config.brex_steps // 5)
-        results = []
-        blocks = encoder.blocks if isinstance(encoder, FeatureEnsemble) else [slice(None)]
-        for e, block in enumerate(blocks):  # each encoder's last layer, its own chains
-            res = sample_posterior(phi["train"][:, block],
-                                   train_set.preferences, beta=config.brex_beta,
-                                   n_steps=config.brex_steps, burn_in=burn_in,
-                                   thin=20 if config.brex_steps >= 20_000 else 1,
-                                   chains=config.brex_chains, seed=config.seed + e,
-                                   adapt=True, progress=progress)
-            res.save(out / f"brex_chain{e}.npz")
-            results.append(res)
-        # equal shares of the posterior per encoder, each draw in its encoder's block
-        per_member = max(1, config.posterior_size // len(members))
-        weights = []
-        for e, res in enumerate(results):
-            keep = np.linspace(0, len(res.samples) - 1, min(per_member, len(res.samples)))
-            draws = res.samples[np.round(keep).astype(int)]
-            weights.append(draws if len(members) == 1 else encoder.block_weights(e, draws))
-        post = RewardPosterior(np.concatenate(weights))
-        post.save(out / "learned" / LEARNED_POSTERIOR)
-        (out / "map").mkdir(parents=True, exist_ok=True)
-        shutil.copy2(out / "learned" / LEARNED_ENCODER, out / "map" / LEARNED_ENCODER)
-        best = int(np.argmax([np.max(r.log_likelihoods) for r in results]))
-        map_w = results[best].map_weights
-        RewardPosterior(map_w if len(members) == 1 else encoder.block_weights(best, map_w)
-                        ).save(out / "map" / LEARNED_POSTERIOR)
-        diags = [r.diagnostics() for r in results]
-        mean_w = post.mean_weights
-        fit = {name: {"correlation": _correlation(phi[name] @ mean_w, d.true_returns),
-                      "n": d.n}
-               for name, d in (("train", train_set), ("heldout", heldout),
-                               ("backward", backward))}
-        both = np.concatenate([phi["heldout"], phi["backward"]])
-        fit["heldout_and_backward"] = {
-            "correlation": _correlation(both @ mean_w, np.concatenate(
-                [heldout.true_returns, backward.true_returns])), "n": len(both)}
-        forward_phi = phi["heldout"][heldout.noise == min(heldout.noise)]
-        silence = {"forward": hypothesis_returns(forward_phi, post, config.alpha),
-                   "backward": hypothesis_returns(phi["backward"][backward.noise == 0.0],
-                                                  post, config.alpha),
-                   "forward_true_return": float(np.mean(
-                       heldout.true_returns[heldout.noise == min(heldout.noise)])),
-                   "backward_true_return": float(np.mean(
-                       backward.true_returns[backward.noise == 0.0]))}
-        write_json(out / "brex.json", {
-            "accept_rate": float(np.mean([r.accept_rate for r in results])),
-            "accept_rates": [r.accept_rates for r in results],
-            "step_sizes": [r.step_sizes for r in results],
-            "seconds": float(sum(r.seconds for r in results)),
-            "rhat_max": float(max(np.max(d["rhat"]) for d in diags)),
-            "ess_min": float(min(np.min(d["ess"]) for d in diags)),
-            "encoders": len(members), "map_encoder": best,
-            "pairs": len(train_set.preferences), "k": config.k, "fit": fit,
-            "silence": silence, "posterior_size": post.m})
-        fig, ax = subplots(figsize=(6, 4.5))
-        for (name, d), color in zip((("training demonstrations", train_set),
-                                     ("held-out noise levels", heldout),
-                                     ("backward runner", backward)), ("C0", "C1", "C3"),
-                                    strict=True):
-            key = {"training demonstrations": "train", "held-out noise levels": "heldout",
-                   "backward runner": "backward"}[name]
-            ax.scatter(d.true_returns, phi[key] @ mean_w, s=14, color=color,
-                       label=f"{name} (r = {fit[key]['correlation']:.2f})")
-        ax.set_xlabel("true return")
-        ax.set_ylabel("predicted return (posterior mean reward)")
-        ax.set_title("learned reward against the true return")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-        save_figure(fig, out / "reward_fit.png")
 
-    step("brex", brex)
-    spec = learned_spec(out / "learned")
-    brex_summary = read_json(out / "brex.json", "B-REX summary")
+def _members(encoder) -> list:
+    """The encoders of a ``FeatureEnsemble``, or the one encoder."""
+    return encoder.members if isinstance(encoder, FeatureEnsemble) else [encoder]
 
-    # 5. BROIL-PPO on the learned posterior, and PPO on the MAP reward
-    def pg_stage():
-        root = out / "pg"
-        made_with = root / "pipeline_settings.json"
-        # the settings and the posterior itself (the encoder's hash is in its feature name):
-        # runs trained on another posterior are not resumed
-        settings = json.loads(json.dumps(config.stage_settings("pg") | {
-            "features": spec.to_record()["features"],
-            "posterior": _file_record(out / "learned" / LEARNED_POSTERIOR)}))
-        if root.exists() and (not made_with.exists()
-                              or read_json(made_with, "settings record") != settings):
-            shutil.rmtree(root)  # another posterior or budget: not resumable
-        write_json(made_with, settings)
-        todo = [lam for lam in config.lams if not (root / f"lam{lam:g}" / "policy.pt").exists()]
-        if todo:
-            log(f"[pg] BROIL-PPO on the learned posterior, alpha = {config.alpha}, lam in "
-                f"{todo}: one batch, {config.pg_epochs} epochs")
-            train_batch([config.ppo(config.pg_epochs, spec.name, config.alpha, lam)
-                         for lam in todo], [root / f"lam{lam:g}" for lam in todo], spec=spec,
-                        progress=progress, threads=config.threads, resume=True)
-        log("[pg] PPO on the MAP reward")
-        _train_ppo(root / "map", config.ppo(config.pg_epochs, f"learned:{out / 'map'}"),
-                   spec=learned_spec(out / "map"), progress=progress, threads=config.threads)
-        rows = []
-        runs = [(f"BROIL lam = {lam:g}", root / f"lam{lam:g}", lam) for lam in config.lams]
-        runs += [("PPO, MAP reward", root / "map", 1.0), ("PPO, true reward (anchor)",
-                                                          out / "anchor", 1.0)]
-        for label, run_dir, lam in runs:
-            eps, _, _ = run_policy(run_dir, config.eval_episodes, spec=spec,
-                                   record_info=("x_position",), threads=config.threads)
-            row = summarize_episodes(eps, spec.posterior, config.alpha, lam)
-            rows.append({"run": label, "lam": lam, "true_return": row["true_return"],
-                         "true_return_std": row["true_return_std"],
-                         "expected_return": row["episode_expected_return"],
-                         "cvar": row["episode_cvar"], "distance": _distance(eps)})
-        write_json(out / "pg_summary.json", rows)
 
-    step("pg", pg_stage)
-    pg_rows = read_json(out / "pg_summary.json", "BROIL-PPO summary")
+def _features_stage(stages: Stages, train_set: Demonstrations) -> None:
+    """3. The encoder(s), and ``features.png``: each head's loss over training."""
+    out, config = stages.out, stages.config
+    stages.log(f"[features] k = {config.k}, {config.feature_steps} steps on "
+               f"{train_set.lengths.sum():,} transitions, {len(train_set.preferences)} "
+               "preferences")
+    members = [train_features(train_set, FeatureConfig(k=config.k, steps=config.feature_steps,
+                                                       seed=config.seed + e),
+                              progress=stages.progress) for e in range(config.encoders)]
+    encoder = members[0] if len(members) == 1 else FeatureEnsemble(members)
+    encoder.save(out / "learned" / LEARNED_ENCODER)
+    fig, ax = subplots(figsize=(6, 3.5))
+    for e, member in enumerate(members):
+        for i, head in enumerate(HEADS):
+            values = np.asarray(member.history[head])
+            ax.plot(member.history["step"], values / values[0], "o-", color=f"C{i}",
+                    alpha=1.0 if e == 0 else 0.35, label=head if e == 0 else None)
+    ax.set_yscale("log")
+    ax.set_xlabel("gradient step")
+    ax.set_ylabel("loss / loss before training")
+    ax.set_title(f"feature learning (k = {config.k}, {config.encoders} encoder(s)): "
+                 "held-fixed evaluation batch")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    save_figure(fig, out / "features.png")
 
-    # 6. the report
-    summary = {"config": asdict(config), "demos": {
-        "train": train_set.n, "pairs": len(train_set.preferences),
-        "heldout": heldout.n, "backward": backward.n,
-        "true_return_by_noise": {f"{lv:g}": float(np.mean(
-            train_set.true_returns[train_set.noise == lv])) for lv in config.noise_levels},
-        "true_return_by_snapshot": _by_snapshot(train_set, config)},
+
+def _brex_stage(stages: Stages, encoder, trajectories: TrajectorySets) -> None:
+    """4. B-REX over each encoder's last layer: the posterior BROIL trains on, the MAP
+    reward, ``brex.json`` and ``reward_fit.png``."""
+    out, config = stages.out, stages.config
+    sets = trajectories.named()
+    phi = {name: encoder.trajectory_features(d) for name, d in sets.items()}
+    results = _sample_last_layers(stages, encoder, phi["train"], trajectories.train)
+    members = _members(encoder)
+    # equal shares of the posterior per encoder, each draw in its encoder's block
+    per_member = max(1, config.posterior_size // len(members))
+    weights = []
+    for e, res in enumerate(results):
+        keep = np.linspace(0, len(res.samples) - 1, min(per_member, len(res.samples)))
+        draws = res.samples[np.round(keep).astype(int)]
+        weights.append(draws if len(members) == 1 else encoder.block_weights(e, draws))
+    post = RewardPosterior(np.concatenate(weights))
+    post.save(out / "learned" / LEARNED_POSTERIOR)
+    (out / "map").mkdir(parents=True, exist_ok=True)
+    shutil.copy2(out / "learned" / LEARNED_ENCODER, out / "map" / LEARNED_ENCODER)
+    best = int(np.argmax([np.max(r.log_likelihoods) for r in results]))
+    map_w = results[best].map_weights
+    RewardPosterior(map_w if len(members) == 1 else encoder.block_weights(best, map_w)
+                    ).save(out / "map" / LEARNED_POSTERIOR)
+    diags = [r.diagnostics() for r in results]
+    fit = _reward_fit(phi, trajectories, post.mean_weights)
+    write_json(out / "brex.json", {
+        "accept_rate": float(np.mean([r.accept_rate for r in results])),
+        "accept_rates": [r.accept_rates for r in results],
+        "step_sizes": [r.step_sizes for r in results],
+        "seconds": float(sum(r.seconds for r in results)),
+        "rhat_max": float(max(np.max(d["rhat"]) for d in diags)),
+        "ess_min": float(min(np.min(d["ess"]) for d in diags)),
+        "encoders": len(members), "map_encoder": best,
+        "pairs": len(trajectories.train.preferences), "k": config.k, "fit": fit,
+        "silence": _silence(phi, trajectories, post, config.alpha), "posterior_size": post.m})
+    _plot_reward_fit(out / "reward_fit.png", phi, trajectories, post.mean_weights, fit)
+
+
+def _sample_last_layers(stages: Stages, encoder, phi_train: np.ndarray,
+                        train_set: Demonstrations) -> list:
+    """Each encoder's own B-REX chains over its block of ``phi_train`` (n, k * encoders),
+    saved as ``brex_chainE.npz``: the ``BrexResult`` of each encoder."""
+    out, config = stages.out, stages.config
+    stages.log(f"[brex] {config.brex_steps:,} steps x {config.brex_chains} chains, k = "
+               f"{config.k}, {len(train_set.preferences)} preferences (adapted proposal)")
+    blocks = encoder.blocks if isinstance(encoder, FeatureEnsemble) else [slice(None)]
+    results = []
+    for e, block in enumerate(blocks):
+        res = sample_posterior(phi_train[:, block], train_set.preferences,
+                               beta=config.brex_beta, n_steps=config.brex_steps,
+                               burn_in=min(20_000, config.brex_steps // 5),
+                               thin=20 if config.brex_steps >= 20_000 else 1,
+                               chains=config.brex_chains, seed=config.seed + e,
+                               adapt=True, progress=stages.progress)
+        res.save(out / f"brex_chain{e}.npz")
+        results.append(res)
+    return results
+
+
+def _reward_fit(phi: dict, trajectories: TrajectorySets, mean_w: np.ndarray) -> dict:
+    """The correlation of the posterior-mean reward's return with the true return, per
+    set of trajectories (``phi``: their learned feature counts by name) and for the
+    held-out and backward ones together."""
+    sets = trajectories.named()
+    fit = {name: {"correlation": _correlation(phi[name] @ mean_w, d.true_returns), "n": d.n}
+           for name, d in sets.items()}
+    both = np.concatenate([phi["heldout"], phi["backward"]])
+    fit["heldout_and_backward"] = {
+        "correlation": _correlation(both @ mean_w, np.concatenate(
+            [trajectories.heldout.true_returns, trajectories.backward.true_returns])),
+        "n": len(both)}
+    return fit
+
+
+def _silence(phi: dict, trajectories: TrajectorySets, post: RewardPosterior,
+             alpha: float) -> dict:
+    """How the hypotheses judge what the demonstrations never showed: the anchor's least
+    noisy held-out running forward, and the noiseless backward runner."""
+    heldout, backward = trajectories.heldout, trajectories.backward
+    forward = heldout.noise == min(heldout.noise)
+    still = backward.noise == 0.0
+    return {"forward": hypothesis_returns(phi["heldout"][forward], post, alpha),
+            "backward": hypothesis_returns(phi["backward"][still], post, alpha),
+            "forward_true_return": float(np.mean(heldout.true_returns[forward])),
+            "backward_true_return": float(np.mean(backward.true_returns[still]))}
+
+
+def _plot_reward_fit(path: Path, phi: dict, trajectories: TrajectorySets,
+                     mean_w: np.ndarray, fit: dict) -> None:
+    """The learned reward's return against the true return, one colour per set."""
+    fig, ax = subplots(figsize=(6, 4.5))
+    labels = {"train": "training demonstrations", "heldout": "held-out noise levels",
+              "backward": "backward runner"}
+    for (key, d), color in zip(trajectories.named().items(), ("C0", "C1", "C3"), strict=True):
+        ax.scatter(d.true_returns, phi[key] @ mean_w, s=14, color=color,
+                   label=f"{labels[key]} (r = {fit[key]['correlation']:.2f})")
+    ax.set_xlabel("true return")
+    ax.set_ylabel("predicted return (posterior mean reward)")
+    ax.set_title("learned reward against the true return")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    save_figure(fig, path)
+
+
+def _pg_stage(stages: Stages, spec: PosteriorSpec) -> None:
+    """5. BROIL-PPO on the learned posterior at every lam (one batch) and PPO on the MAP
+    reward, each evaluated with the anchor: ``pg/``, ``pg_summary.json``."""
+    out, config = stages.out, stages.config
+    root = out / "pg"
+    # the settings and the posterior itself (the encoder's hash is in its feature name):
+    # runs trained on another posterior are not resumed
+    stages.keep_run_directory(root, config.stage_settings("pg") | {
+        "features": spec.to_record()["features"],
+        "posterior": file_record(out / "learned" / LEARNED_POSTERIOR)})
+    todo = [lam for lam in config.lams if not (root / f"lam{lam:g}" / "policy.pt").exists()]
+    if todo:
+        stages.log(f"[pg] BROIL-PPO on the learned posterior, alpha = {config.alpha}, lam in "
+                   f"{todo}: one batch, {config.pg_epochs} epochs")
+        train_batch([config.ppo(config.pg_epochs, spec.name, config.alpha, lam)
+                     for lam in todo], [root / f"lam{lam:g}" for lam in todo], spec=spec,
+                    progress=stages.progress, threads=config.threads, resume=True)
+    stages.log("[pg] PPO on the MAP reward")
+    _train_ppo(root / "map", config.ppo(config.pg_epochs, f"learned:{out / 'map'}"),
+               spec=learned_spec(out / "map"), progress=stages.progress,
+               threads=config.threads)
+    runs = [(f"BROIL lam = {lam:g}", root / f"lam{lam:g}", lam) for lam in config.lams]
+    runs += [("PPO, MAP reward", root / "map", 1.0),
+             ("PPO, true reward (anchor)", out / "anchor", 1.0)]
+    rows = []
+    for label, run_dir, lam in runs:
+        eps, _, _ = run_policy(run_dir, config.eval_episodes, spec=spec,
+                               record_info=("x_position",), threads=config.threads)
+        row = summarize_episodes(eps, spec.posterior, config.alpha, lam)
+        rows.append({"run": label, "lam": lam, "true_return": row["true_return"],
+                     "true_return_std": row["true_return_std"],
+                     "expected_return": row["episode_expected_return"],
+                     "cvar": row["episode_cvar"], "distance": _distance(eps)})
+    write_json(out / "pg_summary.json", rows)
+
+
+def _summary(stages: Stages, trajectories: TrajectorySets, members: list) -> dict:
+    """What ``summary.json`` holds and the report shows, from the stages' saved outputs."""
+    out, config = stages.out, stages.config
+    train_set = trajectories.train
+    return {
+        "config": asdict(config),
+        "demos": {"train": train_set.n, "pairs": len(train_set.preferences),
+                  "heldout": trajectories.heldout.n, "backward": trajectories.backward.n,
+                  "true_return_by_noise": {f"{lv:g}": float(np.mean(
+                      train_set.true_returns[train_set.noise == lv]))
+                      for lv in config.noise_levels},
+                  "true_return_by_snapshot": _by_snapshot(train_set, config)},
         # each head's loss before and after, the mean over the encoders
         "features": {h: [float(np.mean([m.history[h][0] for m in members])),
                          float(np.mean([m.history[h][-1] for m in members]))] for h in HEADS}
         | {"seconds": float(sum(m.history.get("seconds", 0.0) for m in members))},
-        "brex": brex_summary, "pg": pg_rows,
-        "seconds": time.perf_counter() - t_all, "ran": ran, "reused": reused,
-        "compute_seconds": stages.seconds(),
+        "brex": read_json(out / "brex.json", "B-REX summary"),
+        "pg": read_json(out / "pg_summary.json", "BROIL-PPO summary"),
+        **stages.timing(),
         "stage_seconds": {s: read_json(stages.marker(s), "stage marker").get("seconds")
-                          for s in STAGES[:-1] if stages.marker(s).exists()}}
+                          for s in list(STAGE_SETTINGS)[:-1] if stages.marker(s).exists()}}
+
+
+def _report_stage(stages: Stages, summary: dict) -> None:
+    """6. ``pg.png`` (each run's true return and distance), ``summary.json``, ``report.md``."""
+    out, config, pg_rows = stages.out, stages.config, summary["pg"]
     fig, axes = subplots(1, 2, figsize=(11, 4))
     labels = [r["run"] for r in pg_rows]
     axes[0].barh(labels, [r["true_return"] for r in pg_rows],
@@ -551,19 +578,26 @@ def _run(out: Path, config: LearnedPipelineConfig, log, progress: bool) -> dict:
     save_figure(fig, out / "pg.png")
     write_json(out / "summary.json", summary)
     (out / "report.md").write_text(_report(summary))
-    stages.finish("report", 0.0)
-    log(f"wrote {out / 'report.md'}")
-    return summary
 
 
 def _report(s: dict) -> str:
-    c, b, d = s["config"], s["brex"], s["demos"]
-    fit, silence = b["fit"], b["silence"]
+    """``report.md`` of a summary (``_summary``): a header with the timing, then one
+    section per stage that computes results."""
+    c = s["config"]
     lines = [
         f"# broil pipeline: {c['env']} from ranked demonstrations to a robust policy", "",
-        f"Seed {c['seed']}. {_timing(s)}", "",
+        f"Seed {c['seed']}. {timing_text(s)}", "",
         "Stage compute times (s): " + ", ".join(
             f"{k} {v:.1f}" for k, v in s["stage_seconds"].items()) + ".", "",
+        *_demos_section(c, s["demos"]), *_features_section(c, s["features"]),
+        *_brex_section(c, s["brex"]), *_pg_section(c, s["pg"])]
+    return "\n".join(lines)
+
+
+def _demos_section(c: dict, d: dict) -> list[str]:
+    """The report's lines on the demonstrations (``c``: the config, ``d``: the summary's
+    ``demos``)."""
+    return [
         "## 1. Demonstrations (noise injection)", "",
         f"The PPO anchor ({c['anchor_epochs']} epochs on the true reward) rolled out with "
         f"epsilon-greedy noise at {', '.join(f'{v:g}' for v in c['noise_levels'])}, "
@@ -576,14 +610,26 @@ def _report(s: dict) -> str:
            "not the return):", "", "| snapshot after epoch | mean true return |",
            "|---:|---:|", *[f"| {k} | {v:.1f} |"
                             for k, v in d["true_return_by_snapshot"].items()], ""]
-          if d["true_return_by_snapshot"] else []),
+          if d["true_return_by_snapshot"] else [])]
+
+
+def _features_section(c: dict, features: dict) -> list[str]:
+    """The report's lines on feature learning (``features``: the summary's)."""
+    return [
         "## 2. Learned features", "",
         f"k = {c['k']}, {c['encoders']} encoder(s) ({c['encoders'] * c['k']} features), "
-        f"{c['feature_steps']} gradient steps, {s['features']['seconds']:.0f} s: each head's "
+        f"{c['feature_steps']} gradient steps, {features['seconds']:.0f} s: each head's "
         "loss on a fixed evaluation batch, before -> after (mean over the encoders):", "",
         "| head | before | after |", "|---|---:|---:|",
-        *[f"| {h} | {s['features'][h][0]:.4g} | {s['features'][h][1]:.4g} |" for h in HEADS],
-        "", "![feature learning](features.png)", "",
+        *[f"| {h} | {features[h][0]:.4g} | {features[h][1]:.4g} |" for h in HEADS],
+        "", "![feature learning](features.png)", ""]
+
+
+def _brex_section(c: dict, b: dict) -> list[str]:
+    """The report's lines on B-REX (``b``: ``brex.json``): the chains, the reward's fit and
+    the hypotheses' returns where the demonstrations are silent."""
+    fit, silence = b["fit"], b["silence"]
+    return [
         "## 3. B-REX over the last layer", "",
         f"{c['brex_steps']:,} steps x {c['brex_chains']} chains"
         + (f" per encoder ({b['encoders']}; the posterior mixes them equally)"
@@ -605,7 +651,12 @@ def _report(s: dict) -> str:
           f"{v['std']:.2f} | {v['cvar']:.2f} | {v['min']:.2f} | {v['max']:.2f} | "
           f"{v['below_zero']:.0%} |"
           for name, v in (("forward", silence["forward"]),
-                          ("backward", silence["backward"]))], "",
+                          ("backward", silence["backward"]))], ""]
+
+
+def _pg_section(c: dict, pg_rows: list[dict]) -> list[str]:
+    """The report's lines on the BROIL-PPO runs (``pg_rows``: ``pg_summary.json``)."""
+    return [
         "## 4. BROIL-PPO on the learned posterior", "",
         f"alpha = {c['alpha']:g}, {c['pg_epochs']} epochs x {c['steps_per_epoch']} steps; "
         f"{c['eval_episodes']} evaluation episodes each; posterior E and CVaR under the "
@@ -614,5 +665,4 @@ def _report(s: dict) -> str:
         "|---|---:|---:|---:|---:|",
         *[f"| {r['run']} | {r['true_return']:.1f} +- {r['true_return_std']:.1f} | "
           f"{r['expected_return']:.2f} | {r['cvar']:.2f} | {r['distance']:.1f} |"
-          for r in s["pg"]], "", "![BROIL-PPO](pg.png)", ""]
-    return "\n".join(lines)
+          for r in pg_rows], "", "![BROIL-PPO](pg.png)", ""]

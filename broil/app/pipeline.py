@@ -1,9 +1,10 @@
 """PointBot end to end: ranked demonstrations -> B-REX -> exact BROIL -> BROIL-PPO -> report.
 
-``run_pipeline(out)`` (``broil pipeline``, ``make demo``) runs five stages, each saving its
-output under ``out`` and reused by a later run with the same settings (a stage whose
-settings changed, or one of whose outputs is damaged or missing by its recorded size and
-sha256, runs again, and so does every stage after it):
+``run_pipeline(out)`` (``broil pipeline``, ``make demo``) runs five stages on the stage
+mechanism of ``broil.app.stages``, each saving its output under ``out`` and reused by a
+later run with the same settings (a stage whose settings changed, or one of whose outputs
+is damaged or missing by its recorded size and sha256, runs again, and so does every stage
+after it):
 
   1. ``demos``: scripted demonstrations through / around the obstacle, ranked by their true
      return (collision cost -100): ``demos.npz``, ``preferences.json``;
@@ -14,7 +15,7 @@ sha256, runs again, and so does every stage after it):
      ``lp_frontier.png`` (its line through the optima and every vertex between them,
      ``lp.exact_frontier``);
   4. ``pg``: a short BROIL-PPO run on the continuous ``PointBot-v0`` with the same reward
-     posterior: run directory ``ppo/`` (resumable), ``pg_rollouts.json``,
+     posterior: run directory ``ppo/`` (resumable), ``pg_summary.json``,
      ``pg_trajectories.png``;
   5. ``report``: ``report.md``, one page with the figures, every lam's row and this run's
      wall time beside the compute time of the stages it ran and of those it reused.
@@ -28,8 +29,6 @@ undiscounted episode sums (``episode_*``), the LP's of discounted returns.
 from __future__ import annotations
 
 import json
-import shutil
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -38,6 +37,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Rectangle
 
 from broil._validation import check_alpha, check_int, check_lam, check_positive
+from broil.app.stages import Stages, settings_through, timing_text
 from broil.brex import BrexResult, sample_posterior
 from broil.envs import pointbot_geometry as geo
 from broil.envs import pointbot_grid
@@ -49,7 +49,6 @@ from broil.io import (
     read_npz,
     reading,
     save_npz,
-    sha256_of,
     write_json,
 )
 from broil.plots import plot_brex, plot_frontier, save_figure, snap, subplots
@@ -59,7 +58,6 @@ from pg import Config, run_policy, train
 from pg.evaluation import summarize_episodes
 from pg.threads import check_threads
 
-STAGES = ("demos", "brex", "lp", "pg", "report")
 #: an episode "goes through" the obstacle when it spends at least this many steps inside
 #: (crossing the 30-unit square at top speed 5 takes 6; grazing a corner takes 1 or 2)
 THROUGH_STEPS = 3
@@ -173,6 +171,14 @@ def train_pointbot(spec, run_dir, algo: str = "ppo", alpha: float = 0.95, lam: f
 
 
 # ----------------------------------------------------------------- the main job
+#: the settings each stage's output depends on besides every earlier stage's, in stage order
+STAGE_SETTINGS = {"demos": ("seed", "n_through", "n_around"),
+                  "brex": ("brex_steps", "brex_chains"),
+                  "lp": ("cost_scale", "alpha", "lp_lams"),
+                  "pg": ("lam", "pg_epochs", "pg_steps_per_epoch", "eval_episodes"),
+                  "report": ()}
+
+
 @dataclass
 class PipelineConfig:
     """Settings of ``broil pipeline`` (one flag per field). The defaults finish in about
@@ -221,15 +227,7 @@ class PipelineConfig:
 
     def stage_settings(self, stage: str) -> dict:
         """The settings a stage's output depends on (its own and every earlier stage's)."""
-        keys = {"demos": ("seed", "n_through", "n_around"),
-                "brex": ("brex_steps", "brex_chains"),
-                "lp": ("cost_scale", "alpha", "lp_lams"),
-                "pg": ("lam", "pg_epochs", "pg_steps_per_epoch", "eval_episodes"),
-                "report": ()}
-        out = {}
-        for name in STAGES[: STAGES.index(stage) + 1]:
-            out |= {k: getattr(self, k) for k in keys[name]}
-        return out
+        return settings_through(self, STAGE_SETTINGS, stage)
 
 
 #: the files each stage writes under ``out``: its marker records their sizes and hashes
@@ -240,67 +238,6 @@ OUTPUTS = {"demos": ("demos.npz", "preferences.json"),
            "report": ("summary.json", "report.md")}
 
 
-def _file_record(path: Path) -> dict | None:
-    """{"size", "sha256"} of a file, None when there is none."""
-    if not path.is_file():
-        return None
-    return {"size": path.stat().st_size, "sha256": sha256_of(path)}
-
-
-class Stages:
-    """Bookkeeping of a staged pipeline. A stage's marker ``stages/STAGE.json`` holds its
-    settings (``config.stage_settings(stage)``) and the size and sha256 of each of its
-    ``outputs[stage]``; ``done(stage)`` is true when the settings are the same, every
-    output is still the file it recorded and no earlier stage ran in this run (a stage that
-    runs again makes every later one run, as a settings change does). ``outputs`` defaults
-    to the PointBot pipeline's ``OUTPUTS``, in stage order."""
-
-    def __init__(self, out: Path, config, log, outputs: dict | None = None):
-        self.out, self.config, self.log = out, config, log
-        self.outputs = OUTPUTS if outputs is None else outputs
-        self.ran = False
-        self.damaged: set[str] = set()  # outputs found damaged or missing
-
-    def marker(self, stage: str) -> Path:
-        """The marker file of ``stage``: ``OUT/stages/STAGE.json``."""
-        return self.out / "stages" / f"{stage}.json"
-
-    def done(self, stage: str) -> bool:
-        """Whether ``stage``'s saved output can be reused (see the class)."""
-        path = self.marker(stage)
-        if self.ran or not path.exists():
-            return False
-        try:
-            saved = read_json(path, "pipeline stage marker")
-        except ValueError:
-            self.log(f"[{stage}] {path} is damaged: running the stage again")
-            return False
-        recorded = saved.get("outputs", {})
-        if (saved.get("settings") != json.loads(json.dumps(self.config.stage_settings(stage)))
-                or set(recorded) != set(self.outputs[stage])):  # a marker of an older broil
-            return False
-        for name in self.outputs[stage]:
-            if recorded[name] is None or _file_record(self.out / name) != recorded[name]:
-                self.damaged.add(name)
-                self.log(f"[{stage}] {self.out / name} is damaged or missing: running the "
-                         "stage again")
-                return False
-        return True
-
-    def finish(self, stage: str, seconds: float) -> None:
-        """Write ``stage``'s marker: its settings, compute ``seconds`` and outputs."""
-        self.ran = True
-        write_json(self.marker(stage), {
-            "settings": self.config.stage_settings(stage), "seconds": seconds,
-            "outputs": {name: _file_record(self.out / name) for name in self.outputs[stage]}})
-        self.log(f"[{stage}] done in {seconds:.1f} s")
-
-    def seconds(self) -> float:
-        """Compute time of every stage, whenever it ran."""
-        return sum(json.loads(self.marker(s).read_text()).get("seconds", 0.0)
-                   for s in self.outputs if self.marker(s).exists())
-
-
 def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
                  log=print, progress: bool = True) -> dict:
     """Run (or finish) the five stages; returns the summary written into the report.
@@ -309,154 +246,125 @@ def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
     ``broil.io.DirectoryBusy`` (naming the first) before touching anything."""
     config = config or PipelineConfig()
     with exclusive_directory(out):
-        return _run_pipeline(Path(out), config, log, progress)
+        stages = Stages(Path(out), config, log, OUTPUTS, progress)
+        stages.run("demos", _demos_stage)
+        demo_features, routes, prefs = _read_demos(stages.out)
+        stages.run("brex", _brex_stage, demo_features, prefs)
+        brex_post = RewardPosterior.load(stages.out / "posterior.npz")
+        spec = pointbot_brex_spec(brex_post, config.cost_scale)
+        stages.run("lp", _lp_stage, spec)
+        # a summary of an older broil lacks the episode_* numbers: the stage runs again
+        stages.run("pg", _pg_stage, spec,
+                   reusable=lambda: "episode_cvar" in _read_pg_summary(stages.out))
+        summary = _summary(stages, routes, prefs, brex_post)
+        stages.run_always("report", _report_stage, summary)
+        log(f"wrote {stages.out / 'report.md'}")
+        return summary
 
 
-def _run_pipeline(out: Path, config: PipelineConfig, log, progress: bool) -> dict:
-    stages = Stages(out, config, log)
-    t_all = time.perf_counter()
-    ran: dict[str, float] = {}  # compute seconds of each stage this run ran
-    reused: list[str] = []  # the stages this run took from the saved outputs
+def _demos_stage(stages: Stages) -> None:
+    """1. Scripted demonstrations, ranked by their true return."""
+    out, config = stages.out, stages.config
+    stages.log(f"[demos] {config.n_through} through, {config.n_around} around the obstacle")
+    demos = demo_set(config.n_through, config.n_around, seed=config.seed)
+    prefs = rank_by_return(demos)
+    save_npz(out / "demos.npz", features=np.stack([d.features for d in demos]),
+             routes=np.array([d.route for d in demos]),
+             true_returns=np.array([d.true_return(geo.TRUE_COLLISION_COST) for d in demos]))
+    write_json(out / "preferences.json", [list(map(int, p)) for p in prefs])
 
-    def finish(stage: str, t0: float) -> None:
-        ran[stage] = time.perf_counter() - t0
-        stages.finish(stage, ran[stage])
 
-    def reuse(stage: str) -> None:
-        reused.append(stage)
-        log(f"[{stage}] reused")
-
-    # 1. demonstrations and preferences
-    t0 = time.perf_counter()
-    if not stages.done("demos"):
-        log(f"[demos] {config.n_through} through, {config.n_around} around the obstacle")
-        demos = demo_set(config.n_through, config.n_around, seed=config.seed)
-        prefs = rank_by_return(demos)
-        save_npz(out / "demos.npz", features=np.stack([d.features for d in demos]),
-                 routes=np.array([d.route for d in demos]),
-                 true_returns=np.array([d.true_return(geo.TRUE_COLLISION_COST)
-                                        for d in demos]))
-        write_json(out / "preferences.json", [list(map(int, p)) for p in prefs])
-        finish("demos", t0)
-    else:
-        reuse("demos")
+def _read_demos(out: Path) -> tuple[np.ndarray, np.ndarray, list[tuple]]:
+    """The demonstrations' feature counts (n, 2) and routes (n,), and the preferences."""
     with reading(out / "demos.npz", "demonstration file (.npz)"):
         data = read_npz(out / "demos.npz", ("features", "routes"))
-    demo_features, routes = data["features"], data["routes"]
     prefs = [tuple(p) for p in read_json(out / "preferences.json", "preference list")]
+    return data["features"], data["routes"], prefs
 
-    # 2. B-REX
-    t0 = time.perf_counter()
-    if not stages.done("brex"):
-        log(f"[brex] {config.brex_steps:,} MCMC steps x {config.brex_chains} chains, "
-            f"{len(prefs)} preferences")
-        res = sample_posterior(demo_features, prefs, n_steps=config.brex_steps,
-                               burn_in=min(5_000, config.brex_steps // 10),
-                               thin=20 if config.brex_steps >= 20_000 else 1,
-                               chains=config.brex_chains, seed=config.seed,
-                               progress=progress)
-        post = res.to_posterior(bins=50)
-        res.save(out / "brex_chain.npz")
-        post.save(out / "posterior.npz")
-        plot_brex(res, post, out / "brex.png", feature_names=["inside", "outside"],
-                  title=f"B-REX: {len(routes)} demonstrations, {len(prefs)} preferences")
-        finish("brex", t0)
-    else:
-        reuse("brex")
-    res, brex_post = BrexResult.load(out / "brex_chain.npz"), RewardPosterior.load(
-        out / "posterior.npz")
-    diag = res.diagnostics()
-    spec = pointbot_brex_spec(brex_post, config.cost_scale)
 
-    # 3. exact BROIL on the discretised arena
-    t0 = time.perf_counter()
-    if not stages.done("lp"):
-        lams = np.linspace(0, 1, config.lp_lams)
-        log(f"[lp] exact BROIL frontier, {len(lams)} lams, alpha = {config.alpha}")
-        _, rows, front = lp_switch_lam(spec.posterior, config.alpha, lams)
-        write_json(out / "lp_frontier.json", rows)
-        grid = pointbot_grid(posterior=spec.posterior)  # the arena lp_switch_lam solved
-        # the line through the optima at these lams and at every vertex between them
-        drawn = exact_frontier(grid.mdp, grid.posterior, config.alpha, lams, solved=front)
-        plot_frontier(front, out / "lp_frontier.png", exact=drawn,
-                      title=f"exact BROIL, discretised PointBot, alpha = {config.alpha}")
-        finish("lp", t0)
-    else:
-        reuse("lp")
-    lp_rows = json.loads((out / "lp_frontier.json").read_text())
+def _brex_stage(stages: Stages, demo_features: np.ndarray, prefs: list[tuple]) -> None:
+    """2. The B-REX posterior over the (inside, outside) weights."""
+    out, config = stages.out, stages.config
+    stages.log(f"[brex] {config.brex_steps:,} MCMC steps x {config.brex_chains} chains, "
+               f"{len(prefs)} preferences")
+    res = sample_posterior(demo_features, prefs, n_steps=config.brex_steps,
+                           burn_in=min(5_000, config.brex_steps // 10),
+                           thin=20 if config.brex_steps >= 20_000 else 1,
+                           chains=config.brex_chains, seed=config.seed,
+                           progress=stages.progress)
+    post = res.to_posterior(bins=50)
+    res.save(out / "brex_chain.npz")
+    post.save(out / "posterior.npz")
+    plot_brex(res, post, out / "brex.png", feature_names=["inside", "outside"],
+              title=f"B-REX: {len(demo_features)} demonstrations, {len(prefs)} preferences")
 
-    # 4. BROIL-PPO on the continuous PointBot
-    t0 = time.perf_counter()
-    summary_path = out / "pg_summary.json"
-    if not stages.done("pg") or "episode_cvar" not in json.loads(summary_path.read_text()):
-        log(f"[pg] BROIL-PPO on PointBot-v0: {config.pg_epochs} epochs x "
-            f"{config.pg_steps_per_epoch} steps, alpha = {config.alpha}, lam = {config.lam}")
-        run_dir = out / "ppo"
-        # the run directory may hold a finished or killed run; keep it (reuse or resume)
-        # only if it was made with this stage's settings, which include the posterior's
-        made_with = run_dir / "pipeline_settings.json"
-        settings = json.loads(json.dumps(config.stage_settings("pg")))
-        # (a damaged policy would be reused, not retrained: start the run afresh)
-        if run_dir.exists() and (not made_with.exists() or "ppo/policy.pt" in stages.damaged
-                                 or read_json(made_with, "settings record") != settings):
-            shutil.rmtree(run_dir)
-        write_json(made_with, settings)
-        train_pointbot(spec, run_dir, "ppo", config.alpha, config.lam, config.seed,
-                       config.pg_epochs, config.pg_steps_per_epoch, progress=progress,
-                       threads=config.threads)
-        episodes = rollouts(run_dir, spec, config.eval_episodes)
-        summary = summarize_rollouts(episodes, spec.posterior, config.alpha, config.lam)
-        write_json(out / "pg_summary.json", summary)
-        fig, ax = subplots(figsize=(6, 4))
-        drawn = episodes[:5]
-        plot_trajectories(ax, drawn, title=f"BROIL-PPO, alpha = {config.alpha}, lam = "
-                          f"{config.lam}: {len(drawn)} of {len(episodes)} evaluation episodes")
-        save_figure(fig, out / "pg_trajectories.png")
-        finish("pg", t0)
-    else:
-        reuse("pg")
-    pg = json.loads(summary_path.read_text())
 
-    # 5. the report
-    summary = {
-        "config": asdict(config),
+def _lp_stage(stages: Stages, spec) -> None:
+    """3. The exact BROIL frontier on the discretised arena."""
+    out, config = stages.out, stages.config
+    lams = np.linspace(0, 1, config.lp_lams)
+    stages.log(f"[lp] exact BROIL frontier, {len(lams)} lams, alpha = {config.alpha}")
+    _, rows, front = lp_switch_lam(spec.posterior, config.alpha, lams)
+    write_json(out / "lp_frontier.json", rows)
+    grid = pointbot_grid(posterior=spec.posterior)  # the arena lp_switch_lam solved
+    # the line through the optima at these lams and at every vertex between them
+    drawn = exact_frontier(grid.mdp, grid.posterior, config.alpha, lams, solved=front)
+    plot_frontier(front, out / "lp_frontier.png", exact=drawn,
+                  title=f"exact BROIL, discretised PointBot, alpha = {config.alpha}")
+
+
+def _pg_stage(stages: Stages, spec) -> None:
+    """4. BROIL-PPO on the continuous PointBot, its evaluation and trajectories."""
+    out, config = stages.out, stages.config
+    stages.log(f"[pg] BROIL-PPO on PointBot-v0: {config.pg_epochs} epochs x "
+               f"{config.pg_steps_per_epoch} steps, alpha = {config.alpha}, lam = {config.lam}")
+    run_dir = out / "ppo"
+    # the stage's settings include the posterior's: a run on another one is not resumed
+    stages.keep_run_directory(run_dir, config.stage_settings("pg"))
+    train_pointbot(spec, run_dir, "ppo", config.alpha, config.lam, config.seed,
+                   config.pg_epochs, config.pg_steps_per_epoch, progress=stages.progress,
+                   threads=config.threads)
+    episodes = rollouts(run_dir, spec, config.eval_episodes)
+    summary = summarize_rollouts(episodes, spec.posterior, config.alpha, config.lam)
+    write_json(out / "pg_summary.json", summary)
+    fig, ax = subplots(figsize=(6, 4))
+    drawn = episodes[:5]
+    plot_trajectories(ax, drawn, title=f"BROIL-PPO, alpha = {config.alpha}, lam = "
+                      f"{config.lam}: {len(drawn)} of {len(episodes)} evaluation episodes")
+    save_figure(fig, out / "pg_trajectories.png")
+
+
+def _read_pg_summary(out: Path) -> dict:
+    """The PPO policy's evaluation (``summarize_rollouts``) that the ``pg`` stage saved."""
+    return json.loads((out / "pg_summary.json").read_text())
+
+
+def _summary(stages: Stages, routes: np.ndarray, prefs: list[tuple],
+             brex_post: RewardPosterior) -> dict:
+    """What ``summary.json`` holds and the report shows, from the stages' saved outputs
+    (``routes`` (n,): each demonstration's route)."""
+    res = BrexResult.load(stages.out / "brex_chain.npz")
+    return {
+        "config": asdict(stages.config),
         "demos": {"n": int(len(routes)), "through": int(np.sum(routes == "through")),
                   "preferences": len(prefs)},
         "brex": {"accept_rate": float(res.accept_rate), "boxes": int(brex_post.m),
                  "mean_weights": res.mean_weights.tolist(),
                  "map_weights": res.map_weights.tolist(),
-                 "rhat_max": float(np.max(diag["rhat"]))},
-        "lp": lp_rows, "pg": pg,
-        # wall time of this run (to the report), the compute time of the stages it ran,
-        # and of every stage whenever it ran (from the markers)
-        "seconds": time.perf_counter() - t_all, "ran": ran, "reused": reused,
-        "compute_seconds": stages.seconds(),
-    }
-    write_json(out / "summary.json", summary)
-    (out / "report.md").write_text(_report(summary))
-    stages.finish("report", 0.0)
-    log(f"wrote {out / 'report.md'}")
-    return summary
+                 "rhat_max": float(np.max(res.diagnostics()["rhat"]))},
+        "lp": json.loads((stages.out / "lp_frontier.json").read_text()),
+        "pg": _read_pg_summary(stages.out),
+        **stages.timing()}
+
+
+def _report_stage(stages: Stages, summary: dict) -> None:
+    """5. ``summary.json`` and ``report.md``."""
+    write_json(stages.out / "summary.json", summary)
+    (stages.out / "report.md").write_text(_report(summary))
 
 
 #: the report's LP table lists every lam up to this many; beyond, an even subset
 REPORT_MAX_ROWS = 41
-
-
-def _timing(s: dict) -> str:
-    """The report's sentence on time: this run's wall time, the compute time of the stages
-    it ran, and which stages it reused (with their compute time when they ran)."""
-    ran = {k: v for k, v in s.get("ran", {}).items() if k != "report"}
-    reused = [k for k in s.get("reused", []) if k != "report"]
-    ran_s = sum(ran.values())
-    text = (f"Wall time of this run: {s['seconds']:.1f} s, of which {ran_s:.1f} s computing "
-            f"the stages it ran ({', '.join(ran) or 'none'}).")
-    if not reused:
-        return text + " No stage was reused from an earlier run."
-    earlier = max(0.0, s["compute_seconds"] - ran_s)
-    return text + (f" Reused from an earlier run: {', '.join(reused)} ({earlier:.1f} s of "
-                   f"computing when they ran); all stages together: "
-                   f"{s['compute_seconds']:.1f} s of computing.")
 
 
 def _fixed(x: float, digits: int) -> str:
@@ -493,7 +401,7 @@ def _report(s: dict) -> str:
     w_in, w_out = (c["cost_scale"] * w for w in b["mean_weights"])
     lines = [
         "# broil pipeline: PointBot from ranked demonstrations to a robust policy", "",
-        f"Seed {c['seed']}. {_timing(s)}", "",
+        f"Seed {c['seed']}. {timing_text(s)}", "",
         "## 1. Demonstrations and B-REX", "",
         f"{s['demos']['n']} scripted demonstrations ({s['demos']['through']} through the "
         f"obstacle), ranked by their true return (collision cost "

@@ -1,0 +1,86 @@
+"""What several ``broil`` commands share: the alpha and lam help texts, the flags of the
+exact solvers (``lp``, ``frontier``), ``--threads``, comma-separated numbers and the printed
+table."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from broil.envs import TABULAR_ENVS
+from broil.plots import snap
+from pg.threads import DEFAULT_THREADS
+
+ALPHA_HELP = ("CVaR tail level in [0, 1): CVaR averages the worst (1 - alpha) of the posterior; "
+              "higher alpha = more risk-averse")
+LAM_HELP = ("weight on the expected return in [0, 1]: lam * E + (1 - lam) * CVaR; "
+            "lam = 1 is risk-neutral, lower lam = more risk-averse")
+
+
+def add_threads_flag(parser) -> None:
+    """``--threads``: torch threads, ``pg.threads.DEFAULT_THREADS`` by default."""
+    parser.add_argument("--threads", type=int, default=DEFAULT_THREADS,
+                        help=f"torch threads (default {DEFAULT_THREADS}: small networks gain "
+                        "nothing from more, and on a busy machine extra threads spin)")
+
+
+def add_exact_solver_flags(parser, lam: bool) -> None:
+    """The flags of the exact commands (``lp``, ``frontier``): ``--env`` (a tabular
+    environment), ``--alpha``, ``--lam`` when ``lam``, ``--solver``, ``--method``, ``--out``."""
+    parser.add_argument("--env", default="pointbot-grid", choices=sorted(TABULAR_ENVS),
+                        help="tabular environment (default: pointbot-grid)")
+    parser.add_argument("--alpha", type=float, default=0.95,
+                        help=ALPHA_HELP + " (default 0.95)")
+    if lam:
+        parser.add_argument("--lam", type=float, default=0.5, help=LAM_HELP + " (default 0.5)")
+    parser.add_argument("--solver", default="clarabel", choices=["clarabel", "highs"],
+                        help="LP solver (default: clarabel)")
+    parser.add_argument("--method", default="auto", choices=["auto", "lp", "colgen"],
+                        help="lp: Eq. 7; colgen: column generation with a certified gap; "
+                             "auto (default): colgen from 10,000 state-action pairs")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="output folder (default: results/<command>-<env>)")
+
+
+def solution_row(env, solution) -> dict:
+    """The printed and saved row of an exact solution: its summary, the discounted time
+    in the risky region (``time_in_obstacle`` or ``time_in_risk``; nan where the
+    environment has none) and the solve time."""
+    risk_time = (float("nan") if env.risk_feature is None
+                 else float(solution.feature_expectations[env.risk_feature]))
+    return solution.summary() | {
+        "time_in_" + ("obstacle" if env.info.get("obstacles") else "risk"): risk_time,
+        "solve_time_s": solution.solve_time,
+    }
+
+
+def parse_floats(text: str, flag: str) -> list[float]:
+    """The comma-separated numbers of a flag's value; ``ValueError`` naming ``flag``."""
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError as exc:
+        raise ValueError(f"{flag} must be comma-separated numbers, got {text!r}") from exc
+
+
+def _fmt(x) -> str:
+    return f"{x:.4g}" if isinstance(x, float) else str(x)
+
+
+def _shown(values: list) -> list:
+    """A column as the table shows it: floats within ``broil.plots.SHOW_REL_TOL`` of each
+    other equal, and of 0 zero (not 8.8e-10)."""
+    if values and all(isinstance(v, float) for v in values):
+        return [float(v) for v in snap(values)]
+    return values
+
+
+def print_table(rows: list[dict], columns: list[str], file=None) -> None:
+    """Print ``columns`` of ``rows`` as a right-aligned text table (stdout by default);
+    values within display tolerance of each other in a column print equal."""
+    file = sys.stdout if file is None else file
+    shown = {c: _shown([r[c] for r in rows]) for c in columns}
+    cells = [[_fmt(shown[c][i]) for c in columns] for i in range(len(rows))]
+    widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(columns)]
+    print("  ".join(c.rjust(w) for c, w in zip(columns, widths, strict=True)), file=file)
+    for row in cells:
+        print("  ".join(v.rjust(w) for v, w in zip(row, widths, strict=True)), file=file)

@@ -1,0 +1,67 @@
+"""``broil frontier``: expected return against CVaR of exact BROIL over a grid of lam."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from broil.app.commands.common import (
+    LAM_HELP,
+    add_exact_solver_flags,
+    parse_floats,
+    print_table,
+    solution_row,
+)
+from broil.envs import make_tabular
+from broil.io import write_json
+from broil.plots import plot_frontier
+from lp import DEFAULT_LAMS, baselines, exact_frontier, frontier
+
+
+def add_parser(subparsers):
+    """Add ``broil frontier`` to ``subparsers``; returns its parser."""
+    parser = subparsers.add_parser(
+        "frontier", help="expected return vs CVaR of exact BROIL over lam",
+        description="Solve exact BROIL over a grid of lam at one alpha; print the table and "
+                    "write the frontier plot.")
+    add_exact_solver_flags(parser, lam=False)
+    parser.add_argument("--lams", default=None,
+                        help="comma-separated lam values (default: 0, 0.05, ..., 1). "
+                        + LAM_HELP)
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args) -> int:
+    """``broil frontier``: the exact frontier over lam with the baselines; prints the
+    rows, writes the plot. Returns the exit status; ``ValueError`` for a bad ``--lams``."""
+    env = make_tabular(args.env)
+    out = args.out or Path("results") / f"frontier-{args.env}"
+    lams = DEFAULT_LAMS if args.lams is None else parse_floats(args.lams, "--lams")
+    print(f"{env.name}: {env.mdp}, posterior of m={env.posterior.m} rewards, alpha={args.alpha}")
+    start = time.perf_counter()
+
+    def progress(i, n, sol):
+        print(f"\r  solved {i}/{n} (lam={sol.lam:g})", end="", file=sys.stderr, flush=True)
+
+    front = frontier(env.mdp, env.posterior, args.alpha, lams, solver=args.solver,
+                     method=args.method, progress=progress)
+    print(file=sys.stderr)
+    rows = [solution_row(env, s) for s in front.solutions]
+    print_table(rows, list(rows[0]))
+    base = baselines(env.mdp, env.posterior, args.alpha, 0.5, solver=args.solver)
+    print("\nbaselines (evaluated exactly; objective at lam = 0.5):")
+    print_table([{"policy": name} | ev.summary() for name, ev in base.items()],
+                ["policy", "expected_return", "cvar", "var", "objective"])
+    print(f"total time {time.perf_counter() - start:.2f} s")
+    write_json(out / "frontier.json", {
+        "env": env.name, "alpha": args.alpha, "rows": rows,
+        "baselines": {name: ev.summary() for name, ev in base.items()},
+    })
+    exact = exact_frontier(env.mdp, env.posterior, args.alpha, lams, solver=args.solver,
+                           method=args.method, solved=front)  # its line: every vertex
+    plot = plot_frontier(front, out / "frontier.png", baselines=base, exact=exact,
+                         title=f"{env.name}: exact BROIL frontier, alpha = {args.alpha}")
+    print(f"wrote {out / 'frontier.json'} and {plot}")
+    return 0

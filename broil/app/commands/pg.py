@@ -1,0 +1,68 @@
+"""``broil pg``: policy-gradient BROIL (RTG / VPG / PPO) on a gymnasium environment.
+
+Its training flags are the fields of ``pg.Config`` (``broil.app.flags``): their defaults
+and help texts live there.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from broil.app.commands.common import add_threads_flag, print_table
+from broil.app.flags import add_dataclass_flags, field_names, values
+from pg import Config, Estimator, evaluate, train
+
+#: every ``pg.Config`` field is a flag
+PG_FIELDS = field_names(Config)
+
+
+def add_parser(subparsers):
+    """Add ``broil pg`` to ``subparsers``; returns its parser."""
+    parser = subparsers.add_parser(
+        "pg", help="policy-gradient BROIL (RTG / VPG / PPO) on a gymnasium environment",
+        description="Train a BROIL policy with policy gradients. Writes RUN_DIR with "
+                    "config.json, metrics.csv (per epoch), checkpoint.pt and policy.pt.")
+    add_dataclass_flags(parser.add_argument_group("training settings (pg.Config)"), Config,
+                        PG_FIELDS)
+    estimator = parser.add_argument_group("estimator options (pg.Estimator)")
+    estimator.add_argument("--average-last", type=float, default=0.0,
+                           help="fraction in [0, 1) of the epochs, the last ones, whose "
+                                "policy weights are averaged into the returned policy "
+                                "(default %(default)s: the last epoch's)")
+    estimator.add_argument("--surrogate-weights", action=argparse.BooleanOptionalAction,
+                           default=False,
+                           help="PPO: recompute the BROIL weights before every policy step "
+                                "at the first-order surrogate returns (default %(default)s)")
+    add_threads_flag(parser)
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in --out from its last checkpoint")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="run directory (default results/pg/ENV-POSTERIOR-ALGO-a-l-s)")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args) -> int:
+    """``broil pg``: train policy-gradient BROIL (``pg.train``) into a run directory.
+    Returns the exit status.
+    ``ValueError`` for a bad option (``main`` prints it)."""
+    config = Config(**values(args, PG_FIELDS))
+    out = args.out or Path("results/pg") / (
+        f"{args.env}-{args.posterior}-{args.algo}-a{args.alpha:g}-l{args.lam:g}-s{args.seed}")
+    if not args.resume and (out / "checkpoint.pt").exists():
+        raise ValueError(f"{out} already holds a run: pass --resume to continue it, or --out")
+    estimator = Estimator(average_last=args.average_last,
+                          surrogate_weights=args.surrogate_weights)
+    result = train(config, run_dir=out, progress=not args.no_progress, resume=args.resume,
+                   threads=args.threads, estimator=estimator)
+    columns = ["epoch", "true_return", "discounted_expected_return", "discounted_cvar",
+               "discounted_var", "kl", "entropy", "steps_per_second"]
+    print_table([result.history[-1]], columns)
+    ev = evaluate(out, episodes=10, threads=args.threads)
+    print(f"evaluation over 10 episodes: true return {ev['true_return']:.1f}, posterior "
+          f"E {ev['episode_expected_return']:.1f}, CVaR {ev['episode_cvar']:.1f} "
+          "(undiscounted episode returns)")
+    print(f"wrote {out}/ (config.json, metrics.csv, checkpoint.pt, policy.pt)")
+    return 0

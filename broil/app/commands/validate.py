@@ -1,0 +1,291 @@
+"""``broil validate``: LP versus policy gradient on tabular MDPs, in three modes.
+
+* one environment and method (the default, ``run_one``): the relative gap to the LP
+  optimum at each (alpha, lam);
+* ``--all`` (``run_table``): the whole agreement table, every environment x method x
+  setting x seed on a process pool, resumable;
+* ``--gradient`` (``run_gradient_check``): every estimator's sampled gradient against the
+  exact one over the number of episodes, resumable.
+
+Each mode's flags are in an argument group whose title names the modes it applies to.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from broil.app.agreement import ENVS as VALIDATION_ENVS
+from broil.app.agreement import (
+    GRADIENT_EPISODES,
+    GRADIENT_POLICIES,
+    GRADIENT_VARIANTS,
+    SAMPLED_METHODS,
+    TARGETS,
+    agreement_table,
+    gradient_errors,
+    gradient_summary,
+    markdown_summary,
+    measure,
+)
+from broil.app.commands.common import ALPHA_HELP, LAM_HELP, parse_floats, print_table
+from broil.envs import mdp_and_posterior
+from broil.io import write_json
+from broil.plots import plot_agreement_frontier, plot_gap_history, plot_gradient_errors
+from lp import exact_frontier
+from pg import tabular
+from pg.core import ADVANTAGE_SCALINGS
+
+#: the default mode as the titles of the argument groups name it
+MODE_ONE = "one environment and method (default)"
+
+
+def add_parser(subparsers):
+    """Add ``broil validate`` to ``subparsers``: its flags in one argument group per set
+    of modes they apply to. Returns its parser."""
+    parser = subparsers.add_parser(
+        "validate", help="LP versus policy gradient: the relative gap to the exact optimum",
+        description="Train BROIL with a policy-gradient method on a tabular MDP for each "
+                    "(alpha, lam), evaluate the policy exactly, and compare with the LP: "
+                    "gap = (LP - PG) / (LP - uniform policy). Three modes. One environment "
+                    "and method (the default): 25 settings on one process, about 4-11 "
+                    "minutes for a sampled method; writes OUT/agreement.json, frontier.png "
+                    "and gap_history.png. --all: the whole table (3 methods x 4 "
+                    "environments x 25 settings, about 41 minutes on 2 cores, resumable); "
+                    "writes OUT/table.md and one folder of rows per environment, method and "
+                    "seed. --gradient: the gradient check instead, every estimator's "
+                    "sampled gradient against the exact one over the number of episodes "
+                    "(0.5-7 minutes per environment); writes OUT/gradient.json and "
+                    "gradient.png. Each group of flags below names the modes it applies to.")
+    mode = parser.add_argument_group(
+        "mode", f"{MODE_ONE} unless --all or --gradient is given (--gradient wins over --all)")
+    mode.add_argument("--all", action="store_true", help="run the whole table")
+    mode.add_argument("--gradient", action="store_true", help="run the gradient check")
+    every = parser.add_argument_group("every mode")
+    every.add_argument("--out", type=Path, default=None,
+                       help="output folder (default results/validate-ENV-METHOD; with "
+                            "--all results/validate; with --gradient "
+                            "results/validate-gradient-ENV)")
+    _add_one_and_gradient_flags(parser.add_argument_group(f"{MODE_ONE} and --gradient"))
+    _add_one_flags(parser.add_argument_group(f"{MODE_ONE} only"))
+    _add_one_and_table_flags(parser.add_argument_group(f"{MODE_ONE} and --all"))
+    _add_table_flags(parser.add_argument_group(
+        "--all only (the whole agreement table)",
+        "every environment x sampled method x (alpha, lam) x seed on a process pool, "
+        "resumable (each setting's row is kept in OUT/ENV-METHOD-sSEED/); prints the "
+        "summary table"))
+    _add_gradient_flags(parser.add_argument_group(
+        "--gradient only (the gradient check)",
+        "relative error |g_hat - g| / |g| and cosine of the estimators rtg, gae (exact "
+        "successor-feature critic), paper (Eq. 9 weights), gae without gamma^t and "
+        "all-actions (every action's exact advantage), against "
+        "pg.tabular.exact_gradient, at --alpha and --lam; the slope of log error against "
+        "log episodes is fitted from 1,000 episodes up (nan without two episode counts of "
+        "1,000 or more); resumable (finished points are kept in OUT)"))
+    parser.set_defaults(func=run)
+    return parser
+
+
+def _add_one_and_gradient_flags(group) -> None:
+    group.add_argument("--env", default="lava", choices=VALIDATION_ENVS,
+                       help="tabular environment (default %(default)s)")
+
+
+def _add_one_flags(group) -> None:
+    group.add_argument("--method", default="ppo", choices=tabular.METHODS,
+                       help="exact (natural gradient from exact quantities, no sampling) or a "
+                            "sampled method (default %(default)s)")
+    group.add_argument("--seed", type=int, default=0,
+                       help="training seed; for random-mdp also the seed of the MDP "
+                            "(default %(default)s)")
+
+
+def _add_one_and_table_flags(group) -> None:
+    group.add_argument("--alphas", default="0,0.5,0.9,0.95,0.99",
+                       help="comma-separated alphas (default %(default)s). " + ALPHA_HELP)
+    group.add_argument("--lams", default="0,0.25,0.5,0.75,1",
+                       help="comma-separated lams (default %(default)s). " + LAM_HELP)
+    group.add_argument("--epochs", type=int, default=None,
+                       help="epochs per run (sampled methods; default: that of "
+                       "pg.tabular.train, " + ", ".join(
+                           f"{values['epochs']} for {method.upper()}"
+                           for method, values in tabular.SAMPLED_DEFAULTS.items()) + ")")
+    group.add_argument("--pi-lr", type=float, default=None,
+                       help="policy learning rate of the sampled methods (default: "
+                            "pg.tabular.SAMPLED_DEFAULTS, 3e-2 for PPO, 5e-2 for VPG and RTG, "
+                            "which take one step per epoch)")
+    group.add_argument("--advantage-scaling", choices=ADVANTAGE_SCALINGS, default=None,
+                       help="how the sampled methods scale each batch's advantages "
+                            "(pg.Config.advantage_scaling; default: standardize, minus the "
+                            "mean over the standard deviation)")
+    group.add_argument("--all-actions", action=argparse.BooleanOptionalAction, default=None,
+                       help="VPG and PPO: the all-action policy gradient, every action's "
+                            "advantage from the count model "
+                            "(pg.tabular.CountModel(all_actions=True)); "
+                            "--no-all-actions: the sampled action's (default: "
+                            "pg.tabular.SAMPLED_DEFAULTS)")
+
+
+def _add_table_flags(group) -> None:
+    group.add_argument("--methods", default=",".join(SAMPLED_METHODS),
+                       help="methods of the table (default %(default)s)")
+    group.add_argument("--envs", default=",".join(VALIDATION_ENVS),
+                       help="environments of the table (default %(default)s)")
+    group.add_argument("--table-seeds", default="0",
+                       help="training seeds of the table (default %(default)s); the "
+                            "random MDP stays the one of seed 0 (with one --env, --seed "
+                            "picks the random MDP too)")
+    group.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+
+
+def _add_gradient_flags(group) -> None:
+    group.add_argument("--alpha", type=float, default=0.9, help=ALPHA_HELP + " (default 0.9)")
+    group.add_argument("--lam", type=float, default=0.5, help=LAM_HELP + " (default 0.5)")
+    group.add_argument("--episodes", default=",".join(map(str, GRADIENT_EPISODES)),
+                       help="numbers of episodes (default %(default)s)")
+    group.add_argument("--seeds", type=int, default=3, help="seeds per point (default 3)")
+    group.add_argument("--policies", default=",".join(GRADIENT_POLICIES),
+                       help="policies to check the gradient at (default %(default)s)")
+
+
+def run(args) -> int:
+    """``broil validate``: LP versus policy gradient on one environment and method
+    (``run_one``), ``--all`` for the whole table (``run_table``), ``--gradient`` for the
+    gradient check (``run_gradient_check``; it wins over ``--all``). Returns the exit
+    status; ``ValueError`` for a bad option (``main`` prints it)."""
+    if args.gradient:
+        return run_gradient_check(args)
+    if args.all:
+        return run_table(args)
+    return run_one(args)
+
+
+def run_one(args) -> int:
+    """``broil validate``: LP versus policy gradient on one environment and method, at
+    every (alpha, lam) of ``--alphas`` x ``--lams``. Returns the exit status.
+    ``ValueError`` for a bad option, e.g. a sampled method's option with ``--method
+    exact`` (``main`` prints it)."""
+    alphas, lams = parse_floats(args.alphas, "--alphas"), parse_floats(args.lams, "--lams")
+    out = args.out or Path("results") / f"validate-{args.env}-{args.method}"
+    target = TARGETS[args.method]
+    print(f"{args.env}, {args.method}: gap = (LP - PG) / (LP - uniform); target < {target:g}")
+
+    def progress(row):
+        print(f"  alpha={row['alpha']:g} lam={row['lam']:g}: gap {row['gap']:.2e} "
+              f"({row['seconds']:.1f} s)", file=sys.stderr, flush=True)
+
+    options = _sampled_options(args)
+    if options and args.method == "exact":
+        raise ValueError("--pi-lr, --advantage-scaling and --all-actions are options of "
+                         "the sampled methods, not of --method exact")
+    rows = measure(args.env, args.method, alphas, lams, seed=args.seed, epochs=args.epochs,
+                   progress=progress, **options)
+    print_table([{k: r[k] for k in ("alpha", "lam", "lp_objective", "objective", "gap")}
+                 | {"ok": "yes" if r["gap"] < target else "NO"} for r in rows],
+                ["alpha", "lam", "lp_objective", "objective", "gap", "ok"])
+    n_ok = sum(r["gap"] < target for r in rows)
+    print(f"{n_ok} of {len(rows)} settings within the target; worst gap "
+          f"{max(r['gap'] for r in rows):.2e}")
+    write_json(out / "agreement.json", rows)
+    mdp, post = mdp_and_posterior(args.env, args.seed)
+    plot_alpha = 0.95 if 0.95 in alphas else alphas[-1]
+    front = exact_frontier(mdp, post, plot_alpha, sorted(set(lams) | {0.0, 0.5, 1.0}))
+    plot_agreement_frontier(front, rows, out / "frontier.png",
+                            title=f"{args.env}: {args.method} on the exact frontier")
+    plot_gap_history(rows, out / "gap_history.png",
+                     title=f"{args.env}: {args.method}, gap to the LP over training")
+    print(f"wrote {out}/agreement.json, frontier.png, gap_history.png")
+    return 0
+
+
+def _sampled_options(args) -> dict:
+    """The ``pg.Config`` options that ``broil validate`` sets over
+    ``pg.tabular.SAMPLED_DEFAULTS`` (those given on the command line)."""
+    given = {"pi_lr": args.pi_lr, "advantage_scaling": args.advantage_scaling,
+             "all_actions": args.all_actions}
+    return {name: value for name, value in given.items() if value is not None}
+
+
+def run_table(args) -> int:
+    """``broil validate --all``: the agreement table over every environment and
+    method. Returns the exit status.
+    ``ValueError`` for a bad option (``main`` prints it), e.g. ``--all-actions`` with
+    reward-to-go among the methods."""
+    out = args.out or Path("results/validate")
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    envs = [e.strip() for e in args.envs.split(",") if e.strip()]
+    if not methods or set(methods) - set(tabular.METHODS):
+        raise ValueError(f"--methods must be among {tabular.METHODS}, got {args.methods!r}")
+    if not envs or set(envs) - set(VALIDATION_ENVS):
+        raise ValueError(f"--envs must be among {VALIDATION_ENVS}, got {args.envs!r}")
+    seeds = [int(x) for x in parse_floats(args.table_seeds, "--table-seeds")]
+    if args.all_actions and "rtg" in methods:
+        raise ValueError("--all-actions is for vpg and ppo (reward-to-go has no critic): "
+                         "leave rtg out of --methods")
+    start = time.perf_counter()
+    folders = agreement_table(out, envs, methods, parse_floats(args.alphas, "--alphas"),
+                              parse_floats(args.lams, "--lams"), seeds, args.epochs,
+                              args.workers, log=lambda line: print(line, flush=True),
+                              options=_sampled_options(args))
+    summary = markdown_summary(folders)
+    (out / "table.md").write_text(summary + "\n")
+    print(summary)
+    print(f"wrote {out}/table.md ({(time.perf_counter() - start) / 60:.1f} min in this run)")
+    return 0
+
+
+def run_gradient_check(args) -> int:
+    """``broil validate --gradient``: the sampled against the exact gradient.
+    Returns the exit status.
+    ``ValueError`` for a bad option (``main`` prints it)."""
+    out = args.out or Path("results") / f"validate-gradient-{args.env}"
+    episodes = [int(n) for n in parse_floats(args.episodes, "--episodes")]
+    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    bad = set(policies) - set(GRADIENT_POLICIES)
+    if bad or not policies:
+        raise ValueError(f"--policies must be among {GRADIENT_POLICIES}, got {args.policies!r}")
+    if args.seeds < 1 or not episodes or min(episodes) < 1:
+        raise ValueError("--seeds and every --episodes must be at least 1")
+    saved = out / "gradient_rows.json"
+    others, rows, done = _saved_estimates(saved, {"env": args.env, "alpha": args.alpha,
+                                                  "lam": args.lam})
+    print(f"{args.env}: gradient check at alpha={args.alpha:g}, lam={args.lam:g}; "
+          f"{len(rows)} estimates kept from an earlier run")
+
+    def progress(new):
+        rows.extend(new)
+        write_json(saved, others + rows)
+        r = new[0]
+        print(f"  {r['policy']} N={r['episodes']} seed {r['seed']}: " + ", ".join(
+            f"{x['estimator']} {x['rel_error']:.3g}" for x in new) + f" ({r['seconds']:.1f} s)",
+            file=sys.stderr, flush=True)
+
+    gradient_errors(args.env, args.alpha, args.lam, policies, episodes,
+                    seeds=range(args.seeds), progress=progress, skip=done)
+    summary = gradient_summary(rows)
+    print_table(summary, ["policy", "estimator", "episodes", "rel_error", "cosine", "slope"])
+    write_json(out / "gradient.json", {"env": args.env, "alpha": args.alpha,
+                                       "lam": args.lam, "rows": rows, "summary": summary})
+    plot_gradient_errors(rows, out / "gradient.png",
+                         title=f"{args.env}: sampled against exact gradient, alpha = "
+                               f"{args.alpha:g}, lam = {args.lam:g}")
+    print(f"wrote {out}/gradient.json, gradient.png")
+    return 0
+
+
+def _saved_estimates(saved: Path, setting: dict) -> tuple[list, list, set]:
+    """What an earlier gradient check saved in ``saved``: the rows of other settings, the
+    rows of ``setting`` ({"env", "alpha", "lam"}) kept, and the (policy, episodes, seed) of
+    those. An estimate is kept only with every estimator of today (older runs had fewer)."""
+    every = json.loads(saved.read_text()) if saved.exists() else []
+    others = [r for r in every if any(r[k] != v for k, v in setting.items())]
+    rows = [r for r in every if all(r[k] == v for k, v in setting.items())]
+    labels = set(GRADIENT_VARIANTS.values())
+    have = {}
+    for r in rows:
+        have.setdefault((r["policy"], r["episodes"], r["seed"]), set()).add(r["estimator"])
+    done = {key for key, estimators in have.items() if labels <= estimators}
+    return others, [r for r in rows if (r["policy"], r["episodes"], r["seed"]) in done], done
