@@ -275,15 +275,24 @@ class StackedAdam:
         step_size = torch.tensor(self.lr / (1 - beta1 ** steps), dtype=torch.float32)
         bias2_sqrt = torch.tensor((1 - beta2 ** steps) ** 0.5, dtype=torch.float32)
         mask = torch.as_tensor(active)
+        everyone = bool(active.all())  # the same arithmetic in place, without the masks
         for p, m, v in zip(self.params, self.exp_avg, self.exp_avg_sq, strict=True):
             shape = (-1,) + (1,) * (p.dim() - 1)  # broadcast (K,) over an agent's slice
-            keep = mask.view(shape)
-            m.copy_(torch.where(keep, m.lerp(p.grad, 1 - beta1), m))
-            v.copy_(torch.where(keep, (v * beta2).addcmul_(p.grad, p.grad, value=1 - beta2),
-                                v))
+            if everyone:
+                m.lerp_(p.grad, 1 - beta1)
+                v.mul_(beta2).addcmul_(p.grad, p.grad, value=1 - beta2)
+            else:
+                keep = mask.view(shape)
+                m.copy_(torch.where(keep, m.lerp(p.grad, 1 - beta1), m))
+                v.copy_(torch.where(keep, (v * beta2).addcmul_(p.grad, p.grad,
+                                                               value=1 - beta2), v))
             denom = (v.sqrt() / bias2_sqrt.view(shape)).add_(self.eps)
             # addcdiv_(m, denom, value=-step_size) computes p + (value * m) / denom
-            p.copy_(torch.where(keep, p + (-step_size.view(shape) * m) / denom, p))
+            step = (-step_size.view(shape) * m) / denom
+            if everyone:
+                p.add_(step)
+            else:
+                p.copy_(torch.where(keep, p + step, p))
 
     def set_lr(self, lr: float) -> None:
         """The learning rate of the following steps, one for every agent (``anneal_lr``)."""
