@@ -52,7 +52,16 @@ class StackedMLP:
                        .requires_grad_() for i in range(len(layers[0]))]
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        return self.agent(x[0], 0)[None] if len(self.weights[0]) == 1 else self._stacked(x)
+        if len(self.weights[0]) > 1:
+            return self._stacked(x)
+        # one agent: its layers as views (no copy in the backward pass)
+        last = len(self.weights) - 1
+        x = x[0]
+        for layer, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            x = F.linear(x, w.view(w.shape[1:]), b.view(-1))
+            if layer < last:
+                x = torch.tanh(x)
+        return x[None]
 
     def _stacked(self, x):
         last = len(self.weights) - 1
@@ -181,13 +190,13 @@ class StackedAgents:
             logits = self.pi(self.observations(obs))
             logits = logits - logits.logsumexp(dim=-1, keepdim=True)  # as Categorical's
             probs = torch.softmax(logits, dim=-1)
-            act = torch.stack([torch.multinomial(p, 1, True, generator=g).T.reshape(-1)
-                               for p, g in zip(probs, generators, strict=True)])
+            act = stack([torch.multinomial(p, 1, True, generator=g).T.reshape(-1)
+                         for p, g in zip(probs, generators, strict=True)])
             return act, logits.gather(-1, act[..., None])[..., 0]
         dist = self.distribution(obs)
         loc, scale = dist.loc, dist.scale.expand_as(dist.loc)  # Normal.sample, per agent
-        act = torch.stack([torch.normal(m, s, generator=g)
-                           for m, s, g in zip(loc, scale, generators, strict=True)])
+        act = stack([torch.normal(m, s, generator=g)
+                     for m, s, g in zip(loc, scale, generators, strict=True)])
         return act, self.log_prob(dist, act)
 
     def refresh_normalizers(self, batch: dict) -> None:
@@ -335,6 +344,11 @@ class StackedAdam:
         except (KeyError, TypeError, RuntimeError, IndexError) as exc:
             raise ValueError(f"optimiser state does not fit the networks: "
                              f"{exc!r}") from exc
+
+
+def stack(tensors: list[torch.Tensor]) -> torch.Tensor:
+    """``torch.stack``, a view for one tensor."""
+    return tensors[0][None] if len(tensors) == 1 else torch.stack(tensors)
 
 
 def to_module(x: torch.Tensor, kind: str) -> torch.Tensor:

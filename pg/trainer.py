@@ -189,8 +189,11 @@ def collect(envs, agents: StackedAgents, generators, configs: list[Config], epoc
     running_true, lengths = np.zeros(K * E), np.zeros(K * E, dtype=int)
     episodes = [{"features": [], "true_return": [], "length": []} for _ in range(K)]
 
+    # the networks' input: the (K * n, S) arrays themselves for the state tables, else the
+    # (K, n, d) float32 tensor, made once per step (s_{t+1}'s serves the next draw too)
     if getattr(envs, "one_hot_observations", False) and agents.discrete:
         tables = state_tables(agents, obs.shape[-1], k, seeds)
+        as_input = np.asarray
 
         def sample(x):  # (K * E, S) one-hot to actions and log-probabilities (K * E,)
             drawn = [tables[i].sample(x[i * E:(i + 1) * E]) for i in range(K)]
@@ -202,22 +205,23 @@ def collect(envs, agents: StackedAgents, generators, configs: list[Config], epoc
             return np.concatenate([tables[i].successor(x[i * n:(i + 1) * n])
                                    for i in range(K)])
     else:
-        def stacked(x):  # (K * n, d) to the (K, n, d) float32 tensor the networks take
+        def as_input(x):
             return torch.as_tensor(x, dtype=torch.float32).reshape(K, -1, x.shape[-1])
 
         def sample(x):
-            act, logp = agents.sample(stacked(x), generators)
+            act, logp = agents.sample(x, generators)
             return act.numpy().reshape(K * E, *act.shape[2:]), logp.numpy().reshape(K * E)
 
         def successor_of(x):
             if agents.vf is None:
-                return np.zeros((len(x), k))
-            return agents.values(stacked(x)).numpy().reshape(len(x), k)
+                return np.zeros((K * x.shape[1], k))
+            return agents.values(x).numpy().reshape(-1, k)
 
     with torch.no_grad():
-        successor = successor_of(obs)
+        obs_in = as_input(obs)
+        successor = successor_of(obs_in)
         for _ in range(T):
-            act_np, logp = sample(obs)
+            act_np, logp = sample(obs_in)
             env_act = np.clip(act_np, space.low, space.high) if isinstance(
                 space, gym.spaces.Box) else act_np
             next_obs, _, terminated, truncated, info = envs.step(env_act)
@@ -228,12 +232,14 @@ def collect(envs, agents: StackedAgents, generators, configs: list[Config], epoc
             # where an episode ended of its true final state: each call of one shape
             # (every agent's E rows) whatever the other agents' environments did, so agent
             # i's numbers never depend on theirs
-            upcoming = successor_of(next_obs)
+            next_in = as_input(next_obs)
+            upcoming = successor_of(next_in)
             next_successor = upcoming
             if done.any():
                 final_obs = next_obs.copy()
                 final_obs[done] = np.stack(info["final_obs"][done])
-                next_successor = np.where(done[:, None], successor_of(final_obs), upcoming)
+                next_successor = np.where(done[:, None], successor_of(as_input(final_obs)),
+                                          upcoming)
             for name, value in (("obs", obs), ("act", act_np), ("logp", logp),
                                 ("features", phi), ("successor", successor),
                                 ("next_successor", next_successor),
@@ -251,7 +257,7 @@ def collect(envs, agents: StackedAgents, generators, configs: list[Config], epoc
                 eps["length"].append(lengths[j])
                 running_features[j] = 0.0
                 discount[j], running_true[j], lengths[j] = 1.0, 0.0, 0
-            obs, successor = next_obs, upcoming
+            obs, obs_in, successor = next_obs, next_in, upcoming
     batch = {name: np.asarray(v).reshape(T, K, E, *np.shape(v[0])[1:])
              for name, v in buf.items()}
     # the last step of each environment ends the segment: GAE stops and bootstraps there
