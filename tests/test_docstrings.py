@@ -109,8 +109,8 @@ PUBLIC = public_objects()
 
 def test_the_walk_finds_the_api():
     # a smoke check that the walk sees what docs/design.md lists
-    for name in ("broil.TabularMDP", "broil.RewardPosterior.returns", "broil.risk.cvar",
-                 "broil.brex.sample_posterior", "broil.envs.lava_corridor", "lp.solve_broil",
+    for name in ("broil.TabularMDP", "broil.RewardPosterior.returns", "broil.cvar",
+                 "broil.sample_posterior", "broil.envs.lava_corridor", "lp.solve_broil",
                  "lp.Frontier.cvars", "pg.train", "pg.train_batch",
                  "pg.tabular.exact_gradient", "pg.core.broil_advantage",
                  "pg.core.feature_advantages"):
