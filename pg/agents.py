@@ -30,13 +30,14 @@ from pg.core import CategoricalActor, distribution_entropy
 
 class StackedMLP:
     """K copies of one ``pg.core.mlp`` (tanh hidden layers, linear output) as stacked
-    leaf tensors: layer l's weights (K, out, in) and biases (K, 1, out).
+    leaf tensors: layer l's weights and biases (K, 1, out).
 
     ``self(x)`` maps x (K, N, in) to (K, N, out), slice i computed from agent i's weights
-    and rows only: one ``torch.baddbmm`` per layer (``torch.func.stack_module_state`` +
-    ``vmap`` computes the same and is slower on CPU: benchmarks/batched_speed.py), or for
-    K = 1 ``F.linear``, ``nn.Linear``'s own operation. ``nets`` are the K agents'
-    networks (copied, not shared); ``ValueError`` when one is not such an mlp.
+    and rows only: for K > 1 one ``torch.baddbmm`` per layer on weights stored (K, in,
+    out), contiguous for it (``torch.func.stack_module_state`` + ``vmap`` computes the same
+    and is slower on CPU: benchmarks/batched_speed.py); for K = 1 ``F.linear`` on weights
+    stored (1, out, in), ``nn.Linear``'s own operation and layout. ``nets`` are the K
+    agents' networks (copied, not shared); ``ValueError`` when one is not such an mlp.
     """
 
     def __init__(self, nets: list[nn.Sequential]):
@@ -46,7 +47,9 @@ class StackedMLP:
                 raise ValueError(f"StackedMLP stacks pg.core.mlp networks (tanh, linear "
                                  f"output), got {net}")
         layers = [[m for m in net if isinstance(m, nn.Linear)] for net in nets]
-        self.weights = [torch.stack([agent[i].weight.detach() for agent in layers])
+        self.transposed = len(nets) > 1  # weights (K, in, out) for baddbmm
+        self.weights = [torch.stack([self._stored(agent[i].weight.detach())
+                                     for agent in layers])
                         .requires_grad_() for i in range(len(layers[0]))]
         self.biases = [torch.stack([agent[i].bias.detach()[None] for agent in layers])
                        .requires_grad_() for i in range(len(layers[0]))]
@@ -63,10 +66,14 @@ class StackedMLP:
                 x = torch.tanh(x)
         return x[None]
 
+    def _stored(self, weight: torch.Tensor) -> torch.Tensor:
+        """An ``nn.Linear`` weight (out, in) in the stack's layout."""
+        return weight.T if self.transposed else weight
+
     def _stacked(self, x):
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            x = torch.baddbmm(b, x, w.transpose(1, 2))
+            x = torch.baddbmm(b, x, w)
             if i < last:
                 x = torch.tanh(x)
         return x
@@ -75,7 +82,7 @@ class StackedMLP:
         """Agent i's network on its own rows x (N, in): (N, out)."""
         last = len(self.weights) - 1
         for layer, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            x = F.linear(x, w[i], b[i, 0])
+            x = F.linear(x, self._stored(w[i]), b[i, 0])
             if layer < last:
                 x = torch.tanh(x)
         return x
@@ -87,12 +94,12 @@ class StackedMLP:
 
     def slots(self, net: nn.Sequential, offset: int = 0) -> dict[int, tuple[int, str]]:
         """Where each parameter of one agent's ``net`` lives: ``id(param)`` -> (index in
-        ``parameters()`` + ``offset``, "weight" | "bias"), to move optimiser state
-        between an agent's module and the stacks."""
+        ``parameters()`` + ``offset``, "weight" | "weight_t" (stored transposed) | "bias"),
+        to move optimiser state between an agent's module and the stacks."""
         linears = [m for m in net if isinstance(m, nn.Linear)]
         out = {}
         for layer, lin in enumerate(linears):
-            out[id(lin.weight)] = (offset + layer, "weight")
+            out[id(lin.weight)] = (offset + layer, "weight_t" if self.transposed else "weight")
             out[id(lin.bias)] = (offset + len(linears) + layer, "bias")
         return out
 
@@ -102,7 +109,7 @@ class StackedMLP:
             linears = [m for m in net if isinstance(m, nn.Linear)]
             with torch.no_grad():
                 for lin, w, b in zip(linears, self.weights, self.biases, strict=True):
-                    lin.weight.copy_(w[agent])
+                    lin.weight.copy_(self._stored(w[agent]))
                     lin.bias.copy_(b[agent, 0])
 
 
@@ -237,19 +244,6 @@ class StackedAgents:
         if self.vf is not None:
             self.vf.write_to([c.net for c in self.critics])
 
-    def read_from_modules(self) -> None:
-        """Copy the per-agent modules' weights into the stacks (``write_back``'s inverse:
-        after an estimator changed a module, e.g. iterate averaging)."""
-        with torch.no_grad():
-            for i, actor in enumerate(self.actors):
-                linears = [m for m in (actor.logits if self.discrete else actor.mu)
-                           if isinstance(m, nn.Linear)]
-                for lin, w, b in zip(linears, self.pi.weights, self.pi.biases, strict=True):
-                    w[i].copy_(lin.weight)
-                    b[i, 0].copy_(lin.bias)
-                if self.log_std is not None:
-                    self.log_std[i].copy_(actor.log_std)
-
 
 class StackedAdam:
     """``torch.optim.Adam`` (betas (0.9, 0.999), eps 1e-8, no weight decay) over
@@ -352,12 +346,17 @@ def stack(tensors: list[torch.Tensor]) -> torch.Tensor:
 
 
 def to_module(x: torch.Tensor, kind: str) -> torch.Tensor:
-    """One agent's slice of a stacked tensor in its module's layout."""
+    """One agent's slice of a stacked tensor in its module's layout (``kind`` as
+    ``StackedMLP.slots`` gives it)."""
+    if kind == "weight_t":
+        return x.T.clone()
     return (x[0] if kind == "bias" else x).clone()
 
 
 def from_module(y: torch.Tensor, kind: str) -> torch.Tensor:
     """``to_module``'s inverse."""
+    if kind == "weight_t":
+        return y.T
     return y[None] if kind == "bias" else y
 
 
