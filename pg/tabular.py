@@ -524,14 +524,16 @@ class AllActions(PolicyObjective):
         self.surrogate = surrogate
         self.clip = configs[0].clip_ratio if configs[0].algo == "ppo" else None
         self.per_agent = []
+        all_states = agent_major(batch["obs"]).argmax(-1)  # (K, N)
+        all_discounts = agent_major(batch["discount"])  # (K, N)
         for i, config in enumerate(configs):
-            states = agent_major(batch["obs"])[i].argmax(-1)
+            states = all_states[i]
             # every step in a state adds the same terms to the loss: one row per visited
             # state, weighted by its share of the steps, is the same loss in far fewer rows
             visited, first, visits = np.unique(states, return_index=True, return_counts=True)
             share = torch.as_tensor(visits / len(states))
             feature_adv = action_advantages[i][visited]  # (U, A, k)
-            step_discount = agent_major(batch["discount"])[i]
+            step_discount = all_discounts[i]
             # sum_t gamma^t over each state's steps, for the surrogate returns
             state_discount = np.bincount(np.searchsorted(visited, states), step_discount,
                                          minlength=len(visited))
