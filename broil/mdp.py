@@ -21,8 +21,6 @@ from broil.posterior import RewardPosterior
 ROW_SUM_TOL = 1e-6
 #: systems larger than this are solved by BiCGSTAB (warm-started) instead of sparse LU
 DIRECT_SOLVE_MAX = 5_000
-#: above this, a failed BiCGSTAB falls back to GMRES before sparse LU (whose fill-in grows)
-GMRES_MIN = 100_000
 
 
 def solve_discounted(A: sp.csc_matrix, b: np.ndarray, x0=None) -> np.ndarray:
@@ -32,16 +30,16 @@ def solve_discounted(A: sp.csc_matrix, b: np.ndarray, x0=None) -> np.ndarray:
     condition number at most (1 + gamma) / (1 - gamma), so a Krylov method converges in
     a few dozen sparse products, far cheaper than LU fill-in on 10^5-10^6 states. The
     residual is checked; BiCGSTAB can break down on the permutation-like systems of
-    deterministic policies, and then GMRES (which cannot) takes over, LU last.
+    deterministic policies (and does at once on approximating chains, ``broil.chain``),
+    and then GMRES (which cannot) takes over, LU last (its fill-in on a 4-D grid of
+    3 x 10^4 states took 20 s where GMRES takes 0.3 s).
     """
     if A.shape[0] <= DIRECT_SOLVE_MAX:
         return np.atleast_1d(spla.spsolve(A, b))
     bound = 1e-10 * max(1.0, np.linalg.norm(b))
-    x, info = spla.bicgstab(A, b, x0=x0, rtol=1e-13, atol=0.0, maxiter=10_000)
+    x, info = spla.bicgstab(A, b, x0=x0, rtol=1e-13, atol=0.0, maxiter=1_000)
     if info == 0 and np.linalg.norm(A @ x - b) <= bound:
         return x
-    if A.shape[0] <= GMRES_MIN:
-        return np.atleast_1d(spla.spsolve(A, b))
     start = x if np.all(np.isfinite(x)) else x0
     x, info = spla.gmres(A, b, x0=start, rtol=1e-13, atol=0.0, restart=50, maxiter=200)
     if info == 0 and np.linalg.norm(A @ x - b) <= bound:

@@ -1,0 +1,272 @@
+"""Approximating Markov chains of continuous control problems: a tabular MDP that ``lp``
+solves exactly and that converges to the continuous problem as its grid is refined.
+
+The construction is Kushner and Dupuis's (*Numerical Methods for Stochastic Control
+Problems in Continuous Time*, ch. 5; the interpolated form of Munos and Moore, *Variable
+resolution discretization in optimal control*, 2002). The nodes are a tensor grid over a
+box of the state space. From node ``x`` under action ``a`` the continuous successor is
+``f(x, a) + noise``, with independent Gaussian noise of standard deviation ``sigma_j`` on
+coordinate j. The chain moves to the grid's nodes with the successor's multilinear
+interpolation weights, averaged over a Gauss-Hermite quadrature of the noise:
+
+    P(x, a, y) = E_noise[ prod_j hat_j(f_j(x, a) + sigma_j z_j, y_j) ] * (1 - p_end(x, a))
+
+where ``hat_j(v, y_j)`` is the 1-D linear ("hat") interpolation weight of node
+coordinate y_j at v. The weights are non-negative and sum to 1, and multilinear
+interpolation reproduces linear functions: the chain's expected successor is
+``f(x, a)`` exactly (inside the box), and with two quadrature points (``z = +-1``) its
+noise has the right variance too (Kushner and Dupuis's local consistency: the chain's
+first two moments match the continuous step's, up to the O(h) spread of interpolation,
+which vanishes as the grid is refined). A successor outside the box is projected onto it
+(the coordinates are clipped); the features and the end of an episode are evaluated at
+the unclipped successor. ``p_end(x, a)`` is the quadrature's probability that the
+successor ends the episode; that mass goes to one absorbing node with zero features
+(the last state, index ``grid.n_nodes``).
+
+A policy of the chain acts on the continuous state through the same weights: at state s
+it draws a node with probability equal to s's interpolation weight and takes that node's
+action (``ChainPolicy``), which is the chain's own randomisation, so rolling it out on the
+continuous system reproduces the chain's value up to the discretisation error.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from broil._validation import as_finite_array
+from broil.mdp import TabularMDP
+
+#: rows of the chain built at once (bounds the memory of the (rows, 3^d) products)
+CHUNK_ROWS = 65_536
+
+
+def gauss_hermite(points: int) -> tuple[np.ndarray, np.ndarray]:
+    """Nodes z (q,) and weights w (q,) (summing to 1) with ``sum_i w_i g(z_i) ~ E g(Z)`` for
+    Z ~ N(0, 1), exact for polynomials of degree < 2q; ``ValueError`` when ``points`` < 1."""
+    if int(points) < 1:
+        raise ValueError(f"points must be at least 1, got {points}")
+    z, w = np.polynomial.hermite_e.hermegauss(int(points))
+    return z, w / w.sum()
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A tensor grid: ``axes[j]`` are the node coordinates (increasing, at least 2) of
+    state coordinate j. Nodes are numbered in C order (the last coordinate fastest)."""
+
+    axes: tuple[np.ndarray, ...]
+
+    def __post_init__(self):
+        axes = tuple(as_finite_array(a, f"axes[{j}]", ndim=1) for j, a in enumerate(self.axes))
+        for j, a in enumerate(axes):
+            if a.size < 2 or np.any(np.diff(a) <= 0):
+                raise ValueError(f"axes[{j}] must hold at least 2 increasing coordinates")
+        object.__setattr__(self, "axes", axes)
+
+    @classmethod
+    def regular(cls, lower, upper, counts) -> Grid:
+        """Evenly spaced nodes from ``lower`` (d,) to ``upper`` (d,), ``counts[j]`` (>= 2)
+        along coordinate j; ``ValueError`` when the shapes differ or a box is empty."""
+        lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+        counts = np.asarray(counts)
+        if not lower.shape == upper.shape == counts.shape or lower.ndim != 1:
+            raise ValueError("lower, upper and counts must be 1-D of one length, got shapes "
+                             f"{lower.shape}, {upper.shape}, {counts.shape}")
+        if np.any(upper <= lower):
+            raise ValueError("upper must exceed lower on every coordinate")
+        if np.any(counts < 2):
+            raise ValueError(f"counts must be at least 2, got {counts.tolist()}")
+        return cls(tuple(np.linspace(lo, hi, int(n)) for lo, hi, n in zip(lower, upper,
+                                                                         counts, strict=True)))
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Nodes along each coordinate."""
+        return tuple(a.size for a in self.axes)
+
+    @property
+    def ndim(self) -> int:
+        """The state's dimension d."""
+        return len(self.axes)
+
+    @property
+    def n_nodes(self) -> int:
+        """The number of nodes, prod(shape)."""
+        return int(np.prod(self.shape))
+
+    @property
+    def lower(self) -> np.ndarray:
+        """The box's lower corner (d,)."""
+        return np.array([a[0] for a in self.axes])
+
+    @property
+    def upper(self) -> np.ndarray:
+        """The box's upper corner (d,)."""
+        return np.array([a[-1] for a in self.axes])
+
+    def nodes(self, index=None) -> np.ndarray:
+        """Coordinates (n, d) of the nodes ``index`` (n,) (default: all, in order)."""
+        index = np.arange(self.n_nodes) if index is None else np.asarray(index)
+        coords = np.unravel_index(index, self.shape)
+        return np.stack([a[c] for a, c in zip(self.axes, coords, strict=True)], axis=-1)
+
+    def _axis_windows(self, j: int, values: np.ndarray, noise: float, quadrature: int):
+        """1-D interpolation of coordinate j: (first node (n,), weights (n, W)) such that
+        value v's weight on node first + w is ``weights[:, w]``, averaged over the
+        quadrature of v + noise * Z."""
+        axis = self.axes[j]
+        z, w = gauss_hermite(quadrature) if noise > 0 else (np.zeros(1), np.ones(1))
+        points = np.clip(values[:, None] + noise * z[None, :], axis[0], axis[-1])  # (n, q)
+        left = np.clip(np.searchsorted(axis, points, side="right") - 1, 0, axis.size - 2)
+        frac = (points - axis[left]) / (axis[left + 1] - axis[left])
+        first = left.min(axis=1)
+        width = int((left.max(axis=1) - first).max()) + 2
+        weights = np.zeros((values.size, width))
+        rows = np.arange(values.size)
+        for i in range(z.size):
+            offset = left[:, i] - first
+            weights[rows, offset] += w[i] * (1.0 - frac[:, i])
+            weights[rows, offset + 1] += w[i] * frac[:, i]
+        return first, weights
+
+    def interpolation(self, points, noise=None, quadrature: int = 2) -> sp.csr_matrix:
+        """The interpolation matrix (n, n_nodes) of ``points`` (n, d): row i holds the
+        multilinear weights of ``points[i] + noise * Z`` on the nodes, averaged over a
+        ``quadrature``-point Gauss-Hermite rule per coordinate (``noise`` (d,) standard
+        deviations, default none). Points outside the box are projected onto it. Rows are
+        non-negative and sum to 1."""
+        points = as_finite_array(points, "points", ndim=2)
+        if points.shape[1] != self.ndim:
+            raise ValueError(f"points must have shape (n, {self.ndim}), got {points.shape}")
+        noise = np.zeros(self.ndim) if noise is None else np.broadcast_to(
+            np.asarray(noise, float), (self.ndim,))
+        n = points.shape[0]
+        index = np.zeros((n, 1), dtype=np.int64)
+        weight = np.ones((n, 1))
+        stride = 1
+        for j in reversed(range(self.ndim)):  # C order: the last coordinate varies fastest
+            first, w = self._axis_windows(j, points[:, j], float(noise[j]), quadrature)
+            node = first[:, None] + np.arange(w.shape[1])[None, :]  # (n, W)
+            index = (node[:, :, None] * stride + index[:, None, :]).reshape(n, -1)
+            weight = (w[:, :, None] * weight[:, None, :]).reshape(n, -1)
+            stride *= self.shape[j]
+        keep = weight > 0
+        rows = np.repeat(np.arange(n), keep.sum(axis=1))
+        return sp.csr_matrix((weight[keep], (rows, index[keep])), shape=(n, self.n_nodes))
+
+    def sample_nodes(self, points, rng: np.random.Generator) -> np.ndarray:
+        """One node index (n,) per point (n, d), drawn with the point's interpolation
+        weights (each coordinate's lower or upper neighbour independently, which is the
+        product of the 1-D weights); points outside the box are projected onto it."""
+        points = np.asarray(points, float)
+        index = np.zeros(points.shape[0], dtype=np.int64)
+        for j, axis in enumerate(self.axes):
+            v = np.clip(points[:, j], axis[0], axis[-1])
+            left = np.clip(np.searchsorted(axis, v, side="right") - 1, 0, axis.size - 2)
+            frac = (v - axis[left]) / (axis[left + 1] - axis[left])
+            index = index * axis.size + left + (rng.random(v.size) < frac)
+        return index
+
+
+@dataclass(frozen=True)
+class Chain:
+    """An approximating chain: ``mdp`` (S = grid.n_nodes + 1 states, the last absorbing;
+    A = len(actions)), its ``grid`` and the continuous ``actions`` (A, action_dim)."""
+
+    mdp: TabularMDP
+    grid: Grid
+    actions: np.ndarray
+
+    @property
+    def absorbing(self) -> int:
+        """The index of the absorbing state (the episode has ended)."""
+        return self.grid.n_nodes
+
+
+def build_chain(model, grid: Grid, actions, gamma: float, quadrature: int = 2) -> Chain:
+    """The approximating chain of ``model`` on ``grid`` for the finite ``actions``
+    (A, action_dim), discount ``gamma``.
+
+    ``model`` provides ``step_mean(states (n, d), action (action_dim,)) -> (n, d)`` (the
+    noise-free successor), ``noise`` (d,) (standard deviations), ``features(states (n, d))
+    -> (n, k)`` and ``ends(states (n, d)) -> bool (n,)`` (both at the successor; they read
+    only the coordinates ``reward_dims``, over which the noise is integrated by the same
+    quadrature), and ``initial_points`` (n0, d) with ``initial_weights`` (n0,), a
+    quadrature of the start distribution. Features of step (x, a) are their expectation at
+    the successor.
+    """
+    actions = as_finite_array(actions, "actions", ndim=2)
+    noise = np.broadcast_to(np.asarray(model.noise, float), (grid.ndim,))
+    n, n_actions = grid.n_nodes, actions.shape[0]
+    dims = tuple(model.reward_dims)
+    # quadrature over the coordinates the features and the end read
+    if np.any(noise[list(dims)] > 0):
+        z, w = gauss_hermite(quadrature)
+        grids = np.meshgrid(*([z] * len(dims)), indexing="ij")
+        offsets = np.stack([g.ravel() for g in grids], axis=-1) * noise[list(dims)]
+        offset_weights = np.prod(np.meshgrid(*([w] * len(dims)), indexing="ij"), axis=0).ravel()
+    else:
+        offsets, offset_weights = np.zeros((1, len(dims))), np.ones(1)
+    chunks, features = [], None
+    for start in range(0, n, CHUNK_ROWS):
+        nodes = grid.nodes(np.arange(start, min(n, start + CHUNK_ROWS)))
+        per_action = []
+        for a in range(n_actions):
+            mean = model.step_mean(nodes, actions[a])
+            phi, ends = 0.0, 0.0
+            for offset, weight in zip(offsets, offset_weights, strict=True):
+                successor = mean.copy()
+                successor[:, dims] += offset
+                phi = phi + weight * model.features(successor)
+                ends = ends + weight * model.ends(successor)
+            if features is None:
+                features = np.zeros((n + 1, n_actions, phi.shape[1]))
+            features[start:start + nodes.shape[0], a] = phi
+            move = grid.interpolation(mean, noise, quadrature).multiply((1.0 - ends)[:, None])
+            per_action.append(sp.hstack([move, sp.csr_matrix(ends[:, None])]))
+        # rows a * rows + s within the chunk, reordered to s * A + a (TabularMDP's order)
+        rows = nodes.shape[0]
+        order = (np.arange(n_actions)[None, :] * rows + np.arange(rows)[:, None]).ravel()
+        chunks.append(sp.vstack(per_action).tocsr()[order])
+    # the absorbing state loops under every action
+    chunks.append(sp.csr_matrix((np.ones(n_actions), (np.arange(n_actions),
+                                                      np.full(n_actions, n))),
+                                shape=(n_actions, n + 1)))
+    transitions = sp.vstack(chunks).tocsr()
+    initial_points = as_finite_array(model.initial_points, "initial_points", ndim=2)
+    initial_weights = np.asarray(model.initial_weights, float)
+    initial = np.append(grid.interpolation(initial_points).T @ initial_weights, 0.0)
+    mdp = TabularMDP(transitions, initial / initial.sum(), gamma, features,
+                     n_actions=n_actions)
+    return Chain(mdp=mdp, grid=grid, actions=actions)
+
+
+@dataclass(frozen=True)
+class ChainPolicy:
+    """A mixture of deterministic chain policies acting on the continuous state.
+
+    ``tables`` (C, n_nodes) are the deterministic policies' action indices, ``mixture``
+    (C,) their probabilities: an episode draws one policy at its start (the mixture's
+    feature expectations are the mixture of theirs, which is all BROIL's objective reads),
+    and each step draws a node with the state's interpolation weights and takes that
+    policy's action there, ``actions[table[node]]`` (action_dim,).
+    """
+
+    grid: Grid
+    actions: np.ndarray  # (A, action_dim)
+    tables: np.ndarray  # (C, n_nodes) action indices
+    mixture: np.ndarray  # (C,)
+
+    def start(self, episodes: int, rng: np.random.Generator) -> np.ndarray:
+        """The policy each of ``episodes`` episodes follows, (episodes,) indices into
+        ``tables``."""
+        return rng.choice(len(self.mixture), size=int(episodes), p=self.mixture)
+
+    def act(self, states, which: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Actions (n, action_dim) for continuous ``states`` (n, d) under the policies
+        ``which`` (n,)."""
+        nodes = self.grid.sample_nodes(states, rng)
+        return self.actions[self.tables[which, nodes]]
