@@ -57,3 +57,40 @@ def evaluate_policy(mdp: TabularMDP, posterior: RewardPosterior, policy, alpha, 
     return PolicyEvaluation(policy=pi, occupancy=u, feature_expectations=mu, returns=psi,
                             **risk.summary(psi, posterior.probs, alpha, lam),
                             alpha=alpha, lam=lam)
+
+
+#: the normal quantile of a two-sided 95% interval
+Z_95 = 1.959963984540054
+
+
+def monte_carlo_summary(feature_sums, posterior: RewardPosterior, alpha, lam) -> dict:
+    """The BROIL report of a policy from its episodes' feature sums (E, k), with 95%
+    intervals.
+
+    The estimate is ``risk.summary`` of the posterior returns ``W mu`` of the mean feature
+    sums mu. The objective is piecewise linear in mu, so its interval comes from the
+    delta method: with ``c = risk.broil_weights(W mu)`` (a supergradient), the episodes'
+    ``c . W mu_e`` have the variance the objective's estimate inherits. Returns
+    ``objective``, ``expected_return``, ``cvar`` (floats), their ``*_half_width`` (the
+    interval's half width), ``returns`` (m,) and ``episodes``. ``ValueError`` when
+    ``feature_sums`` is not a finite (E, k) array with E >= 2 or does not fit
+    ``posterior``.
+    """
+    alpha, lam = check_alpha(alpha), check_lam(lam)
+    sums = np.asarray(feature_sums, float)
+    if sums.ndim != 2 or sums.shape[0] < 2 or not np.all(np.isfinite(sums)):
+        raise ValueError(f"feature_sums must be a finite (E, k) array with E >= 2, got "
+                         f"shape {sums.shape}")
+    if sums.shape[1] != posterior.k:
+        raise ValueError(f"feature_sums has k={sums.shape[1]} features, the posterior "
+                         f"k={posterior.k}")
+    per_episode = sums @ posterior.weights.T  # (E, m)
+    psi = per_episode.mean(axis=0)
+    out = dict(risk.summary(psi, posterior.probs, alpha, lam))
+    directions = {"objective": risk.broil_weights(psi, posterior.probs, alpha, lam),
+                  "expected_return": posterior.probs,
+                  "cvar": risk.broil_weights(psi, posterior.probs, alpha, 0.0)}
+    for name, c in directions.items():
+        sd = float(np.std(per_episode @ c, ddof=1))
+        out[f"{name}_half_width"] = Z_95 * sd / np.sqrt(sums.shape[0])
+    return out | {"returns": psi, "episodes": int(sums.shape[0])}

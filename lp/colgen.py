@@ -181,6 +181,7 @@ class BroilColumnGeneration:
         else:
             raise SolverError(f"column generation did not reach tol={self.tol:g} in "
                               f"{self.max_iterations} iterations (gap {gap:.2e})")
+        self._theta = theta
         policy = self._mixed_policy(theta)
         exact = evaluate_policy(self.mdp, self.posterior, policy, self.alpha, lam)
         return BroilSolution(
@@ -189,6 +190,18 @@ class BroilColumnGeneration:
             certified_gap=max(gap, 0.0), upper_bound=upper, iterations=iterations,
             columns=int(np.count_nonzero(theta > 0)),
         )
+
+    def mixture(self) -> tuple[np.ndarray, np.ndarray]:
+        """The last ``solve``'s optimum as a mixture of deterministic policies: their
+        actions (C, S) and probabilities (C,) (those with positive weight). Following one
+        of them, drawn at the start, has the mixture's feature expectations, as the
+        stochastic policy of ``solve`` does. ``ValueError`` before the first solve."""
+        theta = getattr(self, "_theta", None)
+        if theta is None:
+            raise ValueError("mixture() needs a solve() first")
+        keep = np.flatnonzero(theta > 0)
+        tables = np.stack([self.columns[j].actions for j in keep])
+        return tables, theta[keep] / theta[keep].sum()
 
     def _mixed_policy(self, theta: np.ndarray) -> np.ndarray:
         """The policy (Eq. 5, ``mdp.policy_from_occupancy``) of the mixed occupancy

@@ -93,13 +93,15 @@ class ContinuousModel:
         return out
 
     def simulate(self, act, episodes: int, gamma: float, seed: int = 0,
-                 start=None) -> np.ndarray:
+                 start=None, observe=None) -> np.ndarray:
         """Discounted feature sums (episodes, k) of ``episodes`` episodes on the continuous
         system, every episode run until it ends or gamma^t < ``DISCOUNT_FLOOR``.
 
         ``act(states (n, d), alive (n,) episode indices, rng) -> actions (n, action_dim)``
         chooses the actions of the live episodes; ``start(episodes, rng)`` is called once
-        before the first step (a policy that mixes over episodes draws there).
+        before the first step (a policy that mixes over episodes draws there);
+        ``observe(states (n, d), alive (n,))`` after every step, with the successors of
+        the episodes that were live.
         """
         rng = np.random.default_rng(seed)
         if start is not None:
@@ -115,6 +117,8 @@ class ContinuousModel:
             if sums is None:
                 sums = np.zeros((int(episodes), phi.shape[1]))
             sums[alive] += discount * phi
+            if observe is not None:
+                observe(states, alive)
             keep = self.ends(states) < 0.5
             states, alive = states[keep], alive[keep]
             discount *= gamma
@@ -205,7 +209,13 @@ class CartPoleModel(ContinuousModel):
     when |x| > 2.4 or |theta| > 12 degrees. Features (left, right) = 1{x' < 0}, 1{x' >= 0}
     at the successor (``posteriors.cartpole_features``). The chain's box is the
     non-terminal one in x and theta, x_dot in [-3, 3] and theta_dot in [-3.5, 3.5] (the
-    speeds are clipped there). Resolution r: 4 r + 5 nodes per coordinate."""
+    speeds are clipped there). Resolution r: 4 r + 5 nodes per coordinate, evenly spaced in
+    x and packed towards 0 in the other three (``b sinh(4 u) / sinh(4)`` for u evenly
+    spaced in [-1, 1]: 5.5 times finer at the upright pole than evenly spaced nodes, and
+    there one push changes theta_dot by 0.3 rad/s; evenly spaced, 13 nodes per
+    coordinate reached 99 of the lam = 1 optimum's ~175, packed 156)."""
+
+    STRETCH = 4.0
 
     name: str = "CartPole-v1"
     posterior: str = "cartpole"
@@ -258,8 +268,10 @@ class CartPoleModel(ContinuousModel):
                 ).astype(float)
 
     def grid(self, resolution):
-        r = _check_resolution(resolution)
-        return Grid.regular(self.lower, self.upper, np.full(4, 4 * r + 5))
+        n = 4 * _check_resolution(resolution) + 5
+        u = np.linspace(-1.0, 1.0, n)
+        stretched = np.sinh(self.STRETCH * u) / np.sinh(self.STRETCH)
+        return Grid((self.upper[0] * u,) + tuple(b * stretched for b in self.upper[1:]))
 
     def actions(self, levels=None):
         if levels is not None:

@@ -1,0 +1,173 @@
+"""Exact BROIL references for the continuous tasks: the approximating chain of a
+``broil.envs.continuous`` model (``broil.chain``) solved by column generation.
+
+The reference problem is the continuous one the policy gradient optimises: the task's
+dynamics, noise and start distribution, its figures' posterior, the discount gamma
+(``pg.Config.gamma`` = 0.99 by default) and no episode limit (the episode ends only when
+the task ends it; gamma^1800 < 1e-8 ends what counts). The chain is that problem on a
+grid (``ContinuousModel.grid``) and a finite action set (``ContinuousModel.actions``); as
+both are refined its optimum converges to the continuous one (Kushner and Dupuis).
+
+    references = solve_references("PointBot-v0", alpha=0.95, lams=[0.0, 0.5, 1.0],
+                                  resolution=2)
+    references[0].save("results/reference/pointbot-l0")
+    Reference.load("results/reference/pointbot-l0").policy      # a ChainPolicy
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from broil.chain import ChainPolicy, Grid
+from broil.envs.continuous import get_model
+from broil.envs.posteriors import get_posterior
+from broil.evaluation import monte_carlo_summary
+from broil.io import read_json, read_npz, reading, save_npz, write_json
+from lp.colgen import BroilColumnGeneration
+
+RECORD, POLICY = "reference.json", "policy.npz"
+
+
+@dataclass
+class Reference:
+    """One exact reference: the chain's BROIL optimum at (alpha, lam) and its policy.
+
+    ``objective``, ``expected_return`` and ``cvar`` are the chain's exact values (the
+    mixture's, evaluated by a sparse solve), ``returns`` (m,) its returns under each
+    hypothesis, ``certified_gap`` column generation's relative optimality gap;
+    ``solve_seconds`` the column generation at this lam (warm-started from the previous
+    lam's columns when several are solved), ``build_seconds`` the chain's construction.
+    """
+
+    env: str
+    posterior: str
+    alpha: float
+    lam: float
+    gamma: float
+    resolution: int
+    levels: int | None
+    states: int
+    actions: int
+    objective: float
+    expected_return: float
+    cvar: float
+    returns: list
+    certified_gap: float
+    iterations: int
+    columns: int
+    solve_seconds: float
+    build_seconds: float
+    policy: ChainPolicy = field(repr=False)
+
+    def record(self) -> dict:
+        """The JSON record (every field but ``policy``)."""
+        out = asdict(self)
+        out.pop("policy")
+        return out
+
+    def save(self, folder) -> Path:
+        """Write ``folder/reference.json`` and ``folder/policy.npz`` (atomically)."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        policy = self.policy
+        save_npz(folder / POLICY, tables=policy.tables, mixture=policy.mixture,
+                 actions=policy.actions,
+                 **{f"axis{j}": axis for j, axis in enumerate(policy.grid.axes)})
+        return write_json(folder / RECORD, self.record())
+
+    @classmethod
+    def load(cls, folder) -> Reference:
+        """The reference saved in ``folder``; ``ValueError`` (naming the file) when it is
+        missing or damaged."""
+        folder = Path(folder)
+        record = read_json(folder / RECORD, "the reference record",
+                           fix="rerun broil reference to write it")
+        if not isinstance(record, dict) or "env" not in record:
+            raise ValueError(f"{folder / RECORD} is not a reference record")
+        ndim = len(get_model(record["env"]).state_names)
+        with reading(folder / POLICY, "the reference policy",
+                     fix="rerun broil reference to write it"):
+            arrays = read_npz(folder / POLICY, ["tables", "mixture", "actions"]
+                              + [f"axis{j}" for j in range(ndim)])
+        grid = Grid(tuple(arrays[f"axis{j}"] for j in range(ndim)))
+        policy = ChainPolicy(grid=grid, actions=arrays["actions"],
+                             tables=arrays["tables"].astype(np.int64),
+                             mixture=arrays["mixture"])
+        fields = {k: record[k] for k in cls.__dataclass_fields__ if k != "policy"}
+        return cls(**fields, policy=policy)
+
+    def simulate(self, episodes: int = 2000, seed: int = 0) -> dict:
+        """Roll the reference's policy out on the continuous system (``ContinuousModel.
+        simulate``, no episode limit) and summarise it with 95% intervals
+        (``broil.evaluation.monte_carlo_summary``)."""
+        model = get_model(self.env)
+        act, start = policy_actor(self.policy)
+        sums = model.simulate(act, episodes=episodes, gamma=self.gamma, seed=seed,
+                              start=start)
+        return monte_carlo_summary(sums, get_posterior(self.posterior).posterior,
+                                   self.alpha, self.lam)
+
+
+def policy_actor(policy: ChainPolicy):
+    """``(act, start)`` for ``ContinuousModel.simulate``: each episode follows one of the
+    mixture's deterministic chain policies, drawn at its start."""
+    chosen = {}
+
+    def start(episodes, rng):
+        chosen["which"] = policy.start(episodes, rng)
+
+    def act(states, alive, rng):
+        return policy.act(states, chosen["which"][alive], rng)
+
+    return act, start
+
+
+def solve_references(env: str, alpha: float, lams, resolution: int, gamma: float = 0.99,
+                     levels: int | None = None, posterior: str | None = None,
+                     tol: float = 1e-6, progress=None) -> list[Reference]:
+    """The exact references of ``env`` (a ``broil.envs.continuous`` model) at ``alpha``
+    and every lam of ``lams``, on the chain of ``resolution`` (and ``levels`` forces per
+    axis for PointBot), under ``posterior`` (default: the model's, the figures').
+
+    One chain is built and one column generation solves the lams in order, each warm from
+    the previous one's columns. ``progress(text)`` is called after the build and after
+    each lam. ``ValueError`` for an unknown env or posterior, a bad resolution or levels,
+    and as ``BroilColumnGeneration``.
+    """
+    model = get_model(env)
+    spec = get_posterior(posterior or model.posterior)
+    lams = [float(lam) for lam in np.atleast_1d(lams)]
+    start = time.perf_counter()
+    chain = model.chain(resolution, gamma=gamma, levels=levels)
+    build_seconds = time.perf_counter() - start
+    mdp = chain.mdp
+    if progress:
+        progress(f"{env} resolution {resolution}: {mdp.n_states:,} states x "
+                 f"{mdp.n_actions} actions, {mdp.transition_matrix.nnz:,} transitions, "
+                 f"built in {build_seconds:.1f} s")
+    solver = BroilColumnGeneration(mdp, spec.posterior, alpha, tol=tol)
+    out = []
+    for lam in lams:
+        solution = solver.solve(lam)
+        tables, mixture = solver.mixture()
+        policy = ChainPolicy(grid=chain.grid, actions=chain.actions,
+                             tables=tables[:, : chain.grid.n_nodes].astype(np.int64),
+                             mixture=mixture)
+        out.append(Reference(
+            env=env, posterior=spec.name, alpha=float(alpha), lam=lam, gamma=float(gamma),
+            resolution=int(resolution), levels=levels, states=int(mdp.n_states),
+            actions=int(mdp.n_actions), objective=float(solution.objective),
+            expected_return=float(solution.expected_return), cvar=float(solution.cvar),
+            returns=[float(r) for r in solution.returns],
+            certified_gap=float(solution.certified_gap), iterations=int(solution.iterations),
+            columns=int(solution.columns), solve_seconds=float(solution.solve_time),
+            build_seconds=build_seconds, policy=policy))
+        if progress:
+            progress(f"  lam {lam:g}: objective {solution.objective:.6g} (E "
+                     f"{solution.expected_return:.6g}, CVaR {solution.cvar:.6g}), "
+                     f"{solution.solve_time:.1f} s, {solution.columns} column(s)")
+    return out

@@ -1,0 +1,234 @@
+"""The exact references' convergence tables: each continuous task's approximating chain
+solved at increasing resolutions (and, for PointBot, finer action sets), every
+reference's policy rolled out on the continuous system by Monte Carlo, and an
+extrapolated limit.
+
+    python paper_figures/reference_convergence.py --task pointbot [--max-resolution 4]
+    python paper_figures/reference_convergence.py --report      # the tables, as markdown
+
+One compact file per task, ``docs/references/TASK.json``; a (resolution, levels) already
+in it is not solved again, so a killed run resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from broil.envs import pointbot_geometry as geo
+from broil.io import read_json, write_json
+from lp.reference import solve_references
+
+OUT = Path("docs/references")
+#: Figure 9's (and 10-11's) lams; Figures 1-2's
+POINTBOT_LAMS = (0.0, 0.04, 0.08, 0.12, 0.16, 0.2, 0.3, 0.4, 0.6, 1.0)
+CARTPOLE_LAMS = (0.0, 0.1, 0.5, 0.9, 1.0)
+TASKS = {
+    "cartpole": dict(env="CartPole-v1", lams=CARTPOLE_LAMS, runs=[(r, None) for r in
+                                                                  (1, 2, 3, 4, 5)]),
+    "pointbot": dict(env="PointBot-v0", lams=POINTBOT_LAMS,
+                     runs=[(1, 3), (2, 3), (3, 3), (1, 5), (2, 5), (1, 9), (4, 3)]),
+    "pointbot-two-obstacles": dict(env="PointBotTwoObstacles-v0", lams=POINTBOT_LAMS,
+                                   runs=[(1, 3), (2, 3), (3, 3), (4, 3)]),
+}
+ALPHA, GAMMA = 0.95, 0.99
+#: a resolution whose solve of one lam took longer than this is the last one refined
+SOLVE_LIMIT = 600.0
+
+
+def routes(obstacles):
+    """``(observe, result)``: where each episode first crosses x = -50 (the obstacles'
+    centre line), as fractions above the obstacle, through it, below it (and, with the
+    second obstacle, through that one and under it)."""
+    crossing = {}
+
+    def observe(states, alive):
+        y = crossing.setdefault("y", np.full(int(alive.max()) + 1, np.nan))
+        if y.size <= alive.max():
+            return
+        new = np.isnan(y[alive]) & (states[:, 0] >= -50.0)
+        y[alive[new]] = states[new, 2]
+
+    def result(episodes):
+        y = np.full(episodes, np.nan)
+        seen = crossing.get("y", np.empty(0))
+        y[: seen.size] = seen[:episodes]
+        top, bottom = geo.OBSTACLE.y_max, geo.OBSTACLE.y_min
+        out = {"above": np.mean(y > top), "through": np.mean((y >= bottom) & (y <= top)),
+               "below": np.mean(y < bottom), "never": np.mean(np.isnan(y))}
+        if len(obstacles) > 1:
+            second = geo.SECOND_OBSTACLE
+            out["below"] = np.mean((y < bottom) & (y > second.y_max))
+            out["through_second"] = np.mean((y >= second.y_min) & (y <= second.y_max))
+            out["under_second"] = np.mean(y < second.y_min)
+        return {k: float(v) for k, v in out.items()}
+
+    return observe, result
+
+
+def monte_carlo(reference, episodes: int, seed: int = 0) -> dict:
+    """The reference's policy on the continuous system: its Monte Carlo summary, the
+    discounted time in the obstacle and (PointBot) the routes."""
+    from broil.envs.continuous import get_model
+    from broil.envs.posteriors import get_posterior
+    from broil.evaluation import monte_carlo_summary
+    from lp.reference import policy_actor
+
+    model = get_model(reference.env)
+    act, start = policy_actor(reference.policy)
+    observe, result = routes(getattr(model, "obstacles", ())) if reference.env.startswith(
+        "PointBot") else (None, None)
+    sums = model.simulate(act, episodes=episodes, gamma=reference.gamma, seed=seed,
+                          start=start, observe=observe)
+    mc = monte_carlo_summary(sums, get_posterior(reference.posterior).posterior,
+                             reference.alpha, reference.lam)
+    out = {"mc_objective": mc["objective"], "mc_half_width": mc["objective_half_width"],
+           "mc_expected_return": mc["expected_return"], "mc_cvar": mc["cvar"],
+           "mc_episodes": episodes}
+    if result is not None:
+        out["mc_time_in_obstacle"] = float(sums[:, 1].mean())
+        out["mc_routes"] = result(episodes)
+    else:
+        out["mc_time_left"] = float(sums[:, 0].mean())
+    return out
+
+
+def run(task: str, max_resolution: int, episodes: int) -> None:
+    spec = TASKS[task]
+    path = OUT / f"{task}.json"
+    data = read_json(path, "the convergence table") if path.exists() else {
+        "task": task, "env": spec["env"], "alpha": ALPHA, "gamma": GAMMA,
+        "lams": list(spec["lams"]), "rows": []}
+    if task.startswith("pointbot") and "arena" not in data:
+        data["arena"] = arena_rows(task, spec["lams"])
+        write_json(path, data)
+    for resolution, levels in spec["runs"]:
+        if resolution > max_resolution:
+            continue
+        if any(r["resolution"] == resolution and r["levels"] == levels for r in data["rows"]):
+            continue
+        slow = [r for r in data["rows"] if r["levels"] == levels
+                and r["resolution"] < resolution and r["solve_seconds"] > SOLVE_LIMIT]
+        if slow:
+            print(f"{task}: resolution {resolution} skipped (resolution "
+                  f"{slow[0]['resolution']} took {slow[0]['solve_seconds']:.0f} s a lam)")
+            continue
+        start = time.perf_counter()
+        refs = solve_references(spec["env"], ALPHA, spec["lams"], resolution, GAMMA, levels,
+                                progress=lambda text: print(text, flush=True))
+        for ref in refs:
+            row = ref.record() | monte_carlo(ref, episodes)
+            row.pop("returns")
+            print(f"    lam {ref.lam:g}: Monte Carlo {row['mc_objective']:.2f} +- "
+                  f"{row['mc_half_width']:.2f}", flush=True)
+            data["rows"].append(row)
+        data["rows"].sort(key=lambda r: (r["levels"] or 0, r["resolution"], r["lam"]))
+        write_json(path, data)
+        print(f"{task} resolution {resolution} levels {levels}: "
+              f"{time.perf_counter() - start:.0f} s in all; wrote {path}", flush=True)
+
+
+def arena_rows(task: str, lams) -> list[dict]:
+    """The discretised arena's exact answer (``pointbot-grid``, its own discount) at the
+    same lams: its time in the obstacle, for the route comparison."""
+    from broil.app.pipeline import lp_switch_lam
+    from broil.envs.posteriors import POINTBOT
+
+    obstacles = (geo.OBSTACLE, geo.SECOND_OBSTACLE) if "two" in task else (geo.OBSTACLE,)
+    _, rows, _ = lp_switch_lam(POINTBOT.posterior, ALPHA, lams=lams, obstacles=obstacles)
+    return [{"lam": r["lam"], "objective": r["objective"],
+             "time_in_obstacle": r["time_in_obstacle"]} for r in rows]
+
+
+# ----------------------------------------------------------------- the report
+def extrapolate(resolutions, values) -> tuple[float, float, float]:
+    """Richardson's limit of the last three values, ``(limit, error bar, order p)``, for
+    an error ``C r^-p``: p from the three (clamped to [0.5, 3]; 1 when they do not
+    converge monotonically), the error bar Roache's grid convergence index, 1.25 times
+    the extrapolation's step (3 grids' safety factor)."""
+    r1, r2, r3 = resolutions[-3:]
+    f1, f2, f3 = values[-3:]
+    p = 1.0
+    if (f3 - f2) * (f2 - f1) > 0 and abs(f3 - f2) > 0:
+        def residual(q):
+            return (f2 - f1) / (r1 ** -q - r2 ** -q) - (f3 - f2) / (r2 ** -q - r3 ** -q)
+        lo, hi = 0.5, 3.0
+        if residual(lo) * residual(hi) < 0:
+            for _ in range(60):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if residual(lo) * residual(mid) > 0 else (lo, mid)
+            p = 0.5 * (lo + hi)
+        else:
+            p = lo if abs(residual(lo)) < abs(residual(hi)) else hi
+    limit = f3 + (f3 - f2) / ((r3 / r2) ** p - 1.0)
+    return limit, 1.25 * abs(limit - f3), p
+
+
+def report(task: str) -> str:
+    data = read_json(OUT / f"{task}.json", "the convergence table")
+    rows = data["rows"]
+    lines = [f"### {task}: {data['env']}, alpha {data['alpha']:g}, gamma {data['gamma']:g}",
+             ""]
+    levels_used = sorted({r["levels"] or 0 for r in rows})
+    main_levels = min(levels_used)
+    main = [r for r in rows if (r["levels"] or 0) == main_levels]
+    resolutions = sorted({r["resolution"] for r in main})
+    objectives = {lam: [next(r["objective"] for r in main if r["resolution"] == res
+                             and r["lam"] == lam) for res in resolutions]
+                  for lam in data["lams"]}
+    span = max(max(v) for v in objectives.values()) - min(min(v) for v in
+                                                          objectives.values())
+    head = ("| lam | " + " | ".join(f"r = {res}" for res in resolutions)
+            + " | last change (% of range) | limit +- error | Monte Carlo at finest |")
+    lines += [head, "|" + "---|" * (len(resolutions) + 4)]
+    for lam in data["lams"]:
+        values = objectives[lam]
+        change = abs(values[-1] - values[-2]) / span * 100 if len(values) > 1 else math.nan
+        if len(values) >= 3:
+            limit, err, _ = extrapolate(resolutions, values)
+            lim = f"{limit:.1f} +- {err:.1f}"
+        else:
+            lim = "-"
+        finest = next(r for r in main if r["resolution"] == resolutions[-1]
+                      and r["lam"] == lam)
+        lines.append(f"| {lam:g} | " + " | ".join(f"{v:.1f}" for v in values)
+                     + f" | {change:.2f} | {lim} | {finest['mc_objective']:.1f} +- "
+                       f"{finest['mc_half_width']:.1f} |")
+    lines += ["", f"Objective range over the lams: {span:.1f}. States and solve time "
+              "(seconds, all lams, warm-started):", ""]
+    lines += ["| resolution | levels | states | actions | build s | solve s (all lams) |",
+              "|---|---|---|---|---|---|"]
+    for (res, lev) in sorted({(r["resolution"], r["levels"] or 0) for r in rows},
+                             key=lambda t: (t[1], t[0])):
+        group = [r for r in rows if r["resolution"] == res and (r["levels"] or 0) == lev]
+        lines.append(f"| {res} | {lev or '-'} | {group[0]['states']:,} | "
+                     f"{group[0]['actions']} | {group[0]['build_seconds']:.1f} | "
+                     f"{sum(r['solve_seconds'] for r in group):.0f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", choices=sorted(TASKS) + ["all"], default="all")
+    parser.add_argument("--max-resolution", type=int, default=5)
+    parser.add_argument("--episodes", type=int, default=2000,
+                        help="Monte Carlo episodes per reference policy")
+    parser.add_argument("--report", action="store_true", help="print the tables and stop")
+    args = parser.parse_args(argv)
+    tasks = sorted(TASKS) if args.task == "all" else [args.task]
+    if args.report:
+        for task in tasks:
+            if (OUT / f"{task}.json").exists():
+                print(report(task) + "\n")
+        return
+    for task in tasks:
+        run(task, args.max_resolution, args.episodes)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
