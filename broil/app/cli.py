@@ -13,10 +13,20 @@ from __future__ import annotations
 import argparse
 import sys
 
-from broil.app.commands import brex, evaluate, frontier, lp, pg, pipeline, sweep, validate
+from broil.app.commands import (
+    brex,
+    evaluate,
+    frontier,
+    lp,
+    pg,
+    pipeline,
+    reference,
+    sweep,
+    validate,
+)
 
 #: the command modules, in the order ``broil --help`` lists them
-COMMANDS = (lp, frontier, brex, pg, evaluate, validate, sweep, pipeline)
+COMMANDS = (lp, frontier, reference, brex, pg, evaluate, validate, sweep, pipeline)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -16,9 +16,14 @@ def add_parser(subparsers):
         "evaluate", help="evaluate a trained policy from its run directory",
         description="Run a saved policy and report its true return and the posterior's "
                     "expected return, CVaR and VaR.")
-    parser.add_argument("run_dir", type=Path)
-    parser.add_argument("--episodes", type=int, default=20,
-                        help="episodes to run (default %(default)s)")
+    parser.add_argument("run_dir", type=Path, help="a run directory written by broil pg")
+    parser.add_argument("--episodes", type=int, default=None,
+                        help="episodes to run (default 20; 2000 with --reference)")
+    parser.add_argument("--reference", type=Path, default=None, metavar="DIR",
+                        help="a folder written by broil reference: score the run as the "
+                             "reference is scored (its posterior, alpha, lam, discount, "
+                             "no episode limit) with a 95%% interval and the gap to it; "
+                             "saved as RUN/reference_gap.json")
     parser.add_argument("--seed", type=int, default=12345,
                         help="seeds the environments and the actions (default %(default)s)")
     parser.add_argument("--deterministic", action="store_true", help="greedy actions")
@@ -30,7 +35,16 @@ def add_parser(subparsers):
 def run(args) -> int:
     """``broil evaluate RUN``: seeded evaluation of any run directory (``pg.evaluate``).
     Returns the exit status."""
-    ev = evaluate(args.run_dir, episodes=args.episodes, seed=args.seed,
+    if args.reference is not None:
+        from broil.app.commands.reference import run_gap
+
+        gap = run_gap(args.run_dir, args.reference, episodes=args.episodes or 2000,
+                      seed=args.seed, deterministic=args.deterministic)
+        print_table([gap], ["episodes", "lam", "objective", "objective_half_width",
+                            "reference_objective", "gap", "relative_gap"])
+        write_json(args.run_dir / "reference_gap.json", gap)
+        return 0
+    ev = evaluate(args.run_dir, episodes=args.episodes or 20, seed=args.seed,
                   deterministic=args.deterministic, threads=args.threads)
     print_table([ev], ["episodes", "alpha", "lam", "true_return", "true_return_std",
                        "episode_expected_return", "episode_cvar", "episode_var",

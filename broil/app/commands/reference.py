@@ -1,0 +1,163 @@
+"""``broil reference``: the exact BROIL reference of a continuous task (``lp.reference``),
+and a trained run's gap to one (``broil evaluate RUN --reference DIR``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from broil.app.commands.common import print_table
+from broil.envs import pointbot_geometry as geo
+from broil.envs.continuous import MODELS, get_model
+from broil.envs.posteriors import get_posterior
+from broil.evaluation import monte_carlo_summary
+from broil.io import write_json
+from broil.plots import save_figure, subplots
+
+COLUMNS = ["lam", "objective", "expected_return", "cvar", "mc_objective", "mc_half_width",
+           "states", "solve_seconds"]
+
+
+def add_parser(subparsers):
+    """Add ``broil reference`` to ``subparsers``; returns its parser."""
+    parser = subparsers.add_parser(
+        "reference", help="exact BROIL reference of a continuous task (PointBot, CartPole)",
+        description="Solve the approximating Markov chain of a continuous task exactly (column "
+                    "generation), roll its policy out on the continuous system, and save "
+                    "reference.json, policy.npz and a picture. The reference is the "
+                    "discounted problem (--gamma) without an episode limit. Resolution 1 "
+                    "solves in seconds; each step up multiplies the states by about 5 "
+                    "(PointBot: 3.8k, 45k, 203k, 609k) and the time with it.")
+    parser.add_argument("--env", required=True, choices=sorted(MODELS))
+    parser.add_argument("--alpha", type=float, default=0.95, help="CVaR level (default 0.95)")
+    parser.add_argument("--lam", type=float, nargs="+", required=True, metavar="LAM",
+                        help="one or more lams; several are solved warm, one after another, "
+                             "each into OUT/lam-LAM")
+    parser.add_argument("--resolution", type=int, default=2,
+                        help="grid refinement level, 1 the coarsest (default %(default)s)")
+    parser.add_argument("--levels", type=int, default=None,
+                        help="PointBot: forces per axis, their product the action set "
+                             "(default 3: -1, 0, 1)")
+    parser.add_argument("--gamma", type=float, default=0.99,
+                        help="discount (default %(default)s, pg.Config's)")
+    parser.add_argument("--posterior", default=None,
+                        help="posterior name (default: the task's figures', pointbot or "
+                             "cartpole)")
+    parser.add_argument("--episodes", type=int, default=2000,
+                        help="Monte Carlo episodes of the check (default %(default)s)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="output folder (default results/reference/ENV-r<resolution>)")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args) -> int:
+    """``broil reference``: solve, check by Monte Carlo, save and plot. Returns 0."""
+    from lp.reference import solve_references
+
+    out = args.out or Path("results/reference") / f"{args.env}-r{args.resolution}"
+    references = solve_references(args.env, args.alpha, args.lam, args.resolution,
+                                  gamma=args.gamma, levels=args.levels,
+                                  posterior=args.posterior,
+                                  progress=lambda text: print(text, flush=True))
+    rows = []
+    for reference in references:
+        folder = out if len(references) == 1 else out / f"lam-{reference.lam:g}"
+        check = reference.simulate(episodes=args.episodes)
+        reference.save(folder)
+        record = reference.record() | {
+            "mc_objective": check["objective"], "mc_half_width": check["objective_half_width"],
+            "mc_expected_return": check["expected_return"], "mc_cvar": check["cvar"],
+            "mc_episodes": check["episodes"]}
+        write_json(folder / "reference.json", record)
+        plot_reference(reference, folder / "reference.png")
+        rows.append(record)
+        print(f"wrote {folder}/reference.json, policy.npz and reference.png")
+    print_table(rows, COLUMNS)
+    return 0
+
+
+def plot_reference(reference, path, episodes: int = 30) -> Path:
+    """PointBot: the reference policy's paths over the arena; CartPole: the cart's
+    position over the steps of its episodes."""
+    from matplotlib.patches import Circle, Rectangle
+
+    from lp.reference import policy_actor
+
+    model = get_model(reference.env)
+    act, start = policy_actor(reference.policy)
+    seen = []
+    model.simulate(act, episodes=episodes, gamma=reference.gamma, seed=1, start=start,
+                   observe=lambda states, alive: seen.append((states.copy(), alive.copy())))
+    fig, ax = subplots(figsize=(7, 4.5))
+    title = (f"{reference.env} reference, alpha {reference.alpha:g}, lam {reference.lam:g}, "
+             f"resolution {reference.resolution} ({reference.states:,} states)")
+    if reference.env.startswith("PointBot"):
+        for box in model.obstacles:
+            ax.add_patch(Rectangle(
+                (box.x_min, box.y_min), box.x_max - box.x_min, box.y_max - box.y_min,
+                color="tab:red", alpha=0.3))
+        for i in range(episodes):
+            xy = np.array([s[alive == i][0, [0, 2]] for s, alive in seen if np.any(alive == i)])
+            ax.plot(np.r_[geo.START[0], xy[:, 0]], np.r_[geo.START[1], xy[:, 1]], lw=0.8,
+                    color="tab:blue", alpha=0.6)
+        ax.add_patch(Circle(geo.GOAL, geo.GOAL_RADIUS, color="tab:green", alpha=0.5))
+        ax.set_xlim(geo.ARENA[0], geo.ARENA[1])
+        ax.set_ylim(geo.ARENA[2], geo.ARENA[3])
+        ax.set_aspect("equal")
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+    else:
+        for i in range(episodes):
+            x = [s[alive == i][0, 0] for s, alive in seen if np.any(alive == i)]
+            ax.plot(x, lw=0.8, color="tab:blue", alpha=0.6)
+        ax.axhline(0.0, color="k", lw=0.8)
+        ax.set_xlabel("step")
+        ax.set_ylabel("cart position x")
+    ax.set_title(title, fontsize=9)
+    return save_figure(fig, path)
+
+
+def run_gap(run_dir, reference_dir, episodes: int = 2000, seed: int = 12345,
+            deterministic: bool = False) -> dict:
+    """A trained run's policy on the continuous system, scored as the reference in
+    ``reference_dir`` is (its posterior, alpha, lam and discount, no episode limit): the
+    Monte Carlo summary with 95% intervals and ``gap = reference objective - run's``.
+    ``ValueError`` when the run was trained on another environment."""
+    import torch
+
+    from lp.reference import Reference
+    from pg import load_policy
+
+    reference = Reference.load(reference_dir)
+    actor, config = load_policy(run_dir)
+    if config.env != reference.env:
+        raise ValueError(f"run_dir was trained on {config.env}, the reference is of "
+                         f"{reference.env}")
+    model = get_model(reference.env)
+    generator = torch.Generator().manual_seed(int(seed))
+
+    def act(states, alive, rng):
+        with torch.no_grad():
+            dist = actor.distribution(torch.as_tensor(states, dtype=torch.float32))
+            if deterministic:
+                action = dist.probs.argmax(-1) if model.discrete_actions else dist.mean
+            elif model.discrete_actions:
+                action = torch.multinomial(dist.probs, 1, generator=generator)[:, 0]
+            else:
+                action = dist.mean + dist.stddev * torch.randn(
+                    dist.mean.shape, generator=generator)
+        return action.numpy().reshape(states.shape[0], -1)
+
+    sums = model.simulate(act, episodes=episodes, gamma=reference.gamma, seed=seed)
+    mc = monte_carlo_summary(sums, get_posterior(reference.posterior).posterior,
+                             reference.alpha, reference.lam)
+    gap = reference.objective - mc["objective"]
+    return {"run": str(run_dir), "reference": str(reference_dir), "env": reference.env,
+            "alpha": reference.alpha, "lam": reference.lam, "gamma": reference.gamma,
+            "episodes": episodes, "objective": mc["objective"],
+            "objective_half_width": mc["objective_half_width"],
+            "expected_return": mc["expected_return"], "cvar": mc["cvar"],
+            "reference_objective": reference.objective, "gap": gap,
+            "relative_gap": gap / max(abs(reference.objective), 1e-12)}
