@@ -7,19 +7,23 @@ resolution discretization in optimal control*, 2002). The nodes are a tensor gri
 box of the state space. From node ``x`` under action ``a`` the continuous successor is
 ``f(x, a) + noise``, with independent Gaussian noise of standard deviation ``sigma_j`` on
 coordinate j. The chain moves to the grid's nodes with the successor's multilinear
-interpolation weights, averaged over a Gauss-Hermite quadrature of the noise:
+interpolation weights, in expectation over the noise:
 
-    P(x, a, y) = E_noise[ prod_j hat_j(f_j(x, a) + sigma_j z_j, y_j) ] * (1 - p_end(x, a))
+    P(x, a, y) = E_Z[ prod_j hat_j(f_j(x, a) + sigma_j Z_j, y_j) ] * (1 - p_end(x, a))
 
 where ``hat_j(v, y_j)`` is the 1-D linear ("hat") interpolation weight of node
-coordinate y_j at v. The weights are non-negative and sum to 1, and multilinear
-interpolation reproduces linear functions: the chain's expected successor is
-``f(x, a)`` exactly (inside the box), and with two quadrature points (``z = +-1``) its
-noise has the right variance too (Kushner and Dupuis's local consistency: the chain's
-first two moments match the continuous step's, up to the O(h) spread of interpolation,
-which vanishes as the grid is refined). A successor outside the box is projected onto it
-(the coordinates are clipped); the features and the end of an episode are evaluated at
-the unclipped successor. ``p_end(x, a)`` is the quadrature's probability that the
+coordinate y_j at v. The expectation factorises over coordinates and has a closed form
+(a hat is a second difference of ramps ``(v - y)^+``, whose Gaussian expectation is
+``sigma phi(d) + sigma d Phi(d)``), so the noise is integrated exactly, not by a
+quadrature whose atoms a discrete-time policy could exploit. The weights are
+non-negative and sum to 1, and multilinear interpolation reproduces linear functions:
+the chain's expected successor is ``f(x, a)`` exactly (inside the box) and its variance
+is the noise's plus at most ``h_j^2 / 4`` of interpolation spread per coordinate, which
+vanishes as the grid is refined (Kushner and Dupuis's local consistency; a smooth value
+converges at second order, ``tests/test_reference.py``). A successor outside the box is
+projected onto it (the coordinates are clipped); the features and the end of an episode
+are evaluated at the unclipped successor, by Gauss-Hermite quadrature over the noise of
+the coordinates they read. ``p_end(x, a)`` is the quadrature's probability that the
 successor ends the episode; that mass goes to one absorbing node with zero features
 (the last state, index ``grid.n_nodes``).
 
@@ -35,12 +39,15 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.special import ndtr
 
 from broil._validation import as_finite_array
 from broil.mdp import TabularMDP
 
-#: rows of the chain built at once (bounds the memory of the (rows, 3^d) products)
+#: rows of the chain built at once (bounds the memory of the (rows, W^d) products)
 CHUNK_ROWS = 65_536
+#: the noise is integrated this many standard deviations out (the rest weighs < 1e-9)
+NOISE_REACH = 6.0
 
 
 def gauss_hermite(points: int) -> tuple[np.ndarray, np.ndarray]:
@@ -113,30 +120,48 @@ class Grid:
         coords = np.unravel_index(index, self.shape)
         return np.stack([a[c] for a, c in zip(self.axes, coords, strict=True)], axis=-1)
 
-    def _axis_windows(self, j: int, values: np.ndarray, noise: float, quadrature: int):
+    def _axis_windows(self, j: int, values: np.ndarray, noise: float):
         """1-D interpolation of coordinate j: (first node (n,), weights (n, W)) such that
-        value v's weight on node first + w is ``weights[:, w]``, averaged over the
-        quadrature of v + noise * Z."""
+        value v's weight on node first + w is ``weights[:, w]``: the hat weights of v, or
+        with ``noise`` > 0 their expectation over v + noise * Z, in closed form."""
         axis = self.axes[j]
-        z, w = gauss_hermite(quadrature) if noise > 0 else (np.zeros(1), np.ones(1))
-        points = np.clip(values[:, None] + noise * z[None, :], axis[0], axis[-1])  # (n, q)
-        left = np.clip(np.searchsorted(axis, points, side="right") - 1, 0, axis.size - 2)
-        frac = (points - axis[left]) / (axis[left + 1] - axis[left])
-        first = left.min(axis=1)
-        width = int((left.max(axis=1) - first).max()) + 2
-        weights = np.zeros((values.size, width))
-        rows = np.arange(values.size)
-        for i in range(z.size):
-            offset = left[:, i] - first
-            weights[rows, offset] += w[i] * (1.0 - frac[:, i])
-            weights[rows, offset + 1] += w[i] * frac[:, i]
+        if noise == 0:
+            v = np.clip(values, axis[0], axis[-1])
+            left = np.clip(np.searchsorted(axis, v, side="right") - 1, 0, axis.size - 2)
+            frac = (v - axis[left]) / (axis[left + 1] - axis[left])
+            return left, np.column_stack([1.0 - frac, frac])
+        # nodes beyond NOISE_REACH standard deviations get weights below 1e-9: left out
+        reach = NOISE_REACH * noise
+        first = np.clip(np.searchsorted(axis, values - reach, side="right") - 2, 0,
+                        axis.size - 1)
+        last = np.clip(np.searchsorted(axis, values + reach, side="left") + 1, 0,
+                       axis.size - 1)
+        node = first[:, None] + np.arange(int((last - first).max()) + 1)[None, :]
+        inside = node <= last[:, None]
+        node = np.minimum(node, axis.size - 1)
+
+        def ramp(k):  # E[(V - x_k)^+] for V ~ N(v, noise^2), k clipped to the axis
+            d = (values[:, None] - axis[np.clip(k, 0, axis.size - 1)]) / noise
+            return noise * np.exp(-0.5 * d * d) / np.sqrt(2 * np.pi) + noise * d * ndtr(d)
+
+        def slope(k):  # (E[(V - x_k)^+] - E[(V - x_k+1)^+]) / (x_k+1 - x_k)
+            k = np.clip(k, 0, axis.size - 2)
+            return (ramp(k) - ramp(k + 1)) / (axis[k + 1] - axis[k])
+
+        # hat_k = ramp'' written with ramps: (slope(k - 1) - slope(k)); the end nodes take
+        # the mass beyond the box (the successor is projected onto it)
+        weights = np.where(node == 0, 1.0 - slope(node),
+                           np.where(node == axis.size - 1, slope(node - 1),
+                                    slope(node - 1) - slope(node)))
+        weights = np.where(inside, np.clip(weights, 0.0, None), 0.0)
+        weights /= weights.sum(axis=1, keepdims=True)
         return first, weights
 
-    def interpolation(self, points, noise=None, quadrature: int = 2) -> sp.csr_matrix:
+    def interpolation(self, points, noise=None) -> sp.csr_matrix:
         """The interpolation matrix (n, n_nodes) of ``points`` (n, d): row i holds the
-        multilinear weights of ``points[i] + noise * Z`` on the nodes, averaged over a
-        ``quadrature``-point Gauss-Hermite rule per coordinate (``noise`` (d,) standard
-        deviations, default none). Points outside the box are projected onto it. Rows are
+        multilinear weights of ``points[i] + noise * Z`` on the nodes, their expectation
+        over Z ~ N(0, I) (``noise`` (d,) standard deviations, default none), computed in
+        closed form per coordinate. Points outside the box are projected onto it. Rows are
         non-negative and sum to 1."""
         points = as_finite_array(points, "points", ndim=2)
         if points.shape[1] != self.ndim:
@@ -148,7 +173,7 @@ class Grid:
         weight = np.ones((n, 1))
         stride = 1
         for j in reversed(range(self.ndim)):  # C order: the last coordinate varies fastest
-            first, w = self._axis_windows(j, points[:, j], float(noise[j]), quadrature)
+            first, w = self._axis_windows(j, points[:, j], float(noise[j]))
             node = first[:, None] + np.arange(w.shape[1])[None, :]  # (n, W)
             index = (node[:, :, None] * stride + index[:, None, :]).reshape(n, -1)
             weight = (w[:, :, None] * weight[:, None, :]).reshape(n, -1)
@@ -186,7 +211,7 @@ class Chain:
         return self.grid.n_nodes
 
 
-def build_chain(model, grid: Grid, actions, gamma: float, quadrature: int = 2) -> Chain:
+def build_chain(model, grid: Grid, actions, gamma: float, quadrature: int = 3) -> Chain:
     """The approximating chain of ``model`` on ``grid`` for the finite ``actions``
     (A, action_dim), discount ``gamma``.
 
@@ -225,7 +250,7 @@ def build_chain(model, grid: Grid, actions, gamma: float, quadrature: int = 2) -
             if features is None:
                 features = np.zeros((n + 1, n_actions, phi.shape[1]))
             features[start:start + nodes.shape[0], a] = phi
-            move = grid.interpolation(mean, noise, quadrature).multiply((1.0 - ends)[:, None])
+            move = grid.interpolation(mean, noise).multiply((1.0 - ends)[:, None])
             per_action.append(sp.hstack([move, sp.csr_matrix(ends[:, None])]))
         # rows a * rows + s within the chunk, reordered to s * A + a (TabularMDP's order)
         rows = nodes.shape[0]

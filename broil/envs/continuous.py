@@ -72,7 +72,7 @@ class ContinuousModel:
         raise NotImplementedError
 
     def chain(self, resolution: int, gamma: float = 0.99, levels: int | None = None,
-              quadrature: int = 2) -> Chain:
+              quadrature: int = 3) -> Chain:
         """The approximating chain at ``resolution`` (``broil.chain.build_chain``)."""
         resolution = _check_resolution(resolution)
         return build_chain(self, self.grid(resolution), self.actions(levels), gamma,

@@ -151,13 +151,21 @@ def run_gap(run_dir, reference_dir, episodes: int = 2000, seed: int = 12345,
         return action.numpy().reshape(states.shape[0], -1)
 
     sums = model.simulate(act, episodes=episodes, gamma=reference.gamma, seed=seed)
-    mc = monte_carlo_summary(sums, get_posterior(reference.posterior).posterior,
-                             reference.alpha, reference.lam)
-    gap = reference.objective - mc["objective"]
     return {"run": str(run_dir), "reference": str(reference_dir), "env": reference.env,
-            "alpha": reference.alpha, "lam": reference.lam, "gamma": reference.gamma,
-            "episodes": episodes, "objective": mc["objective"],
-            "objective_half_width": mc["objective_half_width"],
+            "gamma": reference.gamma} | gap_summary(
+        sums, get_posterior(reference.posterior).posterior, reference.alpha, reference.lam,
+        reference.objective)
+
+
+def gap_summary(feature_sums, posterior, alpha, lam, reference_objective) -> dict:
+    """A policy's gap to a reference from its episodes' discounted feature sums (E, k):
+    ``objective`` and its 95% ``objective_half_width`` (``monte_carlo_summary``), ``gap``
+    = reference objective - objective (the same interval), ``relative_gap`` = gap /
+    |reference objective|, and the E and CVaR."""
+    mc = monte_carlo_summary(feature_sums, posterior, alpha, lam)
+    gap = float(reference_objective) - mc["objective"]
+    return {"alpha": alpha, "lam": lam, "episodes": mc["episodes"],
+            "objective": mc["objective"], "objective_half_width": mc["objective_half_width"],
             "expected_return": mc["expected_return"], "cvar": mc["cvar"],
-            "reference_objective": reference.objective, "gap": gap,
-            "relative_gap": gap / max(abs(reference.objective), 1e-12)}
+            "reference_objective": float(reference_objective), "gap": gap,
+            "relative_gap": gap / max(abs(float(reference_objective)), 1e-12)}

@@ -1,0 +1,240 @@
+"""Approximating chains (broil.chain), the continuous models (broil.envs.continuous) and
+the exact references built from them (lp.reference, broil reference)."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from broil import RewardPosterior
+from broil.app.cli import main
+from broil.app.commands.reference import gap_summary
+from broil.chain import ChainPolicy, Grid, build_chain, gauss_hermite
+from broil.envs.continuous import ContinuousModel, get_model
+from broil.envs.pointbot import PointBotEnv
+from broil.evaluation import monte_carlo_summary
+from lp import BroilColumnGeneration
+from lp.reference import Reference, policy_actor, solve_references
+
+
+class Drift(ContinuousModel):
+    """x' = c x + u + sigma z on [-3, 3]: features (x'^2, x') of the successor, the start
+    at x0 exactly, never ending. With the one action u = 0 the value of reward -x'^2 has
+    the closed form of ``drift_value``."""
+
+    name, posterior, state_names, reward_dims = "drift", "", ("x",), (0,)
+    discrete_actions = False
+
+    def __init__(self, c=0.9, sigma=0.2, x0=1.3, bound=3.0):
+        self.c, self.noise, self.x0 = c, np.array([sigma]), x0
+        self.lower, self.upper = np.array([-bound]), np.array([bound])
+        self.initial_points, self.initial_weights = np.array([[x0]]), np.ones(1)
+
+    def step_mean(self, states, action):
+        return self.c * states + np.broadcast_to(action, states.shape)
+
+    def features(self, states):
+        return np.column_stack([states[:, 0] ** 2, states[:, 0]])
+
+    def ends(self, states):
+        return np.zeros(states.shape[0])
+
+    def sample_initial(self, n, rng):
+        return np.full((n, 1), self.x0)
+
+
+def drift_value(c, sigma, x0, gamma):
+    """sum_t gamma^t E[x_{t+1}^2] for x' = c x + sigma z from x0."""
+    c2 = c * c
+    return c2 * x0 ** 2 / (1 - gamma * c2) + sigma ** 2 / (1 - c2) * (
+        1 / (1 - gamma) - c2 / (1 - gamma * c2))
+
+
+def test_gauss_hermite_matches_the_normal_moments():
+    z, w = gauss_hermite(3)
+    assert w.sum() == pytest.approx(1.0)
+    for power, moment in ((1, 0.0), (2, 1.0), (3, 0.0), (4, 3.0)):
+        assert np.sum(w * z ** power) == pytest.approx(moment, abs=1e-12)
+
+
+def test_interpolation_rows_are_distributions_that_reproduce_the_mean():
+    rng = np.random.default_rng(0)
+    grid = Grid((np.linspace(-2, 2, 9), np.array([-1.0, -0.2, 0.5, 1.0]), np.linspace(0, 3, 7)))
+    points = rng.uniform([-1.4, -0.7, 1.3], [1.4, 0.7, 1.7], (500, 3))  # 6 sd inside the box
+    noise = np.array([0.1, 0.05, 0.2])
+    weights = grid.interpolation(points, noise)
+    assert weights.data.min() > 0
+    np.testing.assert_allclose(np.asarray(weights.sum(axis=1)).ravel(), 1.0, atol=1e-12)
+    # multilinear interpolation reproduces linear functions, so the mean successor
+    np.testing.assert_allclose(weights @ grid.nodes(), points, atol=1e-8)
+    # and the noise's variance, plus the interpolation's own spread, at most h^2 / 4 per
+    # coordinate
+    second = weights @ grid.nodes() ** 2 - points ** 2
+    spacing = np.array([0.5, 0.8, 0.5])
+    assert np.all(second >= noise ** 2 - 1e-8)
+    assert np.all(second <= noise ** 2 + spacing ** 2 / 4 + 1e-8)
+    # each coordinate's weights are the hat function's Gaussian expectation: check one
+    # by brute-force quadrature
+    v, sd = 0.13, 0.05
+    (w,) = grid.interpolation(np.array([[0.0, v, 1.0]]), [0.0, sd, 0.0]).toarray()
+    z = np.linspace(-8, 8, 200_001)
+    density = np.exp(-z * z / 2) / np.sqrt(2 * np.pi) * (z[1] - z[0])
+    hat = np.interp(np.clip(v + sd * z, -1, 1), [-0.2, 0.5, 1.0], [0, 1, 0])
+    on_node = w.reshape(grid.shape)[4, 2, 2]
+    assert on_node == pytest.approx(np.sum(hat * density), abs=1e-6)
+
+
+def test_points_outside_the_box_are_projected_and_nodes_sampled_by_their_weights():
+    grid = Grid.regular([0.0, 0.0], [1.0, 2.0], [3, 5])
+    w = grid.interpolation(np.array([[5.0, -1.0]])).toarray()[0]
+    assert w[np.ravel_multi_index((2, 0), grid.shape)] == pytest.approx(1.0)
+    point = np.array([[0.25, 1.2]])
+    expected = grid.interpolation(point).toarray()[0]
+    drawn = grid.sample_nodes(np.repeat(point, 40_000, axis=0), np.random.default_rng(1))
+    frequency = np.bincount(drawn, minlength=grid.n_nodes) / drawn.size
+    np.testing.assert_allclose(frequency, expected, atol=0.01)
+
+
+def test_chain_value_converges_to_the_closed_form_at_second_order():
+    model, gamma = Drift(), 0.9
+    exact = drift_value(model.c, model.noise[0], model.x0, gamma)
+    errors = []
+    for nodes in (25, 49, 97, 193):  # x0 = 1.3 lies on none of them
+        chain = build_chain(model, Grid.regular(model.lower, model.upper, [nodes]),
+                            np.zeros((1, 1)), gamma)
+        values = chain.mdp.evaluate(np.zeros(chain.mdp.n_states, dtype=int),
+                                    chain.mdp.reward([1.0, 0.0]))
+        errors.append(abs(chain.mdp.initial @ values - exact))
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    # interpolation adds at most h^2 / 4 of variance a step: the error is O(h^2); the box
+    # at +-3 clips a little of the noise's tail, which the exact value does not
+    assert errors[-1] < 1e-3 * exact
+    assert np.all(orders > 1.7) and np.all(orders < 2.3), (errors, orders)
+
+
+def test_chain_rows_are_distributions_and_the_episode_end_goes_to_the_absorbing_state():
+    chain = get_model("PointBot-v0").chain(1)
+    T = chain.mdp.transition_matrix
+    np.testing.assert_allclose(np.asarray(T.sum(axis=1)).ravel(), 1.0, atol=1e-12)
+    assert T.data.min() >= 0
+    # a node next to the goal, at rest: every action ends the episode there
+    node = np.argmin(np.linalg.norm(chain.grid.nodes() - np.array([0, 0, 0, 0]), axis=1))
+    A = chain.mdp.n_actions
+    rows = T[node * A:(node + 1) * A].toarray()
+    np.testing.assert_allclose(rows[:, chain.absorbing], 1.0)
+    absorbing = T[chain.absorbing * A:].toarray()
+    np.testing.assert_allclose(absorbing[:, chain.absorbing], 1.0)
+    assert np.all(chain.mdp.features[chain.absorbing] == 0)
+
+
+def test_cartpole_model_steps_as_the_gymnasium_environment():
+    model, env = get_model("CartPole-v1"), gym.make("CartPole-v1").unwrapped
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        state = rng.uniform(-1, 1, 4) * np.array([2.4, 2, 0.2, 2])
+        action = int(rng.integers(2))
+        env.state, env.steps_beyond_terminated = state.copy(), None
+        obs, _, terminated, _, _ = env.step(action)
+        ours = model.step_mean(state[None], np.array([action]))[0]
+        np.testing.assert_allclose(ours, env.state, rtol=1e-12, atol=1e-12)
+        assert bool(model.ends(ours[None])[0]) == terminated
+        left = float(obs[0] < 0)
+        np.testing.assert_array_equal(model.features(ours[None])[0], [left, 1 - left])
+
+
+def test_pointbot_model_steps_as_the_gymnasium_environment():
+    model, env = get_model("PointBotTwoObstacles-v0"), PointBotEnv(second_obstacle=True)
+    env.reset(seed=3)
+    rng = np.random.default_rng(3)
+    for _ in range(100):
+        state = rng.uniform([-120, -5, -20, -5], [20, 5, 70, 5])
+        force = rng.uniform(-1.5, 1.5, 2)
+        env.state = state.copy()
+        env.np_random = np.random.default_rng(7)
+        _, _, terminated, _, info = env.step(force)
+        ours = model.step(state[None], force[None], np.random.default_rng(7))[0]
+        np.testing.assert_allclose(ours, env.state, rtol=1e-12)
+        np.testing.assert_allclose(model.features(ours[None])[0], info["phi"])
+        assert bool(model.ends(ours[None])[0]) == terminated
+
+
+def test_a_reference_policy_reproduces_its_objective_on_the_continuous_system():
+    """On a fine 1-D chain the discretisation error is far below the Monte Carlo error,
+    so the chain's BROIL optimum, rolled out on the continuous system, must match it; and
+    its gap to itself is zero within the interval."""
+    model, gamma, alpha, lam = Drift(sigma=0.3, x0=1.0), 0.9, 0.9, 0.3
+    # reward -x'^2 - b x' with b = 0 or 3 (p 0.8 / 0.2): the tail wants x' pushed positive
+    posterior = RewardPosterior([[-1.0, 0.0], [-1.0, -3.0]], [0.8, 0.2])
+    actions = np.linspace(-0.5, 0.5, 5)[:, None]
+    chain = build_chain(model, Grid.regular([-3.0], [3.0], [301]), actions, gamma)
+    solver = BroilColumnGeneration(chain.mdp, posterior, alpha, tol=1e-8)
+    solution = solver.solve(lam)
+    tables, mixture = solver.mixture()
+    policy = ChainPolicy(chain.grid, actions, tables[:, :chain.grid.n_nodes], mixture)
+    act, start = policy_actor(policy)
+    sums = model.simulate(act, episodes=4000, gamma=gamma, seed=5, start=start)
+    gap = gap_summary(sums, posterior, alpha, lam, solution.objective)
+    assert abs(gap["gap"]) <= gap["objective_half_width"], gap
+    assert gap["objective_half_width"] < 0.02 * abs(solution.objective)
+    # a worse policy (always push left) is seen to be worse
+    worse = model.simulate(lambda s, alive, rng: np.full((s.shape[0], 1), -0.5),
+                           episodes=4000, gamma=gamma, seed=5)
+    bad = gap_summary(worse, posterior, alpha, lam, solution.objective)
+    assert bad["gap"] > 3 * bad["objective_half_width"]
+
+
+def test_monte_carlo_summary_interval_covers_a_known_mean():
+    posterior = RewardPosterior([[1.0], [-1.0]], [0.5, 0.5])
+    covered = 0
+    for seed in range(200):
+        sums = np.random.default_rng(seed).normal(2.0, 1.0, (400, 1))
+        mc = monte_carlo_summary(sums, posterior, alpha=0.5, lam=1.0)
+        covered += abs(mc["objective"] - 0.0) <= mc["objective_half_width"] + 1e-12
+        cvar = monte_carlo_summary(sums, posterior, alpha=0.5, lam=0.0)
+        assert cvar["objective"] == pytest.approx(-sums.mean())
+    # lam = 1: the objective is exactly 0 for every sample, interval width 0
+    assert covered == 200
+    with pytest.raises(ValueError, match="feature_sums"):
+        monte_carlo_summary(np.zeros((1, 1)), posterior, 0.5, 0.5)
+
+
+def test_references_save_load_and_refuse_damaged_files(tmp_path):
+    (reference,) = solve_references("PointBot-v0", 0.95, [0.5], resolution=1)
+    assert reference.states == 15 * 10 * 5 * 5 + 1 and reference.actions == 9
+    reference.save(tmp_path / "ref")
+    again = Reference.load(tmp_path / "ref")
+    assert again.record() == json.loads((tmp_path / "ref" / "reference.json").read_text())
+    np.testing.assert_array_equal(again.policy.tables, reference.policy.tables)
+    (tmp_path / "ref" / "policy.npz").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="policy.npz"):
+        Reference.load(tmp_path / "ref")
+    with pytest.raises(ValueError, match="env must be one of"):
+        solve_references("Pendulum-v1", 0.95, [0.5], resolution=1)
+    with pytest.raises(ValueError, match="resolution"):
+        solve_references("CartPole-v1", 0.95, [0.5], resolution=0)
+
+
+@pytest.mark.slow
+def test_reference_command_and_evaluate_gap(tmp_path, capsys):
+    out = tmp_path / "ref"
+    assert main(["reference", "--env", "CartPole-v1", "--lam", "1", "--resolution", "1",
+                 "--episodes", "100", "--out", str(out)]) == 0
+    record = json.loads((out / "reference.json").read_text())
+    for key in ("env", "alpha", "lam", "gamma", "resolution", "states", "objective",
+                "expected_return", "cvar", "solve_seconds", "mc_objective"):
+        assert key in record
+    assert (out / "policy.npz").exists() and (out / "reference.png").exists()
+    from pg import Config, train
+
+    run = tmp_path / "run"
+    train(Config(env="CartPole-v1", posterior="cartpole", epochs=1, steps_per_epoch=200,
+                 lam=1.0), run_dir=run, progress=False)
+    torch.manual_seed(0)
+    assert main(["evaluate", str(run), "--reference", str(out), "--episodes", "50"]) == 0
+    gap = json.loads((run / "reference_gap.json").read_text())
+    assert gap["reference_objective"] == pytest.approx(record["objective"])
+    assert gap["gap"] == pytest.approx(gap["reference_objective"] - gap["objective"])
+    assert "gap" in capsys.readouterr().out
