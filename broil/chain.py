@@ -162,7 +162,8 @@ class Grid:
         multilinear weights of ``points[i] + noise * Z`` on the nodes, their expectation
         over Z ~ N(0, I) (``noise`` (d,) standard deviations, default none), computed in
         closed form per coordinate. Points outside the box are projected onto it. Rows are
-        non-negative and sum to 1."""
+        non-negative and sum to 1. ``ValueError`` unless ``points`` is a finite (n, d)
+        array."""
         points = as_finite_array(points, "points", ndim=2)
         if points.shape[1] != self.ndim:
             raise ValueError(f"points must have shape (n, {self.ndim}), got {points.shape}")
@@ -221,7 +222,8 @@ def build_chain(model, grid: Grid, actions, gamma: float, quadrature: int = 3) -
     only the coordinates ``reward_dims``, over which the noise is integrated by the same
     quadrature), and ``initial_points`` (n0, d) with ``initial_weights`` (n0,), a
     quadrature of the start distribution. Features of step (x, a) are their expectation at
-    the successor.
+    the successor. ``ValueError`` when ``actions`` is not a finite 2-D array (and from
+    ``TabularMDP`` when the model's pieces do not fit together).
     """
     actions = as_finite_array(actions, "actions", ndim=2)
     noise = np.broadcast_to(np.asarray(model.noise, float), (grid.ndim,))

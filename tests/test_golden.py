@@ -12,6 +12,8 @@ import pytest
 from pg import train, train_batch
 
 GOLDEN = golden.load()
+#: the tolerance of a number that numpy computed on another CPU
+FLOAT_BITS = 1e-13
 
 
 def assert_history(history, expected, rtol):
@@ -24,10 +26,11 @@ def assert_history(history, expected, rtol):
 
 @pytest.mark.parametrize("name", list(golden.GYM_CASES))
 def test_one_agent_reproduces_the_golden_history_bit_for_bit(name):
-    """K = 1 computes what the single-agent trainer computed: every metric and every
-    weight (a hash of their bytes) the same."""
+    """K = 1 computes what the single-agent trainer computed: every weight (a hash of
+    their bytes) the same, and every metric to the last bits of a float (the metrics'
+    numpy reductions round by the CPU's vector width, which differs between machines)."""
     record = golden.gym_record(train(golden.gym_case(name), progress=False))
-    assert_history(record["history"], GOLDEN["gym"][name]["history"], rtol=0)
+    assert_history(record["history"], GOLDEN["gym"][name]["history"], rtol=FLOAT_BITS)
     for net in ("actor", "critic"):
         assert (record.get(net) or {}).get("sha256") == \
             (GOLDEN["gym"][name].get(net) or {}).get("sha256"), net
@@ -59,8 +62,8 @@ def test_an_agent_inside_a_batch_reproduces_the_golden_history(name):
 @pytest.mark.parametrize("name", list(golden.TABULAR_CASES))
 def test_the_tabular_defaults_reproduce_the_golden_policy(name):
     """``pg.tabular.train`` with its count-model estimator: the same policy table and the
-    same exact objective after every epoch."""
+    same exact objective after every epoch (to the last bits of a float, ``FLOAT_BITS``)."""
     run = golden.tabular_run(name)
     want = GOLDEN["tabular"][name]
     np.testing.assert_array_equal(run["policy"], want["policy"])
-    np.testing.assert_array_equal(run["objective"], want["objective"])
+    np.testing.assert_allclose(run["objective"], want["objective"], rtol=FLOAT_BITS)

@@ -154,10 +154,12 @@ class PointBotModel(ContinuousModel):
 
     @property
     def lower(self):
+        """The box's lower corner (4,): the arena's and -5 in speed."""
         return np.array([geo.ARENA[0], -self.speed_limit, geo.ARENA[2], -self.speed_limit])
 
     @property
     def upper(self):
+        """The box's upper corner (4,)."""
         return np.array([geo.ARENA[1], self.speed_limit, geo.ARENA[3], self.speed_limit])
 
     def step_mean(self, states, action):
@@ -177,6 +179,8 @@ class PointBotModel(ContinuousModel):
         return Grid.regular(self.lower, self.upper, np.round(span / spacing).astype(int) + 1)
 
     def actions(self, levels=None):
+        """``levels``^2 forces (A, 2), ``levels`` evenly spaced in [-1, 1] per axis
+        (default 3); ``ValueError`` when ``levels`` < 2."""
         levels = 3 if levels is None else int(levels)
         if levels < 2:
             raise ValueError(f"levels must be at least 2, got {levels}")
@@ -186,6 +190,8 @@ class PointBotModel(ContinuousModel):
 
     @property
     def initial_points(self):
+        """A 5 x 5 Gauss-Hermite rule (25, 4) for the start (-100, 50) + N(0, 1) in
+        position, at rest."""
         z, _ = gauss_hermite(5)
         dx, dy = np.meshgrid(z, z, indexing="ij")
         n = dx.size
@@ -194,6 +200,7 @@ class PointBotModel(ContinuousModel):
 
     @property
     def initial_weights(self):
+        """The rule's weights (25,)."""
         _, w = gauss_hermite(5)
         return np.outer(w, w).ravel()
 
@@ -235,10 +242,12 @@ class CartPoleModel(ContinuousModel):
 
     @property
     def lower(self):
+        """The box's lower corner (4,), ``-upper``."""
         return -self.upper
 
     @property
     def upper(self):
+        """The box's upper corner (4,): the thresholds in x and theta, the speed bounds."""
         return np.array([self.x_threshold, self.speed_bounds[0], self.theta_threshold,
                          self.speed_bounds[1]])
 
@@ -274,18 +283,21 @@ class CartPoleModel(ContinuousModel):
         return Grid((self.upper[0] * u,) + tuple(b * stretched for b in self.upper[1:]))
 
     def actions(self, levels=None):
+        """Push left (0) or right (1), (2, 1); ``ValueError`` unless ``levels`` is None."""
         if levels is not None:
             raise ValueError("CartPole's actions are discrete: levels must be None")
         return np.array([[0.0], [1.0]])
 
     @property
     def initial_points(self):
+        """A 3^4 Gauss-Legendre rule (81, 4) for the uniform start on [-0.05, 0.05]^4."""
         z, _ = np.polynomial.legendre.leggauss(3)
         grids = np.meshgrid(*([0.05 * z] * 4), indexing="ij")
         return np.stack([g.ravel() for g in grids], axis=-1)
 
     @property
     def initial_weights(self):
+        """The rule's weights (81,)."""
         _, w = np.polynomial.legendre.leggauss(3)
         return np.prod(np.meshgrid(*([w / 2] * 4), indexing="ij"), axis=0).ravel()
 
