@@ -46,8 +46,11 @@ from broil.mdp import TabularMDP
 
 #: rows of the chain built at once (bounds the memory of the (rows, W^d) products)
 CHUNK_ROWS = 65_536
-#: the noise is integrated this many standard deviations out (the rest weighs < 1e-9)
-NOISE_REACH = 6.0
+#: the noise is integrated this many standard deviations out (a node beyond weighs < 1e-6)
+NOISE_REACH = 4.5
+#: interpolation weights below this are dropped (and the row renormalised): they would
+#: only fill the transition matrix
+WEIGHT_FLOOR = 1e-7
 
 
 def gauss_hermite(points: int) -> tuple[np.ndarray, np.ndarray]:
@@ -130,12 +133,13 @@ class Grid:
             left = np.clip(np.searchsorted(axis, v, side="right") - 1, 0, axis.size - 2)
             frac = (v - axis[left]) / (axis[left + 1] - axis[left])
             return left, np.column_stack([1.0 - frac, frac])
-        # nodes beyond NOISE_REACH standard deviations get weights below 1e-9: left out
+        # nodes beyond NOISE_REACH standard deviations get weights below 1e-6: left out;
+        # node k's hat covers (x_k-1, x_k+1): it meets v +- reach from the node before
+        # the first one beyond v - reach to the first one at or beyond v + reach
         reach = NOISE_REACH * noise
-        first = np.clip(np.searchsorted(axis, values - reach, side="right") - 2, 0,
+        first = np.clip(np.searchsorted(axis, values - reach, side="right") - 1, 0,
                         axis.size - 1)
-        last = np.clip(np.searchsorted(axis, values + reach, side="left") + 1, 0,
-                       axis.size - 1)
+        last = np.clip(np.searchsorted(axis, values + reach, side="left"), 0, axis.size - 1)
         node = first[:, None] + np.arange(int((last - first).max()) + 1)[None, :]
         inside = node <= last[:, None]
         node = np.minimum(node, axis.size - 1)
@@ -153,7 +157,7 @@ class Grid:
         weights = np.where(node == 0, 1.0 - slope(node),
                            np.where(node == axis.size - 1, slope(node - 1),
                                     slope(node - 1) - slope(node)))
-        weights = np.where(inside, np.clip(weights, 0.0, None), 0.0)
+        weights = np.where(inside & (weights > WEIGHT_FLOOR), weights, 0.0)
         weights /= weights.sum(axis=1, keepdims=True)
         return first, weights
 

@@ -67,14 +67,15 @@ def test_interpolation_rows_are_distributions_that_reproduce_the_mean():
     weights = grid.interpolation(points, noise)
     assert weights.data.min() > 0
     np.testing.assert_allclose(np.asarray(weights.sum(axis=1)).ravel(), 1.0, atol=1e-12)
-    # multilinear interpolation reproduces linear functions, so the mean successor
-    np.testing.assert_allclose(weights @ grid.nodes(), points, atol=1e-8)
+    # multilinear interpolation reproduces linear functions, so the mean successor (up to
+    # the noise's tails beyond 4.5 standard deviations, which are left out)
+    np.testing.assert_allclose(weights @ grid.nodes(), points, atol=1e-6)
     # and the noise's variance, plus the interpolation's own spread, at most h^2 / 4 per
     # coordinate
     second = weights @ grid.nodes() ** 2 - points ** 2
     spacing = np.array([0.5, 0.8, 0.5])
-    assert np.all(second >= noise ** 2 - 1e-8)
-    assert np.all(second <= noise ** 2 + spacing ** 2 / 4 + 1e-8)
+    assert np.all(second >= noise ** 2 - 1e-6)
+    assert np.all(second <= noise ** 2 + spacing ** 2 / 4 + 1e-6)
     # each coordinate's weights are the hat function's Gaussian expectation: check one
     # by brute-force quadrature
     v, sd = 0.13, 0.05
