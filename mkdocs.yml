@@ -34,6 +34,7 @@ nav:
   - Results:
       - lp-benchmark.md
       - colgen.md
+      - references.md
       - lp-vs-pg.md
       - gradient-check.md
       - pointbot.md
@@ -54,6 +55,7 @@ nav:
 # generated tables beside their data (docs/agreement/), kept out of the navigation
 not_in_nav: |
   agreement/
+  references/
   learned/
 exclude_docs: |
   __pycache__/

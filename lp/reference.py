@@ -152,6 +152,8 @@ def solve_references(env: str, alpha: float, lams, resolution: int, gamma: float
     solver = BroilColumnGeneration(mdp, spec.posterior, alpha, tol=tol)
     out = []
     for lam in lams:
+        if progress:
+            progress(f"  lam {lam:g}: solving ...")
         solution = solver.solve(lam)
         tables, mixture = solver.mixture()
         policy = ChainPolicy(grid=chain.grid, actions=chain.actions,

@@ -199,6 +199,24 @@ def report(task: str) -> str:
         lines.append(f"| {lam:g} | " + " | ".join(f"{v:.1f}" for v in values)
                      + f" | {change:.2f} | {lim} | {finest['mc_objective']:.1f} +- "
                        f"{finest['mc_half_width']:.1f} |")
+    if "arena" in data:
+        lines += ["", f"Routes at the finest resolution ({resolutions[-1]}), from "
+                  f"{finest['mc_episodes']} Monte Carlo episodes (where each first crosses "
+                  "x = -50), beside the discretised arena's exact policy (pointbot-grid):",
+                  "", "| lam | above | through | below | " + (
+                      "through 2nd | under 2nd | " if "two" in task else "")
+                  + "time in obstacle | arena's time in obstacle |",
+                  "|---|---|---|---|" + ("---|---|" if "two" in task else "") + "---|---|"]
+        for lam in data["lams"]:
+            row = next(r for r in main if r["resolution"] == resolutions[-1]
+                       and r["lam"] == lam)
+            arena = next(a for a in data["arena"] if a["lam"] == lam)
+            keys = ["above", "through", "below"] + (
+                ["through_second", "under_second"] if "two" in task else [])
+            lines.append(f"| {lam:g} | " + " | ".join(f"{row['mc_routes'][k]:.2f}"
+                                                     for k in keys)
+                         + f" | {row['mc_time_in_obstacle']:.2f} | "
+                           f"{arena['time_in_obstacle']:.2f} |")
     lines += ["", f"Objective range over the lams: {span:.1f}. States and solve time "
               "(seconds, all lams, warm-started):", ""]
     lines += ["| resolution | levels | states | actions | build s | solve s (all lams) |",
@@ -212,6 +230,28 @@ def report(task: str) -> str:
     return "\n".join(lines)
 
 
+def plot(tasks, path) -> Path:
+    """The objective of every lam against the chain's states, one panel per task."""
+    from broil.plots import save_figure, subplots
+
+    fig, axes = subplots(1, len(tasks), figsize=(5 * len(tasks), 4))
+    for ax, task in zip(np.atleast_1d(axes), tasks, strict=True):
+        data = read_json(OUT / f"{task}.json", "the convergence table")
+        main = [r for r in data["rows"] if (r["levels"] or 0) == min(
+            (x["levels"] or 0) for x in data["rows"])]
+        for lam in data["lams"]:
+            group = sorted((r for r in main if r["lam"] == lam), key=lambda r: r["states"])
+            ax.plot([r["states"] for r in group], [r["objective"] for r in group], "o-",
+                    label=f"lam {lam:g}")
+        ax.set_xscale("log")
+        ax.set_xlabel("states of the chain")
+        ax.set_ylabel("exact BROIL objective of the chain")
+        ax.set_title(f"{data['env']}, alpha {data['alpha']:g}", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6, ncol=2)
+    return save_figure(fig, path)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", choices=sorted(TASKS) + ["all"], default="all")
@@ -222,9 +262,10 @@ def main(argv=None):
     args = parser.parse_args(argv)
     tasks = sorted(TASKS) if args.task == "all" else [args.task]
     if args.report:
-        for task in tasks:
-            if (OUT / f"{task}.json").exists():
-                print(report(task) + "\n")
+        done = [task for task in tasks if (OUT / f"{task}.json").exists()]
+        for task in done:
+            print(report(task) + "\n")
+        print(f"wrote {plot(done, OUT / 'convergence.png')}")
         return
     for task in tasks:
         run(task, args.max_resolution, args.episodes)
