@@ -238,4 +238,6 @@ def test_reference_command_and_evaluate_gap(tmp_path, capsys):
     gap = json.loads((run / "reference_gap.json").read_text())
     assert gap["reference_objective"] == pytest.approx(record["objective"])
     assert gap["gap"] == pytest.approx(gap["reference_objective"] - gap["objective"])
+    assert gap["gap_to_reference_policy"] == pytest.approx(
+        record["mc_objective"] - gap["objective"])
     assert "gap" in capsys.readouterr().out

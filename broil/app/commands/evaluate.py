@@ -41,7 +41,9 @@ def run(args) -> int:
         gap = run_gap(args.run_dir, args.reference, episodes=args.episodes or 2000,
                       seed=args.seed, deterministic=args.deterministic)
         print_table([gap], ["episodes", "lam", "objective", "objective_half_width",
-                            "reference_objective", "gap", "relative_gap"])
+                            "reference_objective", "gap", "relative_gap"]
+                    + (["reference_policy_objective", "gap_to_reference_policy"]
+                       if "gap_to_reference_policy" in gap else []))
         write_json(args.run_dir / "reference_gap.json", gap)
         return 0
     ev = evaluate(args.run_dir, episodes=args.episodes or 20, seed=args.seed,

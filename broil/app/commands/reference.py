@@ -12,7 +12,7 @@ from broil.envs import pointbot_geometry as geo
 from broil.envs.continuous import MODELS, get_model
 from broil.envs.posteriors import get_posterior
 from broil.evaluation import monte_carlo_summary
-from broil.io import write_json
+from broil.io import read_json, write_json
 from broil.plots import save_figure, subplots
 
 COLUMNS = ["lam", "objective", "expected_return", "cvar", "mc_objective", "mc_half_width",
@@ -123,7 +123,9 @@ def run_gap(run_dir, reference_dir, episodes: int = 2000, seed: int = 12345,
             deterministic: bool = False) -> dict:
     """A trained run's policy on the continuous system, scored as the reference in
     ``reference_dir`` is (its posterior, alpha, lam and discount, no episode limit): the
-    Monte Carlo summary with 95% intervals and ``gap = reference objective - run's``.
+    Monte Carlo summary with 95% intervals, ``gap = reference objective - run's`` (the
+    chain's exact objective) and, where recorded, ``gap_to_reference_policy`` (to the
+    reference policy's own Monte Carlo objective on the continuous system).
     ``ValueError`` when the run was trained on another environment."""
     import torch
 
@@ -151,10 +153,17 @@ def run_gap(run_dir, reference_dir, episodes: int = 2000, seed: int = 12345,
         return action.numpy().reshape(states.shape[0], -1)
 
     sums = model.simulate(act, episodes=episodes, gamma=reference.gamma, seed=seed)
-    return {"run": str(run_dir), "reference": str(reference_dir), "env": reference.env,
-            "gamma": reference.gamma} | gap_summary(
+    out = {"run": str(run_dir), "reference": str(reference_dir), "env": reference.env,
+           "gamma": reference.gamma} | gap_summary(
         sums, get_posterior(reference.posterior).posterior, reference.alpha, reference.lam,
         reference.objective)
+    # the reference policy's own Monte Carlo value (broil reference records it): what a
+    # policy on the continuous system is known to reach, a lower bound on the optimum
+    record = read_json(Path(reference_dir) / "reference.json", "the reference record")
+    if "mc_objective" in record:
+        out["reference_policy_objective"] = record["mc_objective"]
+        out["gap_to_reference_policy"] = record["mc_objective"] - out["objective"]
+    return out
 
 
 def gap_summary(feature_sums, posterior, alpha, lam, reference_objective) -> dict:
