@@ -181,8 +181,8 @@ def report(task: str) -> str:
     objectives = {lam: [next(r["objective"] for r in main if r["resolution"] == res
                              and r["lam"] == lam) for res in resolutions]
                   for lam in data["lams"]}
-    span = max(max(v) for v in objectives.values()) - min(min(v) for v in
-                                                          objectives.values())
+    finest_values = [v[-1] for v in objectives.values()]
+    span = max(finest_values) - min(finest_values)
     head = ("| lam | " + " | ".join(f"r = {res}" for res in resolutions)
             + " | last change (% of range) | limit +- error | Monte Carlo at finest |")
     lines += [head, "|" + "---|" * (len(resolutions) + 4)]
@@ -217,7 +217,21 @@ def report(task: str) -> str:
                                                      for k in keys)
                          + f" | {row['mc_time_in_obstacle']:.2f} | "
                            f"{arena['time_in_obstacle']:.2f} |")
-    lines += ["", f"Objective range over the lams: {span:.1f}. States and solve time "
+    others = sorted({(r["resolution"], r["levels"]) for r in rows
+                     if (r["levels"] or 0) != main_levels})
+    if others:
+        pairs = sorted({(res, main_levels) for res, _ in others} | set(others))
+        lines += ["", "The action set refined (forces per axis, their product the actions), "
+                  "objective:", "",
+                  "| lam | " + " | ".join(f"r {res}, {lev}^2" for res, lev in pairs) + " |",
+                  "|---|" + "---|" * len(pairs)]
+        for lam in data["lams"]:
+            cells = [next((f"{r['objective']:.1f}" for r in rows if r["resolution"] == res
+                           and (r["levels"] or 0) == lev and r["lam"] == lam), "-")
+                     for res, lev in pairs]
+            lines.append(f"| {lam:g} | " + " | ".join(cells) + " |")
+    lines += ["", f"Objective range over the lams at the finest resolution: {span:.1f}. "
+              "States and solve time "
               "(seconds, all lams, warm-started):", ""]
     lines += ["| resolution | levels | states | actions | build s | solve s (all lams) |",
               "|---|---|---|---|---|---|"]
