@@ -86,8 +86,10 @@ class Reference:
         folder = Path(folder)
         record = read_json(folder / RECORD, "the reference record",
                            fix="rerun broil reference to write it")
-        if not isinstance(record, dict) or "env" not in record:
-            raise ValueError(f"{folder / RECORD} is not a reference record")
+        needed = [k for k in cls.__dataclass_fields__ if k != "policy"]
+        if not isinstance(record, dict) or any(k not in record for k in needed):
+            raise ValueError(f"{folder / RECORD} is not a reference record (it needs "
+                             f"{', '.join(needed)})")
         ndim = len(get_model(record["env"]).state_names)
         with reading(folder / POLICY, "the reference policy",
                      fix="rerun broil reference to write it"):
@@ -97,8 +99,7 @@ class Reference:
         policy = ChainPolicy(grid=grid, actions=arrays["actions"],
                              tables=arrays["tables"].astype(np.int64),
                              mixture=arrays["mixture"])
-        fields = {k: record[k] for k in cls.__dataclass_fields__ if k != "policy"}
-        return cls(**fields, policy=policy)
+        return cls(**{k: record[k] for k in needed}, policy=policy)
 
     def simulate(self, episodes: int = 2000, seed: int = 0) -> dict:
         """Roll the reference's policy out on the continuous system (``ContinuousModel.

@@ -209,6 +209,10 @@ def test_references_save_load_and_refuse_damaged_files(tmp_path):
     again = Reference.load(tmp_path / "ref")
     assert again.record() == json.loads((tmp_path / "ref" / "reference.json").read_text())
     np.testing.assert_array_equal(again.policy.tables, reference.policy.tables)
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "reference.json").write_text('{"env": "PointBot-v0"}')
+    with pytest.raises(ValueError, match="not a reference record"):
+        Reference.load(tmp_path / "bad")
     (tmp_path / "ref" / "policy.npz").write_bytes(b"not a zip")
     with pytest.raises(ValueError, match="policy.npz"):
         Reference.load(tmp_path / "ref")
