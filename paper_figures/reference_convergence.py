@@ -245,7 +245,11 @@ def report(task: str) -> str:
 
 
 def plot(tasks, path) -> Path:
-    """The objective of every lam against the chain's states, one panel per task."""
+    """The chain's objective at a few lams against its states (solid), and its policy's
+    Monte Carlo objective on the continuous system (dashed, 95% intervals), one panel per
+    task."""
+    from matplotlib.ticker import NullFormatter
+
     from broil.plots import save_figure, subplots
 
     fig, axes = subplots(1, len(tasks), figsize=(5 * len(tasks), 4))
@@ -253,13 +257,19 @@ def plot(tasks, path) -> Path:
         data = read_json(OUT / f"{task}.json", "the convergence table")
         main = [r for r in data["rows"] if (r["levels"] or 0) == min(
             (x["levels"] or 0) for x in data["rows"])]
-        for lam in data["lams"]:
+        lams = data["lams"] if len(data["lams"]) <= 5 else [0.0, 0.2, 0.4, 0.6, 1.0]
+        for i, lam in enumerate(lams):
             group = sorted((r for r in main if r["lam"] == lam), key=lambda r: r["states"])
-            ax.plot([r["states"] for r in group], [r["objective"] for r in group], "o-",
-                    label=f"lam {lam:g}")
+            states = [r["states"] for r in group]
+            ax.plot(states, [r["objective"] for r in group], "o-", color=f"C{i}",
+                    label=f"lam {lam:g}: chain")
+            ax.errorbar(states, [r["mc_objective"] for r in group],
+                        [r["mc_half_width"] for r in group], fmt="s--", mfc="none",
+                        color=f"C{i}", alpha=0.7, label=f"lam {lam:g}: its policy, Monte Carlo")
         ax.set_xscale("log")
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel("states of the chain")
-        ax.set_ylabel("exact BROIL objective of the chain")
+        ax.set_ylabel("BROIL objective")
         ax.set_title(f"{data['env']}, alpha {data['alpha']:g}", fontsize=10)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6, ncol=2)
