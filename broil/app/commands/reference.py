@@ -26,9 +26,10 @@ def add_parser(subparsers):
         description="Solve the approximating Markov chain of a continuous task exactly (column "
                     "generation), roll its policy out on the continuous system, and save "
                     "reference.json, policy.npz and a picture. The reference is the "
-                    "discounted problem (--gamma) without an episode limit. Resolution 1 "
-                    "solves in seconds; each step up multiplies the states by about 5 "
-                    "(PointBot: 3.8k, 45k, 203k, 609k) and the time with it.")
+                    "discounted problem (--gamma) without an episode limit. One lam on 2 "
+                    "cores: PointBot resolution 1-4 has 3.8k / 45k / 203k / 609k states "
+                    "and takes about 1 s / 10 s / 70 s / 8 min; CartPole resolution 1-5 "
+                    "6.6k to 391k states, 1 s to 3 min (docs/references.md).")
     parser.add_argument("--env", required=True, choices=sorted(MODELS))
     parser.add_argument("--alpha", type=float, default=0.95, help="CVaR level (default 0.95)")
     parser.add_argument("--lam", type=float, nargs="+", required=True, metavar="LAM",
