@@ -285,7 +285,8 @@ class CartPoleModel(ContinuousModel):
     def actions(self, levels=None):
         """Push left (0) or right (1), (2, 1); ``ValueError`` unless ``levels`` is None."""
         if levels is not None:
-            raise ValueError("CartPole's actions are discrete: levels must be None")
+            raise ValueError(f"levels must be None for CartPole (its two pushes are discrete; "
+                             f"levels refines PointBot's forces), got {levels}")
         return np.array([[0.0], [1.0]])
 
     @property
