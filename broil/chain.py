@@ -222,12 +222,13 @@ def build_chain(model, grid: Grid, actions, gamma: float, quadrature: int = 3) -
 
     ``model`` provides ``step_mean(states (n, d), action (action_dim,)) -> (n, d)`` (the
     noise-free successor), ``noise`` (d,) (standard deviations), ``features(states (n, d))
-    -> (n, k)`` and ``ends(states (n, d)) -> bool (n,)`` (both at the successor; they read
-    only the coordinates ``reward_dims``, over which the noise is integrated by the same
-    quadrature), and ``initial_points`` (n0, d) with ``initial_weights`` (n0,), a
-    quadrature of the start distribution. Features of step (x, a) are their expectation at
-    the successor. ``ValueError`` when ``actions`` is not a finite 2-D array (and from
-    ``TabularMDP`` when the model's pieces do not fit together).
+    -> (n, k)`` and ``ends(states (n, d)) -> (n,)`` 0 or 1 (both at the successor; they
+    read only the coordinates ``reward_dims``, over whose noise they are averaged by a
+    ``quadrature``-point Gauss-Hermite rule per coordinate), and ``initial_points``
+    (n0, d) with ``initial_weights`` (n0,), a quadrature of the start distribution.
+    Features of step (x, a) are their expectation at the successor. ``ValueError`` when
+    ``actions`` is not a finite 2-D array (and from ``TabularMDP`` when the model's pieces
+    do not fit together).
     """
     actions = as_finite_array(actions, "actions", ndim=2)
     noise = np.broadcast_to(np.asarray(model.noise, float), (grid.ndim,))
