@@ -10,7 +10,7 @@ both are refined its optimum converges to the continuous one (Kushner and Dupuis
 
     references = solve_references("PointBot-v0", alpha=0.95, lams=[0.0, 0.5, 1.0],
                                   resolution=2)
-    references[0].save("results/reference/pointbot-l0")
+    references[0].save("results/reference/pointbot-l0", references[0].check())
     Reference.load("results/reference/pointbot-l0").policy      # a ChainPolicy
 """
 
@@ -69,15 +69,16 @@ class Reference:
         out.pop("policy")
         return out
 
-    def save(self, folder) -> Path:
-        """Write ``folder/reference.json`` and ``folder/policy.npz`` (atomically)."""
+    def save(self, folder, extra: dict | None = None) -> Path:
+        """Write ``folder/reference.json`` (the record, and ``extra`` fields such as
+        ``check``'s) and ``folder/policy.npz``, each atomically."""
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         policy = self.policy
         save_npz(folder / POLICY, tables=policy.tables, mixture=policy.mixture,
                  actions=policy.actions,
                  **{f"axis{j}": axis for j, axis in enumerate(policy.grid.axes)})
-        return write_json(folder / RECORD, self.record())
+        return write_json(folder / RECORD, self.record() | (extra or {}))
 
     @classmethod
     def load(cls, folder) -> Reference:
@@ -101,16 +102,22 @@ class Reference:
                              mixture=arrays["mixture"])
         return cls(**{k: record[k] for k in needed}, policy=policy)
 
-    def simulate(self, episodes: int = 2000, seed: int = 0) -> dict:
+    def check(self, episodes: int = 2000, seed: int = 0, observe=None) -> dict:
         """Roll the reference's policy out on the continuous system (``ContinuousModel.
-        simulate``, no episode limit) and summarise it with 95% intervals
-        (``broil.evaluation.monte_carlo_summary``)."""
+        simulate``, no episode limit; ``observe`` as there) and summarise it with 95%
+        intervals (``broil.evaluation.monte_carlo_summary``): ``mc_objective``,
+        ``mc_half_width``, ``mc_expected_return``, ``mc_cvar``, ``mc_episodes`` and
+        ``mc_feature_means`` (k,), the discounted feature sums' mean."""
         model = get_model(self.env)
         act, start = policy_actor(self.policy)
         sums = model.simulate(act, episodes=episodes, gamma=self.gamma, seed=seed,
-                              start=start)
-        return monte_carlo_summary(sums, get_posterior(self.posterior).posterior,
-                                   self.alpha, self.lam)
+                              start=start, observe=observe)
+        mc = monte_carlo_summary(sums, get_posterior(self.posterior).posterior,
+                                 self.alpha, self.lam)
+        return {"mc_objective": mc["objective"],
+                "mc_half_width": float(mc["objective_half_width"]),
+                "mc_expected_return": mc["expected_return"], "mc_cvar": mc["cvar"],
+                "mc_episodes": int(episodes), "mc_feature_means": sums.mean(axis=0).tolist()}
 
 
 def policy_actor(policy: ChainPolicy):

@@ -75,26 +75,17 @@ def monte_carlo(reference, episodes: int, seed: int = 0) -> dict:
     """The reference's policy on the continuous system: its Monte Carlo summary, the
     discounted time in the obstacle and (PointBot) the routes."""
     from broil.envs.continuous import get_model
-    from broil.envs.posteriors import get_posterior
-    from broil.evaluation import monte_carlo_summary
-    from lp.reference import policy_actor
 
     model = get_model(reference.env)
-    act, start = policy_actor(reference.policy)
-    observe, result = routes(getattr(model, "obstacles", ())) if reference.env.startswith(
-        "PointBot") else (None, None)
-    sums = model.simulate(act, episodes=episodes, gamma=reference.gamma, seed=seed,
-                          start=start, observe=observe)
-    mc = monte_carlo_summary(sums, get_posterior(reference.posterior).posterior,
-                             reference.alpha, reference.lam)
-    out = {"mc_objective": mc["objective"], "mc_half_width": mc["objective_half_width"],
-           "mc_expected_return": mc["expected_return"], "mc_cvar": mc["cvar"],
-           "mc_episodes": episodes}
-    if result is not None:
-        out["mc_time_in_obstacle"] = float(sums[:, 1].mean())
+    pointbot = reference.env.startswith("PointBot")
+    observe, result = routes(model.obstacles) if pointbot else (None, None)
+    out = reference.check(episodes, seed, observe=observe)
+    features = out.pop("mc_feature_means")
+    if pointbot:
+        out["mc_time_in_obstacle"] = features[1]
         out["mc_routes"] = result(episodes)
     else:
-        out["mc_time_left"] = float(sums[:, 0].mean())
+        out["mc_time_left"] = features[0]
     return out
 
 

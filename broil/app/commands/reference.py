@@ -12,7 +12,7 @@ from broil.envs import pointbot_geometry as geo
 from broil.envs.continuous import MODELS, get_model
 from broil.envs.posteriors import get_posterior
 from broil.evaluation import monte_carlo_summary
-from broil.io import read_json, write_json
+from broil.io import read_json
 from broil.plots import save_figure, subplots
 
 COLUMNS = ["lam", "objective", "expected_return", "cvar", "mc_objective", "mc_half_width",
@@ -65,13 +65,9 @@ def run(args) -> int:
     rows = []
     for reference in references:
         folder = out if len(references) == 1 else out / f"lam-{reference.lam:g}"
-        check = reference.simulate(episodes=args.episodes)
-        reference.save(folder)
-        record = reference.record() | {
-            "mc_objective": check["objective"], "mc_half_width": check["objective_half_width"],
-            "mc_expected_return": check["expected_return"], "mc_cvar": check["cvar"],
-            "mc_episodes": check["episodes"]}
-        write_json(folder / "reference.json", record)
+        check = reference.check(episodes=args.episodes)
+        reference.save(folder, check)
+        record = reference.record() | check
         plot_reference(reference, folder / "reference.png")
         rows.append(record)
         print(f"wrote {folder}/reference.json, policy.npz and reference.png")
