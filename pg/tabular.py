@@ -371,13 +371,24 @@ ESTIMATOR_DEFAULTS = {
 }
 #: the options of ``train`` that go to its ``CountModel``, not to ``pg.Config``
 ESTIMATOR_OPTIONS = ("all_actions", "surrogate_weights", "average_last")
+#: ``train``'s configurations of the sampled methods: ``tabular`` (``SAMPLED_DEFAULTS``
+#: and the ``CountModel`` plug-in) or ``general`` (``pg.Config``'s own defaults, the
+#: figures' configuration, at the tabular one's budget)
+CONFIGURATIONS = ("tabular", "general")
+
+
+def general_budget(method: str) -> dict:
+    """The epochs and steps per epoch of ``method``'s general configuration: those of its
+    tabular one (``SAMPLED_DEFAULTS``), so the two differ in configuration only."""
+    return {name: SAMPLED_DEFAULTS[method][name] for name in ("epochs", "steps_per_epoch")}
 
 
 def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
           lam: float = 0.5, method: str = "exact", seed: int = 0,
           epochs: int | None = None, steps_per_epoch: int | None = None,
           horizon: int | None = None, history=None,
-          vectorized: bool = True, threads: int | None = 1, **options) -> np.ndarray:
+          vectorized: bool = True, threads: int | None = 1,
+          configuration: str = "tabular", **options) -> np.ndarray:
     """A BROIL policy (S, A) for a tabular MDP; see the module docstring for the methods.
 
     ``options`` go to ``exact_natural_gradient`` (iterations; step_size and
@@ -385,7 +396,11 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
     the sampled methods to their ``CountModel`` (``ESTIMATOR_OPTIONS``) and to
     ``pg.Config`` (pi_lr, n_envs, ...); unless given, the sampled methods take
     ``SAMPLED_DEFAULTS`` and ``ESTIMATOR_DEFAULTS``, ``epochs`` and ``steps_per_epoch``
-    included (VPG and reward-to-go take more, smaller epochs than PPO). ``history``, a
+    included (VPG and reward-to-go take more, smaller epochs than PPO).
+    ``configuration="general"`` runs a sampled method as ``pg.train`` runs it on a
+    gymnasium environment instead: ``pg.Config``'s defaults ((64, 64) networks, sampled
+    GAE advantages, psi from the batch's episodes) at ``general_budget``, no estimator
+    plug-in (``ValueError`` for a ``CountModel`` option). ``history``, a
     list, receives the exact objective after every iteration (exact) or epoch (sampled
     methods). The sampled methods run on ``threads`` torch threads (``pg.threads``).
     ``ValueError`` for an unknown ``method``, alpha or lam out of range, a posterior whose
@@ -401,11 +416,23 @@ def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
                                           **options)
         return _best_of_step_sizes(mdp, posterior, alpha, lam, history, options)
 
-    budget = {"epochs": epochs, "steps_per_epoch": steps_per_epoch}
-    estimator = CountModel(**ESTIMATOR_DEFAULTS[method] | {
-        name: options.pop(name) for name in ESTIMATOR_OPTIONS if name in options})
-    options = SAMPLED_DEFAULTS[method] | {name: value for name, value in budget.items()
-                                          if value is not None} | options
+    if configuration not in CONFIGURATIONS:
+        raise ValueError(f"configuration must be one of {CONFIGURATIONS}, got "
+                         f"{plain(configuration)!r}")
+    budget = {name: value for name, value in
+              {"epochs": epochs, "steps_per_epoch": steps_per_epoch}.items()
+              if value is not None}
+    if configuration == "general":
+        tabular_only = sorted(set(options) & set(ESTIMATOR_OPTIONS))
+        if tabular_only:
+            raise ValueError(f"{', '.join(tabular_only)}: options of the tabular "
+                             f"configuration's CountModel, not of configuration='general'")
+        estimator = None
+        options = general_budget(method) | budget | options
+    else:
+        estimator = CountModel(**ESTIMATOR_DEFAULTS[method] | {
+            name: options.pop(name) for name in ESTIMATOR_OPTIONS if name in options})
+        options = SAMPLED_DEFAULTS[method] | budget | options
     horizon = horizon or default_horizon(mdp.gamma)
     config = Config(env="tabular", posterior="tabular", algo=method, alpha=alpha, lam=lam,
                     gamma=mdp.gamma, seed=seed, **options)

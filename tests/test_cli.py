@@ -8,6 +8,7 @@ import re
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from broil.app.cli import build_parser, main
@@ -329,3 +330,27 @@ def test_validate_sampled_options_are_checked(tmp_path, capsys):
         main(["validate", "--all", "--methods", "vpg,rtg", "--all-actions", "--out",
               str(tmp_path)])
     assert info.value.code == 2 and "leave rtg out" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as info:
+        main(base + ["--configuration", "general", "--all-actions"])
+    assert info.value.code == 2 and "not of --configuration general" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as info:
+        main(base + ["--method", "exact", "--configuration", "general"])
+    assert info.value.code == 2 and "not of --method exact" in capsys.readouterr().err
+
+
+def test_agreement_rows_know_their_configuration(tmp_path):
+    """A row of the tabular configuration is not taken for one of the general
+    configuration (a table run with --configuration general redoes it), and back."""
+    from broil.app import agreement
+    from broil.app.agreement import _row_is_current, measure_setting
+    from broil.envs import mdp_and_posterior
+    from broil.io import write_json
+
+    mdp, post = mdp_and_posterior("lava", 0)
+    general = {"configuration": "general", "steps_per_epoch": 64}
+    row = measure_setting(mdp, post, "lava", "ppo", 0.9, 1.0, epochs=1, **general)
+    assert row["configuration"] == "general" and np.isfinite(row["gap"])
+    row["defaults"] = agreement._defaults_record("ppo", general)
+    write_json(tmp_path / "row.json", row)
+    assert _row_is_current(tmp_path / "row.json", "ppo", 1, general)
+    assert not _row_is_current(tmp_path / "row.json", "ppo", 1, {"steps_per_epoch": 64})

@@ -158,6 +158,48 @@ def test_bad_method():
     env = lava_corridor()
     with pytest.raises(ValueError, match="method must be one of"):
         tabular.train(env.mdp, env.posterior, 0.9, 0.5, method="sgd")
+    with pytest.raises(ValueError, match="configuration must be one of"):
+        tabular.train(env.mdp, env.posterior, 0.9, 0.5, method="ppo", configuration="deep")
+    with pytest.raises(ValueError, match="all_actions, average_last: options of the tabular"):
+        tabular.train(env.mdp, env.posterior, 0.9, 0.5, method="vpg", configuration="general",
+                      all_actions=True, average_last=0.2)
+
+
+# the fields a general-configuration run sets; every other one is pg.Config's default
+GENERAL_SET = {"env", "posterior", "algo", "alpha", "lam", "gamma", "seed", "epochs",
+               "steps_per_epoch"}
+
+
+@pytest.mark.parametrize("method", ["ppo", "vpg", "rtg"])
+def test_general_configuration_is_pg_train_with_config_defaults(method, monkeypatch):
+    """``configuration="general"`` reaches ``pg.train`` with no estimator plug-in and a
+    ``Config`` whose fields are its defaults but the problem and the budget (the tabular
+    configuration's epochs and steps per epoch), so the agreement rows it makes are those
+    of the figures' configuration; the policy it returns is a distribution per state."""
+    seen = {}
+
+    def spy(config, **kwargs):
+        seen["config"], seen["estimator"] = config, kwargs.get("estimator")
+        return train(config, **kwargs)
+
+    monkeypatch.setattr(tabular, "pg_train", spy)
+    env = lava_corridor()
+    policy = tabular.train(env.mdp, env.posterior, 0.9, 0.5, method=method, epochs=2,
+                           configuration="general")
+    config, defaults = seen["config"], Config()
+    assert seen["estimator"] is None
+    differ = {f for f in GENERAL_SET | set(vars(config)) if getattr(config, f)
+              != getattr(defaults, f)}
+    assert differ <= GENERAL_SET and config.hidden == (64, 64)
+    assert (config.epochs, config.steps_per_epoch) == (
+        2, tabular.SAMPLED_DEFAULTS[method]["steps_per_epoch"])
+    assert config.algo == method and config.gamma == env.mdp.gamma
+    assert policy.shape == (env.mdp.n_states, env.mdp.n_actions)
+    np.testing.assert_allclose(policy.sum(axis=1), 1.0, rtol=1e-6)
+    # the tabular configuration of the same call does pass its plug-in and its defaults
+    tabular.train(env.mdp, env.posterior, 0.9, 0.5, method=method, epochs=1)
+    assert isinstance(seen["estimator"], tabular.CountModel)
+    assert seen["config"].hidden == tabular.SAMPLED_DEFAULTS[method]["hidden"]
 
 
 # ----------------------------------------------------------------- the vectorised env, psi

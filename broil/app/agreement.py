@@ -85,6 +85,7 @@ def measure_setting(mdp, post, env_name: str, method: str, alpha: float, lam: fl
         "gap_history": [float(f"{relative_gap(best.objective, base, v):.4g}")
                         for v in history],
         "epochs": epochs,
+        "configuration": options.get("configuration", "tabular"),
     }
 
 
@@ -122,9 +123,13 @@ def _setting_job(job) -> dict:
 
 
 def _defaults_record(method: str, options: dict) -> dict:
-    """``pg.tabular.SAMPLED_DEFAULTS[method]`` and ``ESTIMATOR_DEFAULTS[method]`` with
-    ``options`` over them, as JSON reads it back (tuples as lists): the settings a row was
-    trained with."""
+    """The settings a row was trained with, as JSON reads them back (tuples as lists):
+    ``pg.tabular.SAMPLED_DEFAULTS[method]`` and ``ESTIMATOR_DEFAULTS[method]`` with
+    ``options`` over them; with ``options["configuration"] == "general"``,
+    ``pg.tabular.general_budget(method)`` and ``options`` (every other field is
+    ``pg.Config``'s default)."""
+    if options.get("configuration") == "general":
+        return json.loads(json.dumps(tabular.general_budget(method) | options))
     return json.loads(json.dumps(tabular.SAMPLED_DEFAULTS.get(method, {})
                                  | tabular.ESTIMATOR_DEFAULTS.get(method, {}) | options))
 
@@ -294,6 +299,8 @@ def markdown_summary(folders) -> str:
         failing = [f"({r['alpha']:g}, {r['lam']:g})" for r in rows if r["gap"] >= target]
         if len(failing) == len(rows):
             failing = ["all"]
+        if rows[0].get("configuration", "tabular") == "general":
+            method = f"{method} (general)"
         lines.append(
             f"| {rows[0]['env']} | {method} | {rows[0].get('seed', 0)} | {target:g} | "
             f"{int(np.sum(gaps < target))} / "

@@ -104,6 +104,13 @@ def _add_one_flags(group) -> None:
 
 
 def _add_one_and_table_flags(group) -> None:
+    group.add_argument("--configuration", choices=tabular.CONFIGURATIONS, default="tabular",
+                       help="the sampled methods' configuration: tabular (default; "
+                            "pg.tabular.SAMPLED_DEFAULTS and the CountModel plug-in: linear "
+                            "softmax, count-model returns and advantages) or general "
+                            "(pg.Config's own defaults, as the figures run on gymnasium "
+                            "environments: (64, 64) networks, sampled GAE advantages, "
+                            "returns from the batch's episodes; the tabular budget)")
     group.add_argument("--alphas", default="0,0.5,0.9,0.95,0.99",
                        help="comma-separated alphas (default %(default)s). " + ALPHA_HELP)
     group.add_argument("--lams", default="0,0.25,0.5,0.75,1",
@@ -179,8 +186,8 @@ def run_one(args) -> int:
 
     options = _sampled_options(args)
     if options and args.method == "exact":
-        raise ValueError("--pi-lr, --advantage-scaling and --all-actions are options of "
-                         "the sampled methods, not of --method exact")
+        raise ValueError("--pi-lr, --advantage-scaling, --all-actions and --configuration "
+                         "are options of the sampled methods, not of --method exact")
     rows = measure(args.env, args.method, alphas, lams, seed=args.seed, epochs=args.epochs,
                    progress=progress, **options)
     print_table([{k: r[k] for k in ("alpha", "lam", "lp_objective", "objective", "gap")}
@@ -206,7 +213,13 @@ def _sampled_options(args) -> dict:
     ``pg.tabular.SAMPLED_DEFAULTS`` (those given on the command line)."""
     given = {"pi_lr": args.pi_lr, "advantage_scaling": args.advantage_scaling,
              "all_actions": args.all_actions}
-    return {name: value for name, value in given.items() if value is not None}
+    options = {name: value for name, value in given.items() if value is not None}
+    if args.configuration == "general":
+        if args.all_actions is not None:
+            raise ValueError("--all-actions is an option of the tabular configuration "
+                             "(its count model), not of --configuration general")
+        options["configuration"] = "general"
+    return options
 
 
 def run_table(args) -> int:
