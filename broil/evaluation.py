@@ -63,6 +63,23 @@ def evaluate_policy(mdp: TabularMDP, posterior: RewardPosterior, policy, alpha, 
 Z_95 = 1.959963984540054
 
 
+def seed_interval(values) -> dict:
+    """What a figure reports of a quantity over training seeds (n values): ``mean``, the
+    sample standard deviation ``sd`` (n - 1 in the denominator) and ``ci95``, the half
+    width of the 95% Student-t interval of the mean; ``sd`` and ``ci95`` are None for
+    one seed (no spread is measured). ``ValueError`` for no values or a non-finite one."""
+    from scipy import stats
+
+    values = np.asarray(values, float).ravel()
+    if values.size == 0 or not np.all(np.isfinite(values)):
+        raise ValueError(f"values must be one or more finite numbers, got {values.tolist()}")
+    if values.size == 1:
+        return {"mean": float(values[0]), "sd": None, "ci95": None}
+    sd = float(values.std(ddof=1))
+    return {"mean": float(values.mean()), "sd": sd,
+            "ci95": float(stats.t.ppf(0.975, values.size - 1) * sd / np.sqrt(values.size))}
+
+
 def monte_carlo_summary(feature_sums, posterior: RewardPosterior, alpha, lam) -> dict:
     """The BROIL report of a policy from its episodes' feature sums (E, k), with 95%
     intervals.

@@ -6,11 +6,15 @@ each lam, mean and spread over seeds, from a resumable sweep (``pg.sweep``).
     python paper_figures/fig_12_13_mujoco.py [--quick] [--figures 12,13] [--backend ray]
         [--agents-per-process 4] [--env-backend direct-mujoco] [--export DIR]
     python paper_figures/fig_12_13_mujoco.py --figures 12 --from-results DIR
+    python paper_figures/fig_12_13_mujoco.py --figures 12,13 --tables paper_figures/sweeps
 
 ``--export DIR`` copies what is small of each sweep (``sweep.json``, each run's
 ``result.json`` and ``metrics.csv``; not checkpoints or policies) to ``DIR/fig12`` /
 ``DIR/fig13``, to commit; ``--from-results DIR`` draws the figures from such a copy (or a
-sweep folder) without training.
+sweep folder) without training. ``--tables DIR`` prints each figure's tables from such a
+copy (true return and CVaR: mean +- sample sd and the 95% t-interval over seeds) and its
+claims table (the paper's claim, our number, the verdict), and draws the learning curves
+from the runs' ``metrics.csv``: what docs/mujoco.md shows, recomputed.
 
 Full settings are the paper's: PPO, (64, 64), 200 epochs of 4,000 steps, 80 policy and
 80 value updates, 3 seeds, alpha in (0, 0.3, 0.5, 0.8, 0.9, 0.95, 0.99), lam in
@@ -21,11 +25,14 @@ Full settings are the paper's: PPO, (64, 64), 200 epochs of 4,000 steps, 80 poli
 from __future__ import annotations
 
 import argparse
+import csv
 import shutil
 from pathlib import Path
 
 import numpy as np
+from scipy import stats
 
+from broil.evaluation import seed_interval
 from broil.io import read_json, write_json
 from broil.plots import save_figure, subplots
 from pg.config import DIRECT_MUJOCO_ENVS, ENV_BACKENDS
@@ -60,9 +67,16 @@ def main(argv=None):
     parser.add_argument("--from-results", type=Path, default=None,
                         help="draw from DIR/figN (an --export copy or sweep folder), no "
                              "training")
+    parser.add_argument("--tables", type=Path, default=None, metavar="DIR",
+                        help="print the tables and claims of DIR/figN and draw its learning "
+                             "curves into --out, no training")
     parser.add_argument("--out", type=Path, default=Path("results/figures"))
     args = parser.parse_args(argv)
     for number in sorted(int(f) for f in args.figures.split(",")):
+        if args.tables is not None:
+            print(tables(number, args.tables / f"fig{number}"))
+            print(f"wrote {learning_curves(number, args.tables / f'fig{number}', args.out)}")
+            continue
         if args.from_results is not None:
             from_results(number, args.from_results / f"fig{number}", args.out)
             continue
@@ -103,6 +117,152 @@ def export(root: Path, target: Path) -> None:
     print(f"exported {root} -> {target}")
 
 
+def seed_rows(folder: Path) -> list[dict]:
+    """The ``result.json`` rows (one per run) of an exported sweep; ``ValueError`` when
+    there are none."""
+    rows = [read_json(path, "sweep result row", "export the sweep again (--export)")
+            for path in sorted(Path(folder).glob("*/result.json"))]
+    if not rows:
+        raise ValueError(f"{folder} holds no */result.json: nothing to tabulate")
+    return rows
+
+
+def _cell(values, digits: int = 0) -> str:
+    """mean +- sample sd [95% t-interval] (n)."""
+    s = seed_interval(values)
+    if s["sd"] is None:
+        return f"{s['mean']:,.{digits}f} (1)"
+    lo, hi = s["mean"] - s["ci95"], s["mean"] + s["ci95"]
+    return (f"{s['mean']:,.{digits}f} +- {s['sd']:,.{digits}f} [{lo:,.{digits}f}, "
+            f"{hi:,.{digits}f}] ({len(values)})")
+
+
+def tables(number: int, folder: Path) -> str:
+    """Figure ``number``'s tables from the exported runs in ``folder``: true return and
+    posterior CVaR per (alpha, lam) over seeds, and the claims table (``claims``)."""
+    rows = seed_rows(folder)
+    lams = FIGURES[number][2]
+    by = {}
+    for r in rows:
+        by.setdefault((r["alpha"], r["lam"]), []).append(r)
+    alphas = sorted({a for a, _ in by})
+    lines = []
+    for key, title in (("true_return", "True return (10 evaluation episodes per run)"),
+                       ("episode_cvar", "Posterior CVaR_alpha (undiscounted episode sums)")):
+        lines += [f"{title}: mean +- sample sd [95% t-interval] (seeds):", "",
+                  "| alpha \\\\ lam | " + " | ".join(f"{lam:g}" for lam in lams) + " |",
+                  "|---|" + "---:|" * len(lams)]
+        for alpha in alphas:
+            lines.append(f"| {alpha:g} | " + " | ".join(
+                _cell([r[key] for r in by[(alpha, lam)]]) if (alpha, lam) in by else "-"
+                for lam in lams) + " |")
+        lines.append("")
+    lines += ["The paper's claims (section 6.4-6.5, qualitative: it gives no numbers) against "
+              "these runs; p is Welch's two-sample t-test over seeds:", "",
+              "| the paper says | here | verdict |", "|---|---|---|"]
+    lines += [f"| {c['claim']} | {c['ours']} | {c['verdict']} |" for c in claims(rows, lams)]
+    return "\n".join(lines)
+
+
+def _true_returns(rows, alpha, lam) -> np.ndarray:
+    return np.array([r["true_return"] for r in rows if r["alpha"] == alpha
+                     and r["lam"] == lam])
+
+
+def _welch(a, b) -> float:
+    """One-sided p-value of mean(a) > mean(b) (Welch); nan with fewer than 2 seeds."""
+    if len(a) < 2 or len(b) < 2:
+        return float("nan")
+    return float(stats.ttest_ind(a, b, equal_var=False, alternative="greater").pvalue)
+
+
+def _verdict(held: int, of: int) -> str:
+    return "reproduced" if held == of else ("partly" if held else "not reproduced")
+
+
+def claims(rows: list[dict], lams) -> list[dict]:
+    """The paper's four claims on Figures 12-13 (section 6.4-6.5), each checked on the
+    runs' true returns: ``{"claim", "ours", "verdict"}``. Low alpha runs backwards (every
+    run at alpha <= 0.5 has a negative true return); alpha 0.8 or 0.9 is best at each lam;
+    alpha 0.99 is below the best of 0.8-0.95 at each lam (settled where p < 0.05); the
+    true return falls with lam at each alpha >= 0.8."""
+    out = []
+    low = [(a, lam) for a in (0.0, 0.3, 0.5) for lam in lams]
+    negative = [(a, lam) for a, lam in low if np.all(_true_returns(rows, a, lam) < 0)]
+    out.append({"claim": "low alpha (0-0.5) runs backwards",
+                "ours": f"every seed negative at {len(negative)} of {len(low)} (alpha, lam); "
+                        + (", ".join(f"not at ({a:g}, {lam:g})" for a, lam in low
+                                     if (a, lam) not in negative) or "all"),
+                "verdict": _verdict(len(negative), len(low))})
+    alphas = sorted({r["alpha"] for r in rows})
+    best, parts = 0, []
+    for lam in lams:
+        means = {a: _true_returns(rows, a, lam).mean() for a in alphas}
+        top = max(means, key=means.get)
+        best += top in (0.8, 0.9)
+        parts.append(f"lam {lam:g}: {top:g} ({means[top]:,.0f})")
+    out.append({"claim": "alpha 0.8 and 0.9 do well, extreme alphas poorly",
+                "ours": "best alpha by mean: " + "; ".join(parts),
+                "verdict": _verdict(best, len(lams))})
+    below, settled, parts = 0, 0, []
+    for lam in lams:
+        means = {a: _true_returns(rows, a, lam).mean() for a in (0.8, 0.9, 0.95)}
+        top = max(means, key=means.get)
+        p = _welch(_true_returns(rows, top, lam), _true_returns(rows, 0.99, lam))
+        mean = _true_returns(rows, 0.99, lam).mean()
+        below += mean < means[top]
+        settled += mean < means[top] and p < 0.05
+        parts.append(f"lam {lam:g}: {mean:,.0f} against {top:g}'s {means[top]:,.0f} "
+                     f"(p = {p:.2f})")
+    out.append({"claim": "alpha 0.99 performs poorly",
+                "ours": "; ".join(parts) + f": below by mean at {below} of {len(lams)} lams, "
+                        f"settled (p < 0.05) at {settled}",
+                "verdict": _verdict(settled, len(lams))})
+    falling, parts = [], []
+    for alpha in (0.8, 0.9, 0.95, 0.99):
+        means = [_true_returns(rows, alpha, lam).mean() for lam in lams]
+        if np.all(np.diff(means) < 0):
+            falling.append(f"{alpha:g}")
+        parts.append(f"alpha {alpha:g}: " + " / ".join(f"{m:,.0f}" for m in means))
+    out.append({"claim": "higher lam is worse (the forward runners, alpha >= 0.8)",
+                "ours": "true return at lam " + " / ".join(f"{lam:g}" for lam in lams) + ": "
+                        + "; ".join(parts) + ": falls with lam at alpha "
+                        + (", ".join(falling) or "none"),
+                "verdict": _verdict(len(falling), 4)})
+    return out
+
+
+def learning_curves(number: int, folder: Path, out: Path) -> Path:
+    """The true return of the last epoch's episodes against the epoch, mean over seeds
+    per alpha, one panel per lam, from the runs' ``metrics.csv``."""
+    lams = FIGURES[number][2]
+    curves: dict = {}
+    for result in sorted(Path(folder).glob("*/result.json")):
+        row = read_json(result, "sweep result row")
+        with open(result.parent / "metrics.csv", newline="") as fh:
+            returns = [float(r["true_return"]) for r in csv.DictReader(fh)]
+        curves.setdefault((row["alpha"], row["lam"]), []).append(returns)
+    fig, axes = subplots(1, len(lams), figsize=(4.2 * len(lams), 3.4), squeeze=False,
+                         sharey=True)
+    for ax, lam in zip(axes[0], lams, strict=True):
+        for i, alpha in enumerate(sorted({a for a, _ in curves})):
+            runs = curves.get((alpha, lam), [])
+            if runs:
+                length = min(map(len, runs))
+                mean = np.mean([r[:length] for r in runs], axis=0)
+                ax.plot(np.arange(1, length + 1), mean, color=f"C{i}", lw=1,
+                        label=f"alpha {alpha:g} ({len(runs)})")
+        ax.set_title(f"lam = {lam:g}", fontsize=9)
+        ax.set_xlabel("epoch")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("true return (epoch's episodes)")
+    axes[0][-1].legend(fontsize=7)
+    fig.suptitle(f"Figure {number}: learning curves, mean over seeds", fontsize=10)
+    fig.tight_layout()
+    env = FIGURES[number][0]
+    return save_figure(fig, out / f"fig{number}_{env.split('-')[0].lower()}_curves.png")
+
+
 def from_results(number: int, folder: Path, out: Path) -> None:
     """Figure ``number`` from the ``result.json`` rows of an exported sweep (or a sweep
     folder); ``ValueError`` when there are none or the settings are unreadable."""
@@ -136,7 +296,7 @@ def plot(number, env, rows, lams, out, seeds, epochs, suffix):
         ax.set_xlabel("alpha (higher = more risk-averse)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(f"Figure {number}: BROIL-PPO on {env}, {epochs} epochs, mean +- std over "
+    fig.suptitle(f"Figure {number}: BROIL-PPO on {env}, {epochs} epochs, mean +- sample sd over "
                  f"{seeds} seed(s) per setting" + (" (quick)" if "quick" in suffix else ""))
     stem = out / f"fig{number}_{env.split('-')[0].lower()}{suffix}"
     save_figure(fig, stem.with_suffix(".png"))

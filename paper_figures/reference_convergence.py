@@ -41,36 +41,6 @@ ALPHA, GAMMA = 0.95, 0.99
 SOLVE_LIMIT = 600.0
 
 
-def routes(obstacles):
-    """``(observe, result)``: where each episode first crosses x = -50 (the obstacles'
-    centre line), as fractions above the obstacle, through it, below it (and, with the
-    second obstacle, through that one and under it)."""
-    crossing = {}
-
-    def observe(states, alive):
-        y = crossing.setdefault("y", np.full(int(alive.max()) + 1, np.nan))
-        if y.size <= alive.max():
-            return
-        new = np.isnan(y[alive]) & (states[:, 0] >= -50.0)
-        y[alive[new]] = states[new, 2]
-
-    def result(episodes):
-        y = np.full(episodes, np.nan)
-        seen = crossing.get("y", np.empty(0))
-        y[: seen.size] = seen[:episodes]
-        top, bottom = geo.OBSTACLE.y_max, geo.OBSTACLE.y_min
-        out = {"above": np.mean(y > top), "through": np.mean((y >= bottom) & (y <= top)),
-               "below": np.mean(y < bottom), "never": np.mean(np.isnan(y))}
-        if len(obstacles) > 1:
-            second = geo.SECOND_OBSTACLE
-            out["below"] = np.mean((y < bottom) & (y > second.y_max))
-            out["through_second"] = np.mean((y >= second.y_min) & (y <= second.y_max))
-            out["under_second"] = np.mean(y < second.y_min)
-        return {k: float(v) for k, v in out.items()}
-
-    return observe, result
-
-
 def monte_carlo(reference, episodes: int, seed: int = 0) -> dict:
     """The reference's policy on the continuous system: its Monte Carlo summary, the
     discounted time in the obstacle and (PointBot) the routes."""
@@ -78,12 +48,12 @@ def monte_carlo(reference, episodes: int, seed: int = 0) -> dict:
 
     model = get_model(reference.env)
     pointbot = reference.env.startswith("PointBot")
-    observe, result = routes(model.obstacles) if pointbot else (None, None)
-    out = reference.check(episodes, seed, observe=observe)
+    routes = geo.Routes(model.obstacles) if pointbot else None
+    out = reference.check(episodes, seed, observe=routes)
     features = out.pop("mc_feature_means")
     if pointbot:
         out["mc_time_in_obstacle"] = features[1]
-        out["mc_routes"] = result(episodes)
+        out["mc_routes"] = routes.fractions(episodes)
     else:
         out["mc_time_left"] = features[0]
     return out

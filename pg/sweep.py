@@ -28,10 +28,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar
 
-import numpy as np
-
 from broil._validation import check_alpha, check_env_id, check_int, check_lam
 from broil.envs.posteriors import get_posterior
+from broil.evaluation import seed_interval
 from broil.io import exclusive_directory, write_json
 from broil.processes import worker_pool
 from pg.config import ALGOS, Config
@@ -297,7 +296,10 @@ def _run_ray(spec, root, todo, address, finished, log, total):
 
 
 def aggregate(rows: list[dict]) -> list[dict]:
-    """Mean and standard deviation over seeds for every (alpha, lam)."""
+    """Over the seeds of every (alpha, lam), for each of the true return, the episode
+    expected return and CVaR: the mean ``KEY``, the sample standard deviation ``KEY_std``
+    (n - 1; 0.0 for one seed) and ``KEY_ci95``, the half width of the 95% t-interval
+    (None for one seed) (``broil.evaluation.seed_interval``)."""
     groups: dict = {}
     for r in rows:
         groups.setdefault((r["alpha"], r["lam"]), []).append(r)
@@ -305,7 +307,8 @@ def aggregate(rows: list[dict]) -> list[dict]:
     for (alpha, lam), group in sorted(groups.items()):
         row = {"alpha": alpha, "lam": lam, "seeds": len(group)}
         for key in ("true_return", "episode_expected_return", "episode_cvar"):
-            values = np.array([g[key] for g in group])
-            row[key], row[key + "_std"] = float(values.mean()), float(values.std())
+            spread = seed_interval([g[key] for g in group])
+            row[key], row[key + "_std"] = spread["mean"], spread["sd"] or 0.0
+            row[key + "_ci95"] = spread["ci95"]
         out.append(row)
     return out

@@ -202,6 +202,18 @@ def test_monte_carlo_summary_interval_covers_a_known_mean():
         monte_carlo_summary(np.zeros((1, 1)), posterior, 0.5, 0.5)
 
 
+def test_seed_interval_by_hand():
+    from broil.evaluation import seed_interval
+
+    # mean 2, sample sd 1 (the population formula gives 0.816), t_{0.975, 2} = 4.3027
+    out = seed_interval([1.0, 2.0, 3.0])
+    assert out["mean"] == 2.0 and out["sd"] == pytest.approx(1.0)
+    assert out["ci95"] == pytest.approx(4.302652729911275 / np.sqrt(3))
+    assert seed_interval([5.0]) == {"mean": 5.0, "sd": None, "ci95": None}
+    with pytest.raises(ValueError, match="values"):
+        seed_interval([1.0, float("nan")])
+
+
 def test_references_save_load_and_refuse_damaged_files(tmp_path):
     (reference,) = solve_references("PointBot-v0", 0.95, [0.5], resolution=1)
     assert reference.states == 15 * 10 * 5 * 5 + 1 and reference.actions == 9
@@ -220,6 +232,48 @@ def test_references_save_load_and_refuse_damaged_files(tmp_path):
         solve_references("Pendulum-v1", 0.95, [0.5], resolution=1)
     with pytest.raises(ValueError, match="resolution"):
         solve_references("CartPole-v1", 0.95, [0.5], resolution=0)
+
+
+def test_the_reference_policys_own_gap_is_zero_within_its_interval():
+    """The gap of the figures' table, (reference - policy) / (reference - uniform), for the
+    policy known to be optimal on its chain (the reference's own, on other episodes) is
+    zero within the interval of both Monte Carlo estimates; the uniform baseline's is 1 and
+    far outside it."""
+    from broil.app.agreement import relative_gap
+    from broil.app.commands.reference import policy_gap, uniform_gap
+
+    (reference,) = solve_references("PointBot-v0", 0.95, [0.5], resolution=1)
+    check = reference.check(episodes=1000, seed=0)
+    act, start = policy_actor(reference.policy)
+    own = policy_gap(act, reference, episodes=1000, seed=1, start=start)
+    base = uniform_gap(reference, episodes=1000, seed=2)
+    best = check["mc_objective"]
+    half = np.hypot(check["mc_half_width"], own["objective_half_width"])
+    assert abs(best - own["objective"]) <= half
+    assert abs(relative_gap(best, base["objective"], own["objective"])) <= half / (
+        best - base["objective"])
+    assert best - base["objective"] > 20 * half  # the baseline is far below
+    assert own["reference_objective"] == reference.objective
+
+
+def test_routes_read_where_a_path_crosses_the_obstacles_centre_line():
+    from broil.envs import pointbot_geometry as geo
+
+    routes = geo.Routes(keep=1)
+    # three episodes at x = -60, then at -45: above (y 50), through (25), below (0)
+    before = np.array([[-60.0, 0, 50, 0], [-60.0, 0, 25, 0], [-60.0, 0, 0, 0]])
+    routes(before, np.arange(3))
+    routes(before + [15.0, 0, 0, 0], np.arange(3))
+    routes(before[:1] + [40.0, 0, -60, 0], np.arange(1))  # a later crossing is not read
+    assert routes.fractions(4) == {"above": 0.25, "through": 0.25, "below": 0.25,
+                                   "never": 0.25}
+    assert geo.main_route({"above": 0.2, "below": 0.7, "never": 0.1}) == "below"
+    np.testing.assert_allclose(routes.paths()[0], [geo.START, (-60, 50), (-45, 50), (-20, -10)])
+    two = geo.Routes((geo.OBSTACLE, geo.SECOND_OBSTACLE))
+    two(np.array([[-45.0, 0, 0, 0], [-45.0, 0, -10, 0], [-45.0, 0, -30, 0]]), np.arange(3))
+    assert two.fractions(3)["below"] == pytest.approx(1 / 3)
+    assert two.fractions(3)["through_second"] == pytest.approx(1 / 3)
+    assert two.fractions(3)["under_second"] == pytest.approx(1 / 3)
 
 
 @pytest.mark.slow

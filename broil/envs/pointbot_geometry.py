@@ -66,6 +66,60 @@ OBSTACLE = Box(-65.0, -35.0, 10.0, 40.0)
 SECOND_OBSTACLE = Box(-65.0, -35.0, -20.0, -5.0)
 
 
+#: the line x = CROSSING_X through the obstacles' centres, where a path's route is read
+CROSSING_X = -50.0
+
+
+class Routes:
+    """Where episodes of the continuous PointBot cross x = ``CROSSING_X``: an ``observe``
+    callback for ``ContinuousModel.simulate`` (``routes(states (n, 4), alive (n,))`` after
+    every step), which also keeps the first ``keep`` episodes' paths for plotting.
+
+    ``fractions(episodes)``: above the obstacle, through it, below it, never crossed (with
+    the second obstacle: below = between the two, through_second, under_second);
+    ``paths()``: the kept paths, each (steps + 1, 2) from the start."""
+
+    def __init__(self, obstacles=(OBSTACLE,), keep: int = 0):
+        self.obstacles, self.keep = tuple(obstacles), int(keep)
+        self._y = np.empty(0)
+        self._paths = [[START] for _ in range(self.keep)]
+
+    def __call__(self, states, alive) -> None:
+        if self._y.size <= alive.max():
+            self._y = np.r_[self._y, np.full(int(alive.max()) + 1 - self._y.size, np.nan)]
+        new = np.isnan(self._y[alive]) & (states[:, 0] >= CROSSING_X)
+        self._y[alive[new]] = states[new, 2]
+        for row in np.flatnonzero(alive < self.keep):
+            self._paths[alive[row]].append((states[row, 0], states[row, 2]))
+
+    def crossing_y(self, episodes: int) -> np.ndarray:
+        """The y at which each of ``episodes`` episodes first reached x = CROSSING_X (nan:
+        never)."""
+        y = np.full(int(episodes), np.nan)
+        y[: min(self._y.size, int(episodes))] = self._y[: int(episodes)]
+        return y
+
+    def fractions(self, episodes: int) -> dict:
+        y = self.crossing_y(episodes)
+        top, bottom = OBSTACLE.y_max, OBSTACLE.y_min
+        out = {"above": np.mean(y > top), "through": np.mean((y >= bottom) & (y <= top)),
+               "below": np.mean(y < bottom), "never": np.mean(np.isnan(y))}
+        if SECOND_OBSTACLE in self.obstacles:
+            second = SECOND_OBSTACLE
+            out["below"] = np.mean((y < bottom) & (y > second.y_max))
+            out["through_second"] = np.mean((y >= second.y_min) & (y <= second.y_max))
+            out["under_second"] = np.mean(y < second.y_min)
+        return {k: float(v) for k, v in out.items()}
+
+    def paths(self) -> list[np.ndarray]:
+        return [np.array(path, float) for path in self._paths]
+
+
+def main_route(fractions: dict) -> str:
+    """The route most episodes take (a key of ``Routes.fractions``)."""
+    return max(fractions, key=fractions.get)
+
+
 def in_obstacles(x, y, obstacles=(OBSTACLE,)) -> np.ndarray:
     """1.0 where (x, y) lies inside any obstacle, else 0.0 (vectorised)."""
     inside = np.zeros(np.broadcast(np.asarray(x), np.asarray(y)).shape, dtype=bool)

@@ -117,13 +117,14 @@ def plot_reference(reference, path, episodes: int = 30) -> Path:
 
 
 def run_gap(run_dir, reference_dir, episodes: int = 2000, seed: int = 12345,
-            deterministic: bool = False) -> dict:
+            deterministic: bool = False, observe=None) -> dict:
     """A trained run's policy on the continuous system, scored as the reference in
     ``reference_dir`` is (its posterior, alpha, lam and discount, no episode limit): the
     Monte Carlo summary with 95% intervals, ``gap = reference objective - run's`` (the
     chain's exact objective) and, where recorded, ``gap_to_reference_policy`` (to the
     reference policy's own Monte Carlo objective on the continuous system).
-    ``ValueError`` when the run was trained on another environment."""
+    ``observe`` is ``ContinuousModel.simulate``'s. ``ValueError`` when the run was trained
+    on another environment."""
     import torch
 
     from lp.reference import Reference
@@ -149,11 +150,9 @@ def run_gap(run_dir, reference_dir, episodes: int = 2000, seed: int = 12345,
                     dist.mean.shape, generator=generator)
         return action.numpy().reshape(states.shape[0], -1)
 
-    sums = model.simulate(act, episodes=episodes, gamma=reference.gamma, seed=seed)
     out = {"run": str(run_dir), "reference": str(reference_dir), "env": reference.env,
-           "gamma": reference.gamma} | gap_summary(
-        sums, get_posterior(reference.posterior).posterior, reference.alpha, reference.lam,
-        reference.objective)
+           "gamma": reference.gamma} | policy_gap(act, reference, episodes, seed,
+                                                  observe=observe)
     # the reference policy's own Monte Carlo value (broil reference records it): what a
     # policy on the continuous system is known to reach, a lower bound on the optimum
     record = read_json(Path(reference_dir) / "reference.json", "the reference record")
@@ -161,6 +160,29 @@ def run_gap(run_dir, reference_dir, episodes: int = 2000, seed: int = 12345,
         out["reference_policy_objective"] = record["mc_objective"]
         out["gap_to_reference_policy"] = record["mc_objective"] - out["objective"]
     return out
+
+
+def policy_gap(act, reference, episodes: int = 2000, seed: int = 12345, start=None,
+               observe=None) -> dict:
+    """Any policy on the continuous system, scored as ``reference`` (an
+    ``lp.reference.Reference``) is: ``episodes`` episodes of ``ContinuousModel.simulate``
+    (``act``, ``start`` and ``observe`` as there; the reference's discount, no episode
+    limit), summarised against the reference's objective by ``gap_summary``."""
+    sums = get_model(reference.env).simulate(act, episodes=episodes, gamma=reference.gamma,
+                                             seed=seed, start=start, observe=observe)
+    return gap_summary(sums, get_posterior(reference.posterior).posterior, reference.alpha,
+                       reference.lam, reference.objective)
+
+
+def uniform_gap(reference, episodes: int = 2000, seed: int = 12345, observe=None) -> dict:
+    """The baseline of a relative gap: the policy that draws each step's action uniformly
+    from the reference's action set (``ContinuousModel.actions``), by ``policy_gap``."""
+    actions = get_model(reference.env).actions(reference.levels)
+
+    def act(states, alive, rng):
+        return actions[rng.integers(len(actions), size=alive.size)]
+
+    return policy_gap(act, reference, episodes, seed, observe=observe)
 
 
 def gap_summary(feature_sums, posterior, alpha, lam, reference_objective) -> dict:
