@@ -1,18 +1,20 @@
 """The general policy gradient against the exact references (``lp.reference``): every
-policy of Figures 9-11 (PointBot, ``pg.Config``'s general configuration) scored by Monte
-Carlo as its reference is scored (the posterior, alpha, lam and discount 0.99, no episode
-limit), beside the reference policy and a uniform baseline; and the route each one takes.
+policy of Figures 1-2 (CartPole, PPO) and 9-11 (PointBot, PPO and VPG), trained in
+``pg.Config``'s general configuration, scored by Monte Carlo as its reference is scored
+(the posterior, alpha, lam and discount 0.99, no episode limit), beside the reference
+policy and a uniform baseline; on PointBot also the route each one takes.
 
     python paper_figures/reference_gaps.py --figure 9 [--seeds 0,1,2] [--resolution 3]
-    python paper_figures/reference_gaps.py --report     # tables + docs/references/gaps-figNN.png
+    python paper_figures/reference_gaps.py --figure 9 --report   # table + gaps-fig09.png
 
 The relative gap is ``(reference - policy) / (reference - uniform)`` with ``reference`` the
 reference policy's own Monte Carlo objective on the continuous system (a policy known to
 reach it: a lower bound on the optimum) and ``uniform`` the policy that draws each step's
 force uniformly from the reference's action set, as the tabular agreement table measures
 against the uniform policy. Resumable: the references are kept in
-``results/reference/ENV-rRESOLUTION/lam-LAM``, the runs in ``results/pointbot`` (Figures
-9-11's own), and every score in ``docs/references/gaps-figNN.json`` as it is measured.
+``results/reference/ENV-aALPHA-rRESOLUTION/lam-LAM``, the runs where the figures keep
+theirs (``results/cartpole``, ``results/pointbot``: the same runs), and every score in
+``docs/references/gaps-figNN.json`` as it is measured.
 """
 
 from __future__ import annotations
@@ -22,9 +24,10 @@ import math
 import sys
 from pathlib import Path
 
+import cartpole_runs
 import numpy as np
+import pointbot_runs
 from matplotlib.figure import Figure
-from pointbot_runs import run_dir, train_all
 
 from broil.app.agreement import relative_gap
 from broil.app.commands.reference import run_gap, uniform_gap
@@ -37,11 +40,18 @@ from broil.plots import save_figure
 
 OUT = Path("docs/references")
 REFERENCES = Path("results/reference")
-LAMS = (0.0, 0.04, 0.08, 0.12, 0.16, 0.2, 0.3, 0.4, 0.6, 1.0)
-ALPHA = 0.95
-#: the figures: their run tag, method and environment (paper_figures/fig_09_11_pointbot.py)
-FIGURES = {9: ("handcrafted", "ppo", "PointBot-v0"), 10: ("handcrafted", "vpg", "PointBot-v0"),
-           11: ("two-obstacles", "vpg", "PointBotTwoObstacles-v0")}
+POINTBOT_LAMS = (0.0, 0.04, 0.08, 0.12, 0.16, 0.2, 0.3, 0.4, 0.6, 1.0)
+#: each figure's environment, method and (alpha, lam) settings, as its script trains them
+FIGURES = {
+    1: ("CartPole-v1", "ppo", [(0.95, lam) for lam in (0.1, 0.5, 1.0)]),
+    2: ("CartPole-v1", "ppo", [(a, lam) for a in (0.5, 0.9, 0.95, 0.99)
+                               for lam in (0.0, 0.5, 0.9, 1.0)]),
+    9: ("PointBot-v0", "ppo", [(0.95, lam) for lam in POINTBOT_LAMS]),
+    10: ("PointBot-v0", "vpg", [(0.95, lam) for lam in POINTBOT_LAMS]),
+    11: ("PointBotTwoObstacles-v0", "vpg", [(0.95, lam) for lam in POINTBOT_LAMS]),
+}
+#: Figures 9-11's run tags (paper_figures/fig_09_11_pointbot.py)
+POINTBOT_TAGS = {"PointBot-v0": "handcrafted", "PointBotTwoObstacles-v0": "two-obstacles"}
 #: the relative gap the issue asks general PPO to reach
 TARGET = 0.02
 #: Monte Carlo seeds: the reference's check, the scores of runs and baseline
@@ -49,162 +59,195 @@ CHECK_SEED, SCORE_SEED = 0, 12345
 PATHS_KEPT = 5
 
 
-def reference_folder(env: str, resolution: int, lam: float) -> Path:
-    return REFERENCES / f"{env}-r{resolution}" / f"lam-{lam:g}"
+def reference_folder(env: str, alpha: float, resolution: int, lam: float) -> Path:
+    return REFERENCES / f"{env}-a{alpha:g}-r{resolution}" / f"lam-{lam:g}"
 
 
-def references(env: str, resolution: int, lams, episodes: int) -> dict:
-    """The reference of each lam, solved (``lp.reference.solve_references``, warm across
-    the lams) and checked where ``reference_folder`` does not hold it yet; {lam: folder}."""
+def references(env: str, settings, resolution: int, episodes: int) -> dict:
+    """The reference of each (alpha, lam), solved (``lp.reference.solve_references``, warm
+    across the lams of an alpha) and checked where ``reference_folder`` does not hold it
+    yet; {(alpha, lam): folder}."""
     from lp.reference import solve_references
 
-    missing = [lam for lam in lams
-               if not (reference_folder(env, resolution, lam) / "policy.npz").exists()]
-    if missing:
-        print(f"solving {env} references at resolution {resolution} for lam "
-              f"{', '.join(f'{x:g}' for x in missing)} ...", flush=True)
-        for ref in solve_references(env, ALPHA, missing, resolution,
-                                    progress=lambda text: print(text, flush=True)):
-            ref.save(reference_folder(env, resolution, ref.lam),
-                     ref.check(episodes=episodes, seed=CHECK_SEED))
-    return {lam: reference_folder(env, resolution, lam) for lam in lams}
+    folders = {(a, lam): reference_folder(env, a, resolution, lam) for a, lam in settings}
+    for alpha in sorted({a for a, _ in settings}):
+        missing = [lam for a, lam in settings
+                   if a == alpha and not (folders[(a, lam)] / "policy.npz").exists()]
+        if missing:
+            print(f"solving {env} references at alpha {alpha:g}, resolution {resolution} "
+                  f"for lam {', '.join(f'{x:g}' for x in missing)} ...", flush=True)
+            for ref in solve_references(env, alpha, missing, resolution,
+                                        progress=lambda text: print(text, flush=True)):
+                ref.save(folders[(alpha, ref.lam)],
+                         ref.check(episodes=episodes, seed=CHECK_SEED))
+    return folders
+
+
+def train(env: str, algo: str, settings, seeds) -> dict:
+    """Train (or reuse) the figure's runs as its own script does; {(alpha, lam, seed): run}."""
+    if env.startswith("CartPole"):
+        jobs = [(a, lam, seed, False) for seed in seeds for a, lam in settings]
+        cartpole_runs.train_all(jobs)
+        return {job[:3]: cartpole_runs.run_dir(*job) for job in jobs}
+    tag = POINTBOT_TAGS[env]
+    jobs = [(tag, POINTBOT, env, algo, a, lam, seed, False)
+            for seed in seeds for a, lam in settings]
+    pointbot_runs.train_all(jobs)
+    return {job[4:7]: pointbot_runs.run_dir(tag, algo, *job[4:7], False) for job in jobs}
+
+
+def _routes(routes, episodes: int) -> dict:
+    """The route fields of a row (PointBot; none without ``routes``)."""
+    if routes is None:
+        return {}
+    fractions = routes.fractions(episodes)
+    return {"routes": fractions, "route": geo.main_route(fractions),
+            "paths": [p.round(1).tolist() for p in routes.paths()]}
 
 
 def score_reference(folder: Path, episodes: int, obstacles) -> dict:
     """The reference policy's Monte Carlo objective (its own check, ``CHECK_SEED``), the
-    chain's exact objective, its routes, and the uniform baseline's objective."""
+    chain's exact objective, the uniform baseline's objective and (PointBot, where
+    ``obstacles`` is not None) the routes."""
     from lp.reference import Reference
 
     ref = Reference.load(folder)
-    routes = geo.Routes(obstacles, keep=PATHS_KEPT)
+    routes = None if obstacles is None else geo.Routes(obstacles, keep=PATHS_KEPT)
     check = ref.check(episodes=episodes, seed=CHECK_SEED, observe=routes)
     base = uniform_gap(ref, episodes=episodes, seed=SCORE_SEED)
-    return {"lam": ref.lam, "states": ref.states, "chain_objective": ref.objective,
-            "objective": check["mc_objective"], "half_width": check["mc_half_width"],
+    return {"alpha": ref.alpha, "lam": ref.lam, "states": ref.states,
+            "chain_objective": ref.objective, "objective": check["mc_objective"],
+            "half_width": check["mc_half_width"],
             "expected_return": check["mc_expected_return"], "cvar": check["mc_cvar"],
-            "routes": routes.fractions(episodes), "route": geo.main_route(
-                routes.fractions(episodes)), "paths": [p.round(1).tolist()
-                                                       for p in routes.paths()],
-            "uniform_objective": base["objective"], "uniform_half_width":
-                base["objective_half_width"]}
+            "uniform_objective": base["objective"],
+            "uniform_half_width": base["objective_half_width"]} | _routes(routes, episodes)
 
 
 def score_run(run: Path, folder: Path, ref_row: dict, episodes: int, obstacles) -> dict:
     """A trained run scored against its reference: objective with its 95% interval, gap
     and relative gap (with the interval of both Monte Carlo estimates), routes."""
-    routes = geo.Routes(obstacles, keep=PATHS_KEPT)
+    routes = None if obstacles is None else geo.Routes(obstacles, keep=PATHS_KEPT)
     gap = run_gap(run, folder, episodes=episodes, seed=SCORE_SEED, observe=routes)
     best, base = ref_row["objective"], ref_row["uniform_objective"]
     half = math.hypot(gap["objective_half_width"], ref_row["half_width"])
-    fractions = routes.fractions(episodes)
     return {"objective": gap["objective"], "half_width": gap["objective_half_width"],
             "expected_return": gap["expected_return"], "cvar": gap["cvar"],
             "gap": best - gap["objective"],
             "relative_gap": relative_gap(best, base, gap["objective"]),
-            "relative_gap_half_width": half / max(best - base, 1e-12),
-            "routes": fractions, "route": geo.main_route(fractions),
-            "paths": [p.round(1).tolist() for p in routes.paths()]}
+            "relative_gap_half_width": half / max(best - base, 1e-12)} | _routes(routes,
+                                                                                 episodes)
 
 
 def run(figure: int, seeds, resolution: int, episodes: int) -> Path:
-    tag, algo, env = FIGURES[figure]
-    obstacles = get_model(env).obstacles
+    env, algo, settings = FIGURES[figure]
+    obstacles = get_model(env).obstacles if env.startswith("PointBot") else None
     path = OUT / f"gaps-fig{figure:02d}.json"
     saved = read_json(path, "the gaps file") if path.exists() else {}
     if saved and (saved["resolution"], saved["episodes"]) != (resolution, episodes):
         print(f"{path} holds resolution {saved['resolution']}, {saved['episodes']} episodes: "
               f"starting afresh", flush=True)
         saved = {}
-    result = saved or {"figure": figure, "env": env, "algo": algo, "alpha": ALPHA,
-                       "gamma": 0.99, "resolution": resolution, "episodes": episodes,
-                       "references": [], "runs": []}
-    folders = references(env, resolution, LAMS, episodes)
-    done = {r["lam"] for r in result["references"]}
-    for lam in LAMS:
-        if lam not in done:
-            result["references"].append(score_reference(folders[lam], episodes, obstacles))
+    result = saved or {"figure": figure, "env": env, "algo": algo, "gamma": 0.99,
+                       "resolution": resolution, "episodes": episodes, "references": [],
+                       "runs": []}
+    folders = references(env, settings, resolution, episodes)
+    done = {(r["alpha"], r["lam"]) for r in result["references"]}
+    for setting in settings:
+        if setting not in done:
+            result["references"].append(score_reference(folders[setting], episodes,
+                                                        obstacles))
             write_json(path, result)
             r = result["references"][-1]
-            print(f"reference lam {lam:g}: {r['objective']:.1f} +- {r['half_width']:.1f} "
-                  f"({r['route']}), uniform {r['uniform_objective']:.0f}", flush=True)
-    train_all([(tag, POINTBOT, env, algo, ALPHA, lam, seed, False)
-               for seed in seeds for lam in LAMS])
-    ref_rows = {r["lam"]: r for r in result["references"]}
-    done = {(r["lam"], r["seed"]) for r in result["runs"]}
-    for seed in seeds:
-        for lam in LAMS:
-            if (lam, seed) in done:
-                continue
-            row = {"lam": lam, "seed": seed} | score_run(
-                run_dir(tag, algo, ALPHA, lam, seed, False), folders[lam], ref_rows[lam],
-                episodes, obstacles)
-            result["runs"].append(row)
-            write_json(path, result)
-            print(f"{algo} lam {lam:g} seed {seed}: {row['objective']:.1f} +- "
-                  f"{row['half_width']:.1f}, relative gap {row['relative_gap']:.4f} "
-                  f"({row['route']})", flush=True)
+            print(f"reference alpha {r['alpha']:g} lam {r['lam']:g}: {r['objective']:.2f} "
+                  f"+- {r['half_width']:.2f} ({r.get('route', '-')}), uniform "
+                  f"{r['uniform_objective']:.1f}", flush=True)
+    runs = train(env, algo, settings, seeds)
+    ref_rows = {(r["alpha"], r["lam"]): r for r in result["references"]}
+    done = {(r["alpha"], r["lam"], r["seed"]) for r in result["runs"]}
+    for (alpha, lam, seed), run_folder in runs.items():
+        if (alpha, lam, seed) in done:
+            continue
+        row = {"alpha": alpha, "lam": lam, "seed": seed} | score_run(
+            run_folder, folders[(alpha, lam)], ref_rows[(alpha, lam)], episodes, obstacles)
+        result["runs"].append(row)
+        write_json(path, result)
+        print(f"{algo} alpha {alpha:g} lam {lam:g} seed {seed}: {row['objective']:.2f} +- "
+              f"{row['half_width']:.2f}, relative gap {row['relative_gap']:.4f} "
+              f"({row.get('route', '-')})", flush=True)
     return path
 
 
 # ----------------------------------------------------------------- the report
 def route_change(rows: list[dict]) -> float | None:
-    """The smallest lam from which on every lam takes lam = 1's route (None: only lam 1)."""
+    """The smallest lam from which on every lam takes lam = 1's route (None without
+    routes)."""
     rows = sorted(rows, key=lambda r: r["lam"])
-    last = rows[-1]["route"]
+    if not rows or "route" not in rows[-1]:
+        return None
     change = rows[-1]["lam"]
     for r in reversed(rows[:-1]):
-        if r["route"] != last:
+        if r["route"] != rows[-1]["route"]:
             break
         change = r["lam"]
     return change
 
 
 def report(figure: int) -> str:
-    """The markdown table of ``gaps-figNN.json``: per lam the reference, the uniform
-    baseline, the runs' objective over seeds and their relative gaps; the route changes."""
+    """The markdown table of ``gaps-figNN.json``: per (alpha, lam) the reference, the
+    uniform baseline, the runs' objective over seeds and their relative gaps; on PointBot
+    the routes and the lam at which they change."""
     data = read_json(OUT / f"gaps-fig{figure:02d}.json", "the gaps file")
     algo = data["algo"].upper()
     seeds = sorted({r["seed"] for r in data["runs"]})
-    lines = [f"Figure {figure} ({algo} on {data['env']}, alpha {data['alpha']:g}): reference "
-             f"at resolution {data['resolution']}, {data['episodes']:,} Monte Carlo episodes "
-             f"per policy, seeds {', '.join(map(str, seeds))}.", "",
-             f"| lam | reference (route) | uniform | {algo} objective, mean +- sd | "
-             f"relative gap, mean [95% CI] | worst seed | within {TARGET:g} | {algo} routes |",
-             "|---:|---:|---:|---:|---:|---:|---:|---|"]
-    for ref in sorted(data["references"], key=lambda r: r["lam"]):
-        runs = sorted((r for r in data["runs"] if r["lam"] == ref["lam"]),
+    routes = "route" in (data["references"] or [{}])[0]
+    lines = [f"Figure {figure} ({algo} on {data['env']}): reference at resolution "
+             f"{data['resolution']}, {data['episodes']:,} Monte Carlo episodes per policy, "
+             f"seeds {', '.join(map(str, seeds))}; objective = discounted BROIL objective "
+             f"(gamma {data['gamma']:g}, no episode limit).", "",
+             f"| alpha | lam | reference{' (route)' if routes else ''} | uniform | {algo} "
+             f"objective, mean +- sd | relative gap, mean [95% CI] | worst seed | within "
+             f"{TARGET:g} |" + (f" {algo} routes |" if routes else ""),
+             "|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---|" if routes else "")]
+    for ref in sorted(data["references"], key=lambda r: (r["alpha"], r["lam"])):
+        runs = sorted((r for r in data["runs"] if (r["alpha"], r["lam"]) == (ref["alpha"],
+                                                                             ref["lam"])),
                       key=lambda r: r["seed"])
         if not runs:
             continue
         objective = seed_interval([r["objective"] for r in runs])
         gap = seed_interval([r["relative_gap"] for r in runs])
-        mean, sd = objective["mean"], objective["sd"] or math.nan
-        half = gap["ci95"] or math.nan
-        gap = gap["mean"]
+        sd = "" if objective["sd"] is None else f" +- {objective['sd']:.1f}"
+        ci = "" if gap["ci95"] is None else (f" [{gap['mean'] - gap['ci95']:.4f}, "
+                                             f"{gap['mean'] + gap['ci95']:.4f}]")
         within = sum(r["relative_gap"] < TARGET for r in runs)
+        route = f" ({ref['route']})" if routes else ""
         lines.append(
-            f"| {ref['lam']:g} | {ref['objective']:.1f} ({ref['route']}) | "
-            f"{ref['uniform_objective']:.0f} | {mean:.1f} +- {sd:.1f} | "
-            f"{gap:.4f} [{gap - half:.4f}, {gap + half:.4f}] | "
-            f"{max(r['relative_gap'] for r in runs):.4f} | {within} / {len(runs)} | "
-            f"{', '.join(r['route'] for r in runs)} |")
+            f"| {ref['alpha']:g} | {ref['lam']:g} | {ref['objective']:.1f}{route} | "
+            f"{ref['uniform_objective']:.0f} | {objective['mean']:.1f}{sd} | "
+            f"{gap['mean']:.4f}{ci} | {max(r['relative_gap'] for r in runs):.4f} | "
+            f"{within} / {len(runs)} |"
+            + (f" {', '.join(r['route'] for r in runs)} |" if routes else ""))
     lines.append("")
-    ref_change = route_change(data["references"])
-    run_changes = [route_change([r for r in data["runs"] if r["seed"] == s]) for s in seeds]
-    lines.append(f"Route change (the smallest lam from which on every lam takes lam 1's "
-                 f"route): reference {ref_change:g}; {algo} "
-                 + ", ".join(f"seed {s}: {c:g}" for s, c in zip(seeds, run_changes,
-                                                                  strict=True)) + ".")
+    if routes:
+        changes = [route_change([r for r in data["runs"] if r["seed"] == s]) for s in seeds]
+        lines.append(f"Route change (the smallest lam from which on every lam takes lam "
+                     f"1's route): reference {route_change(data['references']):g}; {algo} "
+                     + ", ".join(f"seed {s}: {c:g}" for s, c in zip(seeds, changes,
+                                                                      strict=True)) + ".")
     half = max(r["half_width"] / max(r["objective"] - r["uniform_objective"], 1e-12)
                for r in data["references"])
-    lines.append(f"Largest Monte Carlo half width of a reference, relative to its "
-                 f"reference - uniform range: {half:.4f}.")
+    worst = max(r["relative_gap_half_width"] for r in data["runs"])
+    lines.append(f"Monte Carlo precision: a reference's 95% half width is at most "
+                 f"{half:.4f} of its reference - uniform range; a run's relative gap is "
+                 f"known to +- {worst:.4f} at worst.")
     return "\n".join(lines)
 
 
 def plot(figure: int) -> Path:
-    """The reference policy's paths (blue) beside seed 0's (orange) at every lam."""
+    """PointBot: the reference policy's paths (blue) beside seed 0's (orange) at every lam."""
     data = read_json(OUT / f"gaps-fig{figure:02d}.json", "the gaps file")
+    if not data["env"].startswith("PointBot"):
+        raise ValueError(f"Figure {figure} is of {data['env']}: only PointBot's have paths")
     obstacles = get_model(data["env"]).obstacles
     refs = sorted(data["references"], key=lambda r: r["lam"])
     cols = 5
@@ -242,7 +285,8 @@ def _rectangle(box):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--figure", type=int, choices=sorted(FIGURES), default=9)
+    parser.add_argument("--figure", type=int, choices=sorted(FIGURES), default=9,
+                        help="which figure's policies (default %(default)s)")
     parser.add_argument("--seeds", default="0,1,2", help="training seeds (default 0,1,2)")
     parser.add_argument("--resolution", type=int, default=3,
                         help="reference resolution (default 3: 203k states, about 1.5 min "
@@ -254,7 +298,8 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.report:
         print(report(args.figure))
-        print(f"wrote {plot(args.figure)}")
+        if FIGURES[args.figure][0].startswith("PointBot"):
+            print(f"wrote {plot(args.figure)}")
         return 0
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     print(f"wrote {run(args.figure, seeds, args.resolution, args.episodes)}")

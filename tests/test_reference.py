@@ -2,6 +2,7 @@
 the exact references built from them (lp.reference, broil reference)."""
 
 import json
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -299,3 +300,39 @@ def test_reference_command_and_evaluate_gap(tmp_path, capsys):
     assert gap["gap_to_reference_policy"] == pytest.approx(
         record["mc_objective"] - gap["objective"])
     assert "gap" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_reference_gaps_script_scores_runs_and_resumes(tmp_path, monkeypatch, capsys):
+    """paper_figures/reference_gaps.py end to end at tiny budgets: references solved and
+    checked, runs trained by the figures' own code and scored, the table drawn from the
+    saved scores; a rerun finds everything done and changes nothing."""
+    import importlib
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "paper_figures"))
+    gaps = importlib.import_module("reference_gaps")
+    pointbot_runs = importlib.import_module("pointbot_runs")
+    monkeypatch.setattr(pointbot_runs, "ROOT", tmp_path / "runs")
+    monkeypatch.setattr(pointbot_runs, "settings",
+                        lambda quick: dict(epochs=1, steps_per_epoch=400))
+    monkeypatch.setattr(gaps, "OUT", tmp_path / "out")
+    monkeypatch.setattr(gaps, "REFERENCES", tmp_path / "ref")
+    monkeypatch.setattr(gaps, "FIGURES", {9: ("PointBot-v0", "ppo", [(0.95, 0.0),
+                                                                     (0.95, 1.0)])})
+    argv = ["--figure", "9", "--seeds", "0", "--resolution", "1", "--episodes", "100"]
+    assert gaps.main(argv) == 0
+    saved = json.loads((tmp_path / "out" / "gaps-fig09.json").read_text())
+    assert len(saved["references"]) == 2 and len(saved["runs"]) == 2
+    for run in saved["runs"]:
+        ref = next(r for r in saved["references"] if r["lam"] == run["lam"])
+        assert run["relative_gap"] == pytest.approx(
+            (ref["objective"] - run["objective"])
+            / (ref["objective"] - ref["uniform_objective"]))
+        assert run["route"] in run["routes"] and len(run["paths"]) == gaps.PATHS_KEPT
+    assert gaps.main(argv) == 0
+    assert json.loads((tmp_path / "out" / "gaps-fig09.json").read_text()) == saved
+    capsys.readouterr()
+    assert gaps.main(["--figure", "9", "--report"]) == 0
+    table = capsys.readouterr().out
+    assert "| 0.95 | 1 |" in table and "Route change" in table
+    assert (tmp_path / "out" / "gaps-fig09.png").exists()
