@@ -83,17 +83,22 @@ def references(env: str, settings, resolution: int, episodes: int) -> dict:
     return folders
 
 
-def train(env: str, algo: str, settings, seeds) -> dict:
-    """Train (or reuse) the figure's runs as its own script does; {(alpha, lam, seed): run}."""
+def train(env: str, algo: str, settings, seeds, train_missing: bool = True) -> dict:
+    """Train (or reuse) the figure's runs as its own script does; {(alpha, lam, seed): run}.
+    ``train_missing=False``: only the runs that are trained already."""
     if env.startswith("CartPole"):
         jobs = [(a, lam, seed, False) for seed in seeds for a, lam in settings]
-        cartpole_runs.train_all(jobs)
-        return {job[:3]: cartpole_runs.run_dir(*job) for job in jobs}
-    tag = POINTBOT_TAGS[env]
-    jobs = [(tag, POINTBOT, env, algo, a, lam, seed, False)
-            for seed in seeds for a, lam in settings]
-    pointbot_runs.train_all(jobs)
-    return {job[4:7]: pointbot_runs.run_dir(tag, algo, *job[4:7], False) for job in jobs}
+        if train_missing:
+            cartpole_runs.train_all(jobs)
+        runs = {job[:3]: cartpole_runs.run_dir(*job) for job in jobs}
+    else:
+        tag = POINTBOT_TAGS[env]
+        jobs = [(tag, POINTBOT, env, algo, a, lam, seed, False)
+                for seed in seeds for a, lam in settings]
+        if train_missing:
+            pointbot_runs.train_all(jobs)
+        runs = {job[4:7]: pointbot_runs.run_dir(tag, algo, *job[4:7], False) for job in jobs}
+    return {key: run for key, run in runs.items() if (run / "policy.pt").exists()}
 
 
 def _routes(routes, episodes: int) -> dict:
@@ -138,7 +143,7 @@ def score_run(run: Path, folder: Path, ref_row: dict, episodes: int, obstacles) 
                                                                                  episodes)
 
 
-def run(figure: int, seeds, resolution: int, episodes: int) -> Path:
+def run(figure: int, seeds, resolution: int, episodes: int, train_missing: bool = True) -> Path:
     env, algo, settings = FIGURES[figure]
     obstacles = get_model(env).obstacles if env.startswith("PointBot") else None
     path = OUT / f"gaps-fig{figure:02d}.json"
@@ -161,7 +166,7 @@ def run(figure: int, seeds, resolution: int, episodes: int) -> Path:
             print(f"reference alpha {r['alpha']:g} lam {r['lam']:g}: {r['objective']:.2f} "
                   f"+- {r['half_width']:.2f} ({r.get('route', '-')}), uniform "
                   f"{r['uniform_objective']:.1f}", flush=True)
-    runs = train(env, algo, settings, seeds)
+    runs = train(env, algo, settings, seeds, train_missing)
     ref_rows = {(r["alpha"], r["lam"]): r for r in result["references"]}
     done = {(r["alpha"], r["lam"], r["seed"]) for r in result["runs"]}
     for (alpha, lam, seed), run_folder in runs.items():
@@ -180,9 +185,9 @@ def run(figure: int, seeds, resolution: int, episodes: int) -> Path:
 # ----------------------------------------------------------------- the report
 def route_change(rows: list[dict]) -> float | None:
     """The smallest lam from which on every lam takes lam = 1's route (None without
-    routes)."""
+    routes or without lam 1)."""
     rows = sorted(rows, key=lambda r: r["lam"])
-    if not rows or "route" not in rows[-1]:
+    if not rows or "route" not in rows[-1] or rows[-1]["lam"] != 1.0:
         return None
     change = rows[-1]["lam"]
     for r in reversed(rows[:-1]):
@@ -231,16 +236,63 @@ def report(figure: int) -> str:
     if routes:
         changes = [route_change([r for r in data["runs"] if r["seed"] == s]) for s in seeds]
         lines.append(f"Route change (the smallest lam from which on every lam takes lam "
-                     f"1's route): reference {route_change(data['references']):g}; {algo} "
-                     + ", ".join(f"seed {s}: {c:g}" for s, c in zip(seeds, changes,
-                                                                      strict=True)) + ".")
+                     f"1's route; - until lam 1 is scored): reference "
+                     f"{_lam(route_change(data['references']))}; {algo} "
+                     + ", ".join(f"seed {s}: {_lam(c)}" for s, c in zip(seeds, changes,
+                                                                        strict=True)) + ".")
     half = max(r["half_width"] / max(r["objective"] - r["uniform_objective"], 1e-12)
                for r in data["references"])
     worst = max(r["relative_gap_half_width"] for r in data["runs"])
     lines.append(f"Monte Carlo precision: a reference's 95% half width is at most "
                  f"{half:.4f} of its reference - uniform range; a run's relative gap is "
                  f"known to +- {worst:.4f} at worst.")
+    if figure == 9:
+        lines += ["", *claims_table(data)]
     return "\n".join(lines)
+
+
+#: the lams below which the paper's Figure 9 PPO stays out of the obstacle (section 6.3.3)
+PAPER_RISK_AVERSE_LAMS = (0.0, 0.04, 0.08, 0.12)
+
+
+def claims_table(data: dict) -> list[str]:
+    """Figure 9's claims (section 6.3.3, qualitative: the paper gives no numbers) against
+    the runs and the reference: where the policy starts to go through the obstacle, and
+    that the risk-averse lams keep out of it."""
+    seeds = sorted({r["seed"] for r in data["runs"]})
+    changes = [route_change([r for r in data["runs"] if r["seed"] == s]) for s in seeds]
+    reference_change = route_change(data["references"])
+    starts = ", ".join(map(_lam, changes))
+    agree = sum(c is not None and 0.12 < c <= 0.16 for c in changes)
+    averse = [r for r in data["runs"] if r["lam"] in PAPER_RISK_AVERSE_LAMS]
+    out_of_it = sum(r["routes"]["through"] < 0.5 for r in averse)
+    through = seed_interval([r["routes"]["through"] for r in averse]) if averse else None
+    reference_through = max((r["routes"]["through"] for r in data["references"]
+                             if r["lam"] in PAPER_RISK_AVERSE_LAMS), default=float("nan"))
+    rows = [
+        ("alpha 0.95: from lam about 0.13 on, PPO goes through the obstacle",
+         f"PPO's route changes to lam 1's at lam {starts} (seeds {', '.join(map(str, seeds))}); "
+         f"the reference's at {_lam(reference_change)}",
+         _verdict(agree, len(changes)) + " (the reference says the switch belongs at "
+         f"{_lam(reference_change)} here)"),
+        ("lam < 0.13 is risk-averse: it keeps out of the obstacle",
+         f"{out_of_it} of {len(averse)} runs at lam <= 0.12 take another route than through "
+         f"(episodes through: {through['mean']:.2f} on average); the reference's "
+         f"episodes through at those lams: at most {reference_through:.2f}"
+         if averse else "no runs",
+         _verdict(out_of_it, len(averse))),
+    ]
+    return ["The paper's claims on Figure 9 (section 6.3.3, qualitative) against these "
+            "runs and the reference:", "", "| the paper says | here | verdict |",
+            "|---|---|---|", *[f"| {a} | {b} | {c} |" for a, b, c in rows]]
+
+
+def _lam(lam) -> str:
+    return "-" if lam is None else f"{lam:g}"
+
+
+def _verdict(held: int, of: int) -> str:
+    return "reproduced" if of and held == of else ("partly" if held else "not reproduced")
 
 
 def plot(figure: int) -> Path:
@@ -293,6 +345,9 @@ def main(argv=None):
                              "per lam on 2 cores)")
     parser.add_argument("--episodes", type=int, default=4000,
                         help="Monte Carlo episodes per policy (default %(default)s)")
+    parser.add_argument("--no-train", action="store_true",
+                        help="score only the runs trained already (while they train "
+                             "elsewhere)")
     parser.add_argument("--report", action="store_true",
                         help="print the table and draw the figure from the saved scores")
     args = parser.parse_args(argv)
@@ -302,7 +357,7 @@ def main(argv=None):
             print(f"wrote {plot(args.figure)}")
         return 0
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
-    print(f"wrote {run(args.figure, seeds, args.resolution, args.episodes)}")
+    print(f"wrote {run(args.figure, seeds, args.resolution, args.episodes, not args.no_train)}")
     return 0
 
 
