@@ -354,3 +354,28 @@ def test_agreement_rows_know_their_configuration(tmp_path):
     write_json(tmp_path / "row.json", row)
     assert _row_is_current(tmp_path / "row.json", "ppo", 1, general)
     assert not _row_is_current(tmp_path / "row.json", "ppo", 1, {"steps_per_epoch": 64})
+
+
+def test_general_rows_export_and_sit_beside_the_tabular_ones(tmp_path, capsys):
+    """A table folder's rows so far become one compact file, and the side-by-side counts
+    each configuration's settings within the target (PPO 0.02) by hand."""
+    from broil.app import agreement
+    from broil.io import write_json
+
+    def row(alpha, lam, gap, configuration):
+        return {"env": "lava", "method": "ppo", "seed": 0, "alpha": alpha, "lam": lam,
+                "gap": gap, "seconds": 1.0, "configuration": configuration}
+
+    folder = tmp_path / "table" / "lava-ppo-s0"
+    write_json(folder / "a0.5-l1.json", row(0.5, 1.0, 0.03, "general"))
+    write_json(folder / "a0.5-l0.json", row(0.5, 0.0, 0.001, "general"))
+    [path] = agreement.export_rows(tmp_path / "table", tmp_path / "general")
+    assert [r["lam"] for r in json.loads(path.read_text())] == [0.0, 1.0]
+    write_json(tmp_path / "tabular" / "lava-ppo-s0.json",
+               [row(0.5, 0.0, 0.01, "tabular"), row(0.5, 1.0, 0.01, "tabular"),
+                row(0.9, 0.0, 0.5, "tabular")])
+    text = agreement.configurations_side_by_side([path], tmp_path / "tabular")
+    assert "tabular 2 / 2, general 1 / 2" in text
+    assert "| lava | ppo | 0 | 0.5 | 1 | 1.0e-02 | 3.0e-02 |" in text
+    agreement.main([str(tmp_path / "general")])
+    assert "ppo (general) | 0 | 0.02 | 1 / 2" in capsys.readouterr().out

@@ -287,13 +287,16 @@ def gradient_summary(rows: list[dict]) -> list[dict]:
 
 
 def markdown_summary(folders) -> str:
-    """One table row per ``agreement.json`` (as written by ``broil validate``): settings
-    within the target, worst and median gap, seconds per setting, failing settings."""
+    """One table row per ``agreement.json`` (as written by ``broil validate``; each of
+    ``folders`` is a table folder holding one, or such a JSON file itself, as committed):
+    settings within the target, worst and median gap, seconds per setting, failing
+    settings."""
     lines = ["| env | method | seed | target | settings within | worst gap | median gap | "
              "s / setting | failing (alpha, lam) |",
              "|---|---|---:|---:|---:|---:|---:|---:|---|"]
     for folder in folders:
-        rows = json.loads((Path(folder) / "agreement.json").read_text())
+        path = Path(folder)
+        rows = json.loads((path if path.is_file() else path / "agreement.json").read_text())
         method, target = rows[0]["method"], TARGETS[rows[0]["method"]]
         gaps = np.array([r["gap"] for r in rows])
         failing = [f"({r['alpha']:g}, {r['lam']:g})" for r in rows if r["gap"] >= target]
@@ -309,6 +312,65 @@ def markdown_summary(folders) -> str:
     return "\n".join(lines)
 
 
+def configurations_side_by_side(general_files, tabular_root) -> str:
+    """Per setting of the general configuration's rows (committed JSON files
+    ``ENV-METHOD-sSEED.json``), its gap beside the tabular configuration's at the same
+    (env, method, seed, alpha, lam) from ``tabular_root`` (files of the same names), and
+    how many of them each gets within ``TARGETS``."""
+    lines = ["| env | method | seed | alpha | lam | tabular gap | general gap |",
+             "|---|---|---:|---:|---:|---:|---:|"]
+    counts = {"tabular": 0, "general": 0, "settings": 0}
+    for path in general_files:
+        path = Path(path)
+        tabular = {(r["alpha"], r["lam"]): r for r in
+                   json.loads((Path(tabular_root) / path.name).read_text())}
+        for r in sorted(json.loads(path.read_text()), key=lambda r: (r["alpha"], r["lam"])):
+            other = tabular[(r["alpha"], r["lam"])]
+            target = TARGETS[r["method"]]
+            counts["settings"] += 1
+            counts["tabular"] += other["gap"] < target
+            counts["general"] += r["gap"] < target
+            lines.append(f"| {r['env']} | {r['method']} | {r['seed']} | {r['alpha']:g} | "
+                         f"{r['lam']:g} | {other['gap']:.1e} | {r['gap']:.1e} |")
+    lines.append("")
+    targets = ", ".join(f"{m} {t:g}" for m, t in TARGETS.items() if m != "exact")
+    lines.append(f"Within the target ({targets}): "
+                 f"tabular {counts['tabular']} / {counts['settings']}, general "
+                 f"{counts['general']} / {counts['settings']}.")
+    return "\n".join(lines)
+
+
+def export_rows(table_root, target) -> list[Path]:
+    """Each table folder of ``table_root`` (``ENV-METHOD-sSEED/``, finished or not) as one
+    compact file ``target/ENV-METHOD-sSEED.json``: its rows so far, in (alpha, lam) order,
+    to commit."""
+    written = []
+    for folder in sorted(p for p in Path(table_root).iterdir() if p.is_dir()):
+        rows = [json.loads(f.read_text()) for f in folder.glob("a*-l*.json")]
+        if rows:
+            rows.sort(key=lambda r: (r["alpha"], r["lam"]))
+            written.append(write_json(Path(target) / f"{folder.name}.json", rows))
+    return written
+
+
+def main(argv=None) -> None:
+    """``python -m broil.app.agreement [ROOT]``: the summary of a table's saved rows
+    (folders ``ROOT/*/agreement.json`` or committed files ``ROOT/*-sSEED.json``);
+    ``--export ROOT TARGET``: ``export_rows``; ``--compare GENERAL TABULAR``:
+    ``configurations_side_by_side`` of two folders of committed files."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["--export"]:
+        for path in export_rows(argv[1], argv[2]):
+            print(f"wrote {path}")
+        return
+    if argv[:1] == ["--compare"]:
+        print(configurations_side_by_side(sorted(Path(argv[1]).glob("*-s[0-9]*.json")),
+                                          argv[2]))
+        return
+    root = Path(argv[0] if argv else "results/validate")
+    print(markdown_summary(sorted(p.parent for p in root.glob("*/agreement.json"))
+                           or sorted(root.glob("*-s[0-9]*.json"))))
+
+
 if __name__ == "__main__":
-    root = Path(sys.argv[1] if len(sys.argv) > 1 else "results/validate")
-    print(markdown_summary(sorted(p.parent for p in root.glob("*/agreement.json"))))
+    main()
