@@ -39,7 +39,7 @@ def main(argv=None):
     print(f"exact (LP, discretised arena): enters the obstacle from lam = {lp['enters']}, "
           f"goes through from {lp['through']}")
     lams = QUICK_LAMS if args.quick else LAMS
-    common = dict(lams=lams, seed=args.seed, quick=args.quick, out=args.out)
+    common = dict(lams=lams, seeds=(args.seed,), quick=args.quick, out=args.out)
     summary = {"lp_switch_lam": lp,
                "ppo": figure(7, "brex", spec, "ppo", **common),
                "vpg": figure(8, "brex", spec, "vpg", **common)}

@@ -5,7 +5,7 @@ VPG with a second obstacle. Each: 5 trajectories per lam, and true return / CVaR
 lam. Also the exact answer: the lam at which the LP's optimal policy on the discretised
 arena starts to go through the obstacle, against the lam at which PPO and VPG switch.
 
-    python paper_figures/fig_09_11_pointbot.py [--quick] [--figures 9,10,11]
+    python paper_figures/fig_09_11_pointbot.py [--quick] [--figures 9,10,11] [--seeds 0,1,2]
 """
 
 from __future__ import annotations
@@ -29,12 +29,15 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="2 lams, 3 short epochs each")
     parser.add_argument("--figures", default="9,10,11", help="which of 9, 10, 11")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", default="0",
+                        help="training seeds, comma-separated (default 0); with several the "
+                             "curves are means with 95%% intervals, the switch is per seed")
     parser.add_argument("--out", type=Path, default=Path("results/figures"))
     args = parser.parse_args(argv)
     lams = QUICK_LAMS if args.quick else LAMS
     which = {int(f) for f in args.figures.split(",")}
-    common = dict(lams=lams, seed=args.seed, quick=args.quick, out=args.out)
+    seeds = tuple(int(x) for x in args.seeds.split(",") if x.strip())
+    common = dict(lams=lams, seeds=seeds, quick=args.quick, out=args.out)
 
     lp_one, lp_rows, _ = lp_switch_lam(POINTBOT.posterior, 0.95)
     lp_two, _, _ = lp_switch_lam(POINTBOT.posterior, 0.95, obstacles=TWO)
@@ -43,20 +46,16 @@ def main(argv=None):
           f"{lp_two['enters']}, {lp_two['through']}")
     summary = {"lp_switch_lam": lp_one, "lp_switch_lam_two_obstacles": lp_two,
                "lam_grid": list(lams)}
-    if 9 in which:
-        rows = figure(9, "handcrafted", POINTBOT, "ppo", **common)
-        summary["ppo_switch_lam"], summary["ppo"] = switch_lam(rows), rows
-    if 10 in which:
-        rows = figure(10, "handcrafted", POINTBOT, "vpg", **common)
-        summary["vpg_switch_lam"], summary["vpg"] = switch_lam(rows), rows
-    if 11 in which:
-        rows = figure(11, "two-obstacles", POINTBOT, "vpg", env_id="PointBotTwoObstacles-v0",
-                      obstacles=TWO, **common)
-        summary["vpg_two_obstacles_switch_lam"], summary["vpg_two_obstacles"] = (
-            switch_lam(rows), rows)
-    for key in ("ppo_switch_lam", "vpg_switch_lam", "vpg_two_obstacles_switch_lam"):
-        if key in summary:
-            print(f"{key}: {summary[key]}")
+    runs = {9: ("ppo", "handcrafted", {}), 10: ("vpg", "handcrafted", {}),
+            11: ("vpg_two_obstacles", "two-obstacles",
+                 {"env_id": "PointBotTwoObstacles-v0", "obstacles": TWO})}
+    for number, (key, tag, extra) in runs.items():
+        if number in which:
+            rows = figure(number, tag, POINTBOT, key[:3], **common, **extra)
+            summary[f"{key}_switch_lam"] = [switch_lam([r for r in rows if r["seed"] == s])
+                                            for s in seeds]
+            summary[key] = rows
+            print(f"{key}_switch_lam (per seed): {summary[f'{key}_switch_lam']}")
     write_json(args.out / f"fig09_11_switch{'_quick' if args.quick else ''}.json", summary)
 
 

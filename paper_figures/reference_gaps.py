@@ -179,6 +179,16 @@ def run(figure: int, seeds, resolution: int, episodes: int, train_missing: bool 
         print(f"{algo} alpha {alpha:g} lam {lam:g} seed {seed}: {row['objective']:.2f} +- "
               f"{row['half_width']:.2f}, relative gap {row['relative_gap']:.4f} "
               f"({row.get('route', '-')})", flush=True)
+    for row in result["runs"]:
+        if "mean_action_objective" not in row:
+            # the same network acting by its mean (or most likely) action: how much of the
+            # gap is the policy's own noise rather than its route
+            greedy = run_gap(runs[(row["alpha"], row["lam"], row["seed"])],
+                             folders[(row["alpha"], row["lam"])], episodes=episodes,
+                             seed=SCORE_SEED, deterministic=True)
+            row["mean_action_objective"] = greedy["objective"]
+            row["mean_action_half_width"] = greedy["objective_half_width"]
+            write_json(path, result)
     return path
 
 
@@ -211,8 +221,9 @@ def report(figure: int) -> str:
              f"(gamma {data['gamma']:g}, no episode limit).", "",
              f"| alpha | lam | reference{' (route)' if routes else ''} | uniform | {algo} "
              f"objective, mean +- sd | relative gap, mean [95% CI] | worst seed | within "
-             f"{TARGET:g} |" + (f" {algo} routes |" if routes else ""),
-             "|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---|" if routes else "")]
+             f"{TARGET:g} | acting by its mean action |" + (f" {algo} routes |" if routes
+                                                            else ""),
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---|" if routes else "")]
     for ref in sorted(data["references"], key=lambda r: (r["alpha"], r["lam"])):
         runs = sorted((r for r in data["runs"] if (r["alpha"], r["lam"]) == (ref["alpha"],
                                                                              ref["lam"])),
@@ -226,11 +237,13 @@ def report(figure: int) -> str:
                                              f"{gap['mean'] + gap['ci95']:.4f}]")
         within = sum(r["relative_gap"] < TARGET for r in runs)
         route = f" ({ref['route']})" if routes else ""
+        greedy = [r["mean_action_objective"] for r in runs if "mean_action_objective" in r]
+        greedy = f"{np.mean(greedy):.1f}" if len(greedy) == len(runs) else "-"
         lines.append(
             f"| {ref['alpha']:g} | {ref['lam']:g} | {ref['objective']:.1f}{route} | "
             f"{ref['uniform_objective']:.0f} | {objective['mean']:.1f}{sd} | "
             f"{gap['mean']:.4f}{ci} | {max(r['relative_gap'] for r in runs):.4f} | "
-            f"{within} / {len(runs)} |"
+            f"{within} / {len(runs)} | {greedy} |"
             + (f" {', '.join(r['route'] for r in runs)} |" if routes else ""))
     lines.append("")
     if routes:
