@@ -57,6 +57,8 @@ TARGET = 0.02
 #: Monte Carlo seeds: the reference's check, the scores of runs and baseline
 CHECK_SEED, SCORE_SEED = 0, 12345
 PATHS_KEPT = 5
+#: the runs' paths in the figure, by seed (the reference's are blue)
+SEED_COLORS = ("tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
 
 
 def reference_folder(env: str, alpha: float, resolution: int, lam: float) -> Path:
@@ -221,9 +223,10 @@ def report(figure: int) -> str:
              f"(gamma {data['gamma']:g}, no episode limit).", "",
              f"| alpha | lam | reference{' (route)' if routes else ''} | uniform | {algo} "
              f"objective, mean +- sd | relative gap, mean [95% CI] | worst seed | within "
-             f"{TARGET:g} | acting by its mean action |" + (f" {algo} routes |" if routes
-                                                            else ""),
-             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---|" if routes else "")]
+             f"{TARGET:g} | acting by its mean action | best seed by its own objective: "
+             f"relative gap |" + (f" {algo} routes |" if routes else ""),
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---|" if routes
+                                                                     else "")]
     for ref in sorted(data["references"], key=lambda r: (r["alpha"], r["lam"])):
         runs = sorted((r for r in data["runs"] if (r["alpha"], r["lam"]) == (ref["alpha"],
                                                                              ref["lam"])),
@@ -239,11 +242,15 @@ def report(figure: int) -> str:
         route = f" ({ref['route']})" if routes else ""
         greedy = [r["mean_action_objective"] for r in runs if "mean_action_objective" in r]
         greedy = f"{np.mean(greedy):.1f}" if len(greedy) == len(runs) else "-"
+        # restarts, chosen without the reference: the seed whose policy scores best on
+        # the objective itself (its Monte Carlo estimate)
+        best = max(runs, key=lambda r: r["objective"])
         lines.append(
             f"| {ref['alpha']:g} | {ref['lam']:g} | {ref['objective']:.1f}{route} | "
             f"{ref['uniform_objective']:.0f} | {objective['mean']:.1f}{sd} | "
             f"{gap['mean']:.4f}{ci} | {max(r['relative_gap'] for r in runs):.4f} | "
-            f"{within} / {len(runs)} | {greedy} |"
+            f"{within} / {len(runs)} | {greedy} | {best['relative_gap']:.4f} (seed "
+            f"{best['seed']}) |"
             + (f" {', '.join(r['route'] for r in runs)} |" if routes else ""))
     lines.append("")
     if routes:
@@ -309,7 +316,7 @@ def _verdict(held: int, of: int) -> str:
 
 
 def plot(figure: int) -> Path:
-    """PointBot: the reference policy's paths (blue) beside seed 0's (orange) at every lam."""
+    """PointBot: the reference policy's paths (blue) beside each seed's at every lam."""
     data = read_json(OUT / f"gaps-fig{figure:02d}.json", "the gaps file")
     if not data["env"].startswith("PointBot"):
         raise ValueError(f"Figure {figure} is of {data['env']}: only PointBot's have paths")
@@ -317,26 +324,29 @@ def plot(figure: int) -> Path:
     refs = sorted(data["references"], key=lambda r: r["lam"])
     cols = 5
     fig = Figure(figsize=(3.0 * cols, 2.3 * math.ceil(len(refs) / cols)))
-    seed = min(r["seed"] for r in data["runs"])
     for i, ref in enumerate(refs):
         ax = fig.add_subplot(math.ceil(len(refs) / cols), cols, i + 1)
         for box in obstacles:
             ax.add_patch(_rectangle(box))
         for path in ref["paths"]:
             ax.plot(*np.asarray(path).T, color="tab:blue", lw=0.8, alpha=0.7)
-        runs = [r for r in data["runs"] if r["lam"] == ref["lam"] and r["seed"] == seed]
+        runs = sorted((r for r in data["runs"] if r["lam"] == ref["lam"]),
+                      key=lambda r: r["seed"])
         for r in runs:
             for path in r["paths"]:
-                ax.plot(*np.asarray(path).T, color="tab:orange", lw=0.8, alpha=0.7)
+                ax.plot(*np.asarray(path).T, color=SEED_COLORS[r["seed"] % len(SEED_COLORS)],
+                        lw=0.8, alpha=0.7)
         ax.plot(*geo.GOAL, "o", color="green", ms=6, alpha=0.5)
         ax.set_xlim(geo.ARENA[0], geo.ARENA[1])
         ax.set_ylim(geo.ARENA[2], geo.ARENA[3])
         ax.set_aspect("equal")
         ax.tick_params(labelsize=6)
-        gap = f", gap {runs[0]['relative_gap']:.3f}" if runs else ""
-        ax.set_title(f"lam {ref['lam']:g}{gap}", fontsize=8)
-    fig.suptitle(f"Figure {figure}'s {data['algo'].upper()} (orange, seed {seed}) against the "
-                 f"exact reference (blue, resolution {data['resolution']})", fontsize=9)
+        gap = ", ".join(f"{r['relative_gap']:.3f}" for r in runs)
+        ax.set_title(f"lam {ref['lam']:g}: gaps {gap}", fontsize=7)
+    colors = ", ".join(f"seed {s} {SEED_COLORS[s % len(SEED_COLORS)].split(':')[1]}"
+                       for s in sorted({r["seed"] for r in data["runs"]}))
+    fig.suptitle(f"Figure {figure}'s {data['algo'].upper()} ({colors}) against the exact "
+                 f"reference (blue, resolution {data['resolution']})", fontsize=9)
     fig.tight_layout()
     return save_figure(fig, OUT / f"gaps-fig{figure:02d}.png")
 
