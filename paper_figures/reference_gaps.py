@@ -56,7 +56,9 @@ POINTBOT_TAGS = {"PointBot-v0": "handcrafted", "PointBotTwoObstacles-v0": "two-o
 TARGET = 0.02
 #: Monte Carlo seeds: the reference's check, the scores of runs and baseline
 CHECK_SEED, SCORE_SEED = 0, 12345
-PATHS_KEPT = 5
+PATHS_KEPT = 3
+#: a kept path keeps every PATH_STRIDE-th position (and the last), to the unit: a picture
+PATH_STRIDE = 2
 #: the runs' paths in the figure, by seed (the reference's are blue)
 SEED_COLORS = ("tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
 
@@ -109,7 +111,19 @@ def _routes(routes, episodes: int) -> dict:
         return {}
     fractions = routes.fractions(episodes)
     return {"routes": fractions, "route": geo.main_route(fractions),
-            "paths": [p.round(1).tolist() for p in routes.paths()]}
+            "paths": [encode_path(p) for p in routes.paths()]}
+
+
+def encode_path(path: np.ndarray) -> str:
+    """A path (steps, 2) as one short line of the JSON, "x,y x,y ...": every
+    ``PATH_STRIDE``-th position and the last, rounded to the unit."""
+    keep = np.r_[np.arange(0, len(path), PATH_STRIDE), len(path) - 1]
+    return " ".join(f"{x:.0f},{y:.0f}" for x, y in np.asarray(path)[np.unique(keep)])
+
+
+def decode_path(text: str) -> np.ndarray:
+    """``encode_path``'s line back as (points, 2)."""
+    return np.array([[float(v) for v in point.split(",")] for point in text.split()])
 
 
 def score_reference(folder: Path, episodes: int, obstacles) -> dict:
@@ -329,12 +343,12 @@ def plot(figure: int) -> Path:
         for box in obstacles:
             ax.add_patch(_rectangle(box))
         for path in ref["paths"]:
-            ax.plot(*np.asarray(path).T, color="tab:blue", lw=0.8, alpha=0.7)
+            ax.plot(*decode_path(path).T, color="tab:blue", lw=0.8, alpha=0.7)
         runs = sorted((r for r in data["runs"] if r["lam"] == ref["lam"]),
                       key=lambda r: r["seed"])
         for r in runs:
             for path in r["paths"]:
-                ax.plot(*np.asarray(path).T, color=SEED_COLORS[r["seed"] % len(SEED_COLORS)],
+                ax.plot(*decode_path(path).T, color=SEED_COLORS[r["seed"] % len(SEED_COLORS)],
                         lw=0.8, alpha=0.7)
         ax.plot(*geo.GOAL, "o", color="green", ms=6, alpha=0.5)
         ax.set_xlim(geo.ARENA[0], geo.ARENA[1])
