@@ -35,6 +35,7 @@ nav:
       - lp-benchmark.md
       - colgen.md
       - references.md
+      - pg-vs-references.md
       - lp-vs-pg.md
       - gradient-check.md
       - pointbot.md

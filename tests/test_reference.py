@@ -336,3 +336,21 @@ def test_reference_gaps_script_scores_runs_and_resumes(tmp_path, monkeypatch, ca
     table = capsys.readouterr().out
     assert "| 0.95 | 1 |" in table and "Route change" in table
     assert (tmp_path / "out" / "gaps-fig09.png").exists()
+
+
+def test_the_pg_against_references_page_holds_the_committed_tables(monkeypatch):
+    """docs/pg-vs-references.md shows what --report makes of the committed scores and what
+    --compare makes of the committed general rows, to the character."""
+    import importlib
+
+    from broil.app.agreement import configurations_side_by_side
+
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(root)
+    monkeypatch.syspath_prepend(str(root / "paper_figures"))
+    gaps = importlib.import_module("reference_gaps")
+    page = (root / "docs" / "pg-vs-references.md").read_text()
+    assert gaps.report(9) in page
+    general = sorted((root / "docs" / "agreement" / "general").glob("*-s[0-9]*.json"))
+    assert general and configurations_side_by_side(
+        general, root / "docs" / "agreement" / "v12") in page
