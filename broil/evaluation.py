@@ -64,7 +64,7 @@ Z_95 = 1.959963984540054
 
 
 def seed_interval(values) -> dict:
-    """What a figure reports of a quantity over training seeds (n values): ``mean``, the
+    """What a figure reports of a quantity over training seeds, ``values`` (n,): ``mean``, the
     sample standard deviation ``sd`` (n - 1 in the denominator) and ``ci95``, the half
     width of the 95% Student-t interval of the mean; ``sd`` and ``ci95`` are None for
     one seed (no spread is measured). ``ValueError`` for no values or a non-finite one."""

@@ -100,6 +100,7 @@ class Routes:
         return y
 
     def fractions(self, episodes: int) -> dict:
+        """The fraction of the first ``episodes`` episodes on each route (see the class)."""
         y = self.crossing_y(episodes)
         top, bottom = OBSTACLE.y_max, OBSTACLE.y_min
         out = {"above": np.mean(y > top), "through": np.mean((y >= bottom) & (y <= top)),
@@ -112,6 +113,7 @@ class Routes:
         return {k: float(v) for k, v in out.items()}
 
     def paths(self) -> list[np.ndarray]:
+        """The kept episodes' paths, each (steps + 1, 2): the start, then every position."""
         return [np.array(path, float) for path in self._paths]
 
 
