@@ -57,8 +57,9 @@ TARGET = 0.02
 #: Monte Carlo seeds: the reference's check, the scores of runs and baseline
 CHECK_SEED, SCORE_SEED = 0, 12345
 PATHS_KEPT = 3
-#: a kept path keeps every PATH_STRIDE-th position (and the last), to the unit: a picture
-PATH_STRIDE = 2
+#: a kept path keeps every PATH_STRIDE-th position (and the last), to the unit, and at
+#: most about PATH_POINTS of them (a wandering policy's path is long): a picture
+PATH_STRIDE, PATH_POINTS = 2, 100
 #: the runs' paths in the figure, by seed (the reference's are blue)
 SEED_COLORS = ("tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
 
@@ -116,8 +117,10 @@ def _routes(routes, episodes: int) -> dict:
 
 def encode_path(path: np.ndarray) -> str:
     """A path (steps, 2) as one short line of the JSON, "x,y x,y ...": every
-    ``PATH_STRIDE``-th position and the last, rounded to the unit."""
-    keep = np.r_[np.arange(0, len(path), PATH_STRIDE), len(path) - 1]
+    ``PATH_STRIDE``-th position (or sparser, to keep about ``PATH_POINTS``) and the last,
+    rounded to the unit."""
+    stride = max(PATH_STRIDE, math.ceil(len(path) / PATH_POINTS))
+    keep = np.r_[np.arange(0, len(path), stride), len(path) - 1]
     return " ".join(f"{x:.0f},{y:.0f}" for x, y in np.asarray(path)[np.unique(keep)])
 
 

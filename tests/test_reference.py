@@ -350,7 +350,8 @@ def test_the_pg_against_references_page_holds_the_committed_tables(monkeypatch):
     monkeypatch.syspath_prepend(str(root / "paper_figures"))
     gaps = importlib.import_module("reference_gaps")
     page = (root / "docs" / "pg-vs-references.md").read_text()
-    assert gaps.report(9) in page and gaps.report(1) in page
+    for figure in (1, 9, 10):
+        assert gaps.report(figure) in page
     general = sorted((root / "docs" / "agreement" / "general").glob("*-s[0-9]*.json"))
     assert general and configurations_side_by_side(
         general, root / "docs" / "agreement" / "v12") in page
