@@ -30,6 +30,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+from claims import verdict
 from scipy import stats
 
 from broil.evaluation import seed_interval
@@ -176,10 +177,6 @@ def _welch(a, b) -> float:
     return float(stats.ttest_ind(a, b, equal_var=False, alternative="greater").pvalue)
 
 
-def _verdict(held: int, of: int) -> str:
-    return "reproduced" if held == of else ("partly" if held else "not reproduced")
-
-
 def claims(rows: list[dict], lams) -> list[dict]:
     """The paper's four claims on Figures 12-13 (section 6.4-6.5), each checked on the
     runs' true returns: ``{"claim", "ours", "verdict"}``. Low alpha runs backwards (every
@@ -193,7 +190,7 @@ def claims(rows: list[dict], lams) -> list[dict]:
                 "ours": f"every seed negative at {len(negative)} of {len(low)} (alpha, lam); "
                         + (", ".join(f"not at ({a:g}, {lam:g})" for a, lam in low
                                      if (a, lam) not in negative) or "all"),
-                "verdict": _verdict(len(negative), len(low))})
+                "verdict": verdict(len(negative), len(low))})
     alphas = sorted({r["alpha"] for r in rows})
     best, parts = 0, []
     for lam in lams:
@@ -203,7 +200,7 @@ def claims(rows: list[dict], lams) -> list[dict]:
         parts.append(f"lam {lam:g}: {top:g} ({means[top]:,.0f})")
     out.append({"claim": "alpha 0.8 and 0.9 do well, extreme alphas poorly",
                 "ours": "best alpha by mean: " + "; ".join(parts),
-                "verdict": _verdict(best, len(lams))})
+                "verdict": verdict(best, len(lams))})
     below, settled, parts = 0, 0, []
     for lam in lams:
         means = {a: _true_returns(rows, a, lam).mean() for a in (0.8, 0.9, 0.95)}
@@ -217,7 +214,7 @@ def claims(rows: list[dict], lams) -> list[dict]:
     out.append({"claim": "alpha 0.99 performs poorly",
                 "ours": "; ".join(parts) + f": below by mean at {below} of {len(lams)} lams, "
                         f"settled (p < 0.05) at {settled}",
-                "verdict": _verdict(settled, len(lams))})
+                "verdict": verdict(settled, len(lams))})
     falling, parts = [], []
     for alpha in (0.8, 0.9, 0.95, 0.99):
         means = [_true_returns(rows, alpha, lam).mean() for lam in lams]
@@ -228,7 +225,7 @@ def claims(rows: list[dict], lams) -> list[dict]:
                 "ours": "true return at lam " + " / ".join(f"{lam:g}" for lam in lams) + ": "
                         + "; ".join(parts) + ": falls with lam at alpha "
                         + (", ".join(falling) or "none"),
-                "verdict": _verdict(len(falling), 4)})
+                "verdict": verdict(len(falling), 4)})
     return out
 
 

@@ -27,6 +27,7 @@ from pathlib import Path
 import cartpole_runs
 import numpy as np
 import pointbot_runs
+from claims import verdict
 from matplotlib.figure import Figure
 
 from broil.app.agreement import relative_gap
@@ -310,14 +311,14 @@ def claims_table(data: dict) -> list[str]:
         ("alpha 0.95: from lam about 0.13 on, PPO goes through the obstacle",
          f"PPO's route changes to lam 1's at lam {starts} (seeds {', '.join(map(str, seeds))}); "
          f"the reference's at {_lam(reference_change)}",
-         _verdict(agree, len(changes)) + " (the reference says the switch belongs at "
+         verdict(agree, len(changes)) + " (the reference says the switch belongs at "
          f"{_lam(reference_change)} here)"),
         ("lam < 0.13 is risk-averse: it keeps out of the obstacle",
          f"{out_of_it} of {len(averse)} runs at lam <= 0.12 take another route than through "
          f"(episodes through: {through['mean']:.2f} on average); the reference's "
          f"episodes through at those lams: at most {reference_through:.2f}"
          if averse else "no runs",
-         _verdict(out_of_it, len(averse))),
+         verdict(out_of_it, len(averse))),
     ]
     return ["The paper's claims on Figure 9 (section 6.3.3, qualitative) against these "
             "runs and the reference:", "", "| the paper says | here | verdict |",
@@ -326,10 +327,6 @@ def claims_table(data: dict) -> list[str]:
 
 def _lam(lam) -> str:
     return "-" if lam is None else f"{lam:g}"
-
-
-def _verdict(held: int, of: int) -> str:
-    return "reproduced" if of and held == of else ("partly" if held else "not reproduced")
 
 
 def plot(figure: int) -> Path:

@@ -379,3 +379,6 @@ def test_general_rows_export_and_sit_beside_the_tabular_ones(tmp_path, capsys):
     assert "| lava | ppo | 0 | 0.5 | 1 | 1.0e-02 | 3.0e-02 |" in text
     agreement.main([str(tmp_path / "general")])
     assert "ppo (general) | 0 | 0.02 | 1 / 2" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as info:
+        agreement.main(["--export", str(tmp_path / "table")])
+    assert info.value.code == 2 and "expected 2 arguments" in capsys.readouterr().err

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing
-import sys
 import time
 from functools import cache
 from pathlib import Path
@@ -358,18 +357,30 @@ def main(argv=None) -> None:
     (folders ``ROOT/*/agreement.json`` or committed files ``ROOT/*-sSEED.json``);
     ``--export ROOT TARGET``: ``export_rows``; ``--compare GENERAL TABULAR``:
     ``configurations_side_by_side`` of two folders of committed files."""
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["--export"]:
-        for path in export_rows(argv[1], argv[2]):
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m broil.app.agreement",
+                                     description="Summaries of the agreement table's rows.")
+    parser.add_argument("root", nargs="?", type=Path, default=Path("results/validate"),
+                        help="a table's folder, or a folder of committed row files "
+                             "(default %(default)s)")
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--export", nargs=2, type=Path, metavar=("ROOT", "TARGET"),
+                      help="write each table folder of ROOT as one compact file in TARGET")
+    mode.add_argument("--compare", nargs=2, type=Path, metavar=("GENERAL", "TABULAR"),
+                      help="the general configuration's gaps beside the tabular one's")
+    args = parser.parse_args(argv)
+    if args.export:
+        for path in export_rows(*args.export):
             print(f"wrote {path}")
         return
-    if argv[:1] == ["--compare"]:
-        print(configurations_side_by_side(sorted(Path(argv[1]).glob("*-s[0-9]*.json")),
-                                          argv[2]))
+    if args.compare:
+        general, tabular_root = args.compare
+        print(configurations_side_by_side(sorted(general.glob("*-s[0-9]*.json")),
+                                          tabular_root))
         return
-    root = Path(argv[0] if argv else "results/validate")
-    print(markdown_summary(sorted(p.parent for p in root.glob("*/agreement.json"))
-                           or sorted(root.glob("*-s[0-9]*.json"))))
+    print(markdown_summary(sorted(p.parent for p in args.root.glob("*/agreement.json"))
+                           or sorted(args.root.glob("*-s[0-9]*.json"))))
 
 
 if __name__ == "__main__":
