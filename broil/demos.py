@@ -29,13 +29,11 @@ import numpy as np
 
 from broil._validation import as_finite_array, check_int
 from broil.brex import check_preferences
+from broil.choices import NOISE_LEVELS
 from broil.io import read_npz, reading, save_npz
 
 __all__ = ["Demonstrations", "NOISE_LEVELS", "preferences_by_noise", "noise_injection",
            "checkpoint_demos"]
-
-#: D-REX-style noise levels, noisiest (worst) first
-NOISE_LEVELS = (1.0, 0.75, 0.5, 0.25, 0.02)
 
 
 @dataclass

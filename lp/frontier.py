@@ -8,14 +8,11 @@ import numpy as np
 
 from broil import RewardPosterior, TabularMDP
 from broil._validation import as_finite_array, check_lam
+from broil.choices import DEFAULT_LAMS, DENSE_LAMS
 from broil.evaluation import PolicyEvaluation, evaluate_policy
 from lp.broil_lp import BroilLP, choose_method, solve_maxmin
 from lp.colgen import BroilColumnGeneration
 from lp.solution import BroilSolution
-
-DEFAULT_LAMS = tuple(np.round(np.linspace(0.0, 1.0, 21), 4))
-#: the grid ``exact_frontier`` draws the frontier from by default: 0, 0.01, ..., 1
-DENSE_LAMS = tuple(np.round(np.linspace(0.0, 1.0, 101), 4))
 
 
 @dataclass(frozen=True)

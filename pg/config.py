@@ -11,14 +11,14 @@ import dataclasses
 from dataclasses import dataclass
 
 from broil._validation import as_scalar, check_alpha, check_int, check_lam, check_positive, plain
-from broil.envs.direct_mujoco import BATCHES
-from pg.core import ADVANTAGE_SCALINGS
+from broil.choices import DIRECT_MUJOCO_ENVS
 
 ALGOS = ("rtg", "vpg", "ppo")
 #: how a run's environments are stepped (``Config.env_backend``)
 ENV_BACKENDS = ("gymnasium", "direct-mujoco")
-#: the environments ``env_backend="direct-mujoco"`` steps
-DIRECT_MUJOCO_ENVS = tuple(BATCHES)
+#: how a batch's advantages are scaled before the policy step (``Config.advantage_scaling``,
+#: ``pg.core.scale_advantages``)
+ADVANTAGE_SCALINGS = ("standardize", "center", "none")
 #: fields that earlier versions of Config had, with the value that meant "off": a run
 #: directory or checkpoint that holds them at that value reads as one without them
 RETIRED_FIELDS = {"average_last": 0.0, "surrogate_weights": False,

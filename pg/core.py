@@ -21,6 +21,7 @@ from torch.distributions import Categorical, Normal
 
 from broil.posterior import RewardPosterior
 from broil.risk import broil_weights, summary
+from pg.config import ADVANTAGE_SCALINGS
 
 
 # ----------------------------------------------------------------- networks
@@ -263,10 +264,6 @@ def broil_advantage(batch: dict, w_bar, gamma: float, gae_lambda: float = 0.97,
     feature_adv, targets = feature_advantages(batch, gamma, gae_lambda, estimator)
     adv = feature_adv @ w_bar
     return scale_advantages(adv, scaling), targets
-
-
-#: how a batch's advantages are scaled before the policy step (``pg.Config.advantage_scaling``)
-ADVANTAGE_SCALINGS = ("standardize", "center", "none")
 
 
 def scale_advantages(adv: np.ndarray, scaling: str = "standardize", axis=None) -> np.ndarray:

@@ -29,13 +29,12 @@ from pathlib import Path
 from typing import ClassVar
 
 from broil._validation import check_alpha, check_env_id, check_int, check_lam
-from broil.envs.posteriors import get_posterior
-from broil.evaluation import seed_interval
 from broil.io import exclusive_directory, write_json
 from broil.processes import worker_pool
 from pg.config import ALGOS, Config
-from pg.evaluation import evaluate
-from pg.trainer import train_batch
+
+# The environments, the posteriors and the trainer (scipy, gymnasium, torch) are imported
+# where a sweep runs: ``broil sweep --help`` reads ``SweepSpec`` without them.
 
 #: where a sweep's processes run (``sweep(..., backend=...)``)
 SWEEP_BACKENDS = ("local", "ray")
@@ -92,6 +91,8 @@ class SweepSpec:
         if fixed:
             raise ValueError(f"config must not set {sorted(fixed)}: the sweep does")
         self.config_for(self.alphas[0], self.lams[0], 0)  # fail now, not in a worker
+        from broil.envs.posteriors import get_posterior
+
         check_env_id(self.env)  # every run makes it with gym.make and the posterior by name
         get_posterior(self.posterior)
 
@@ -100,6 +101,8 @@ class SweepSpec:
         specs whose runs would be the same resolve to the same dict."""
         run = dataclasses.asdict(self.config_for(self.alphas[0], self.lams[0], 0))
         training = {k: v for k, v in run.items() if k not in self.SET_BY_SWEEP}
+        from broil.envs.posteriors import get_posterior
+
         # the posterior itself, not only its name: a name whose weights changed between
         # two versions is another sweep
         return json.loads(json.dumps(dataclasses.asdict(self) | {
@@ -133,6 +136,9 @@ def run_runs(spec: SweepSpec, root: str, keys: list[tuple[float, float, int]]
     K = 1) and evaluate each; returns their result rows in order. A run's directory,
     checkpoints and policy are the same whatever batch trained it, so any batch resumes
     any other's."""
+    from pg.evaluation import evaluate
+    from pg.trainer import train_batch
+
     run_dirs = [Path(root) / run_name(*key) for key in keys]
     start = time.perf_counter()
     todo = [i for i, run_dir in enumerate(run_dirs) if not (run_dir / "policy.pt").exists()]
@@ -300,6 +306,8 @@ def aggregate(rows: list[dict]) -> list[dict]:
     expected return and CVaR: the mean ``KEY``, the sample standard deviation ``KEY_std``
     (n - 1; 0.0 for one seed) and ``KEY_ci95``, the half width of the 95% t-interval
     (None for one seed) (``broil.evaluation.seed_interval``)."""
+    from broil.evaluation import seed_interval
+
     groups: dict = {}
     for r in rows:
         groups.setdefault((r["alpha"], r["lam"]), []).append(r)

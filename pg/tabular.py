@@ -64,9 +64,20 @@ from pg.estimators import (
     Steps,
 )
 from pg.reference import paper_weights
+from pg.tabular_settings import (
+    CONFIGURATIONS,
+    ESTIMATOR_DEFAULTS,
+    ESTIMATOR_OPTIONS,
+    EXACT_CHECK_EVERY,
+    EXACT_STEPS,
+    EXACT_TOL,
+    GENERAL_OPTIONS,
+    GRADIENT_ESTIMATORS,
+    METHODS,
+    SAMPLED_DEFAULTS,
+    general_budget,
+)
 from pg.trainer import train as pg_train
-
-METHODS = ("exact", "ppo", "vpg", "rtg")
 
 
 def softmax(logits: np.ndarray) -> np.ndarray:
@@ -123,9 +134,6 @@ def exact_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: float, la
     c = broil_weights(psi, posterior.probs, alpha, lam)
     advantage = mdp.advantage(policy, mdp.reward(posterior.weights.T @ c))
     return mdp.state_occupancy(policy)[:, None] * policy * advantage
-
-
-GRADIENT_ESTIMATORS = ("rtg", "gae", "paper", "all-actions")
 
 
 def sample_episodes(mdp: TabularMDP, policy, episodes: int, rng: np.random.Generator,
@@ -282,8 +290,8 @@ def estimate_gradients(mdp: TabularMDP, posterior: RewardPosterior, alpha: float
 
 def exact_natural_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: float,
                            lam: float, iterations: int = 3000, step_size: float = 3.0,
-                           adversary_step: float = 0.1, history: list | None = None
-                           ) -> np.ndarray:
+                           adversary_step: float = 0.1, history: list | None = None,
+                           tol: float | None = EXACT_TOL) -> np.ndarray:
     """Softmax policy by exact natural policy gradient on the BROIL objective.
 
     BROIL is ``min over q in the CVaR envelope`` of ``sum_i (lam p_i + (1 - lam) q_i) psi_i``,
@@ -294,17 +302,34 @@ def exact_natural_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: f
     ``logits += step * A(s, a) / scale`` for the reward ``phi . W^T c``. Steps are scaled
     by the size of the returns. The best iterate (by exact objective) or the average
     occupancy of the second half, whichever is better, is returned.
+
+    Stops early at ``tol`` (None: runs all ``iterations``): every ``EXACT_CHECK_EVERY``
+    iterations, the BROIL weights c of the adversary's current q, of its running average
+    and of the best policy's own tail give upper bounds on the optimum, each the optimal
+    return for the reward ``phi . W^T c`` (one ``policy_iteration``: the objective is at
+    most that for any q); the run stops once ``certified_gap(bound, best, uniform)``,
+    which bounds the relative gap to the optimum from above, is at most ``tol``.
     """
+    return _exact_natural_gradient(mdp, posterior, alpha, lam, iterations, step_size,
+                                   adversary_step, history, tol)[0]
+
+
+def _exact_natural_gradient(mdp, posterior, alpha, lam, iterations, step_size,
+                            adversary_step, history, tol, bound=np.inf):
+    """``exact_natural_gradient``'s work: ``(policy, bound)``, ``bound`` the least upper
+    bound on the optimum found (the given one, ``np.inf`` if none was computed)."""
     S, A = mdp.n_states, mdp.n_actions
     p = posterior.probs
     logits, q = np.zeros((S, A)), p.copy()
     best_policy, best_value, previous, scale = None, -np.inf, None, None
-    average, count = np.zeros((S, A)), 0
+    average, count, q_sum = np.zeros((S, A)), 0, np.zeros_like(p)
+    uniform = (None if tol is None else
+               evaluate_policy(mdp, posterior, np.full((S, A), 1.0 / A), alpha, lam).objective)
     for t in range(iterations):
         policy = softmax(logits)
         ev = evaluate_policy(mdp, posterior, policy, alpha, lam)
         if ev.objective > best_value:
-            best_policy, best_value = policy, ev.objective
+            best_policy, best_value, best_psi = policy, ev.objective, ev.returns
         if history is not None:
             history.append(best_value)
         psi = ev.returns
@@ -314,76 +339,62 @@ def exact_natural_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: f
         previous = psi
         q = project_to_envelope(q - adversary_step / scale * optimistic, p, alpha)
         c = broil_mixture(p, q, lam)
-        advantage = mdp.advantage(policy, mdp.reward(posterior.weights.T @ c))  # phi.w_bar
-        logits += step_size / scale * advantage
+        reward = mdp.reward(posterior.weights.T @ c)  # phi . w_bar
+        q_sum += q
+        if tol is not None and t % EXACT_CHECK_EVERY == 0:
+            # the current weights and their running average (the iterates circle the
+            # adversary's optimum where hypotheses tie; their average settles on it)
+            for weights in (c, broil_mixture(p, q_sum / (t + 1), lam),
+                            broil_weights(best_psi, p, alpha, lam)):
+                bound = min(bound, mdp.policy_iteration(
+                    mdp.reward(posterior.weights.T @ weights)).value)
+            if certified_gap(bound, best_value, uniform) <= tol:
+                break
+        logits += step_size / scale * mdp.advantage(policy, reward)
         logits -= logits.max(axis=1, keepdims=True)  # keep exp() in range
         if t >= iterations // 2:
             average += ev.occupancy
             count += 1
-    mixed = mdp.policy_from_occupancy(average / max(count, 1))
-    if evaluate_policy(mdp, posterior, mixed, alpha, lam).objective > best_value:
-        best_policy = mixed
-    return best_policy
+    if count:
+        mixed = mdp.policy_from_occupancy(average / count)
+        if evaluate_policy(mdp, posterior, mixed, alpha, lam).objective > best_value:
+            best_policy = mixed
+    return best_policy, bound
 
 
-#: (policy step, adversary step) pairs tried in turn by ``method="exact"``: the small pair
-#: is safe on random MDPs (the large one stalled at gaps of 7e-2 to 9e-2 there), the large
-#: one converges 10-100x further on gridworlds and the lava corridor (3e-3 -> 3e-4)
-EXACT_STEPS = ((3.0, 0.1), (30.0, 0.3))
+def certified_gap(bound: float, value: float, uniform: float) -> float:
+    """``(bound - value) / (bound - uniform)``: for an upper bound on the optimum, an upper
+    bound on the relative gap ``(optimum - value) / (optimum - uniform)`` of a policy worth
+    ``value`` (the ratio increases with the optimum while value >= uniform); 0 when the
+    bound is met, inf without one."""
+    if not np.isfinite(bound):
+        return np.inf
+    return max(bound - value, 0.0) / max(bound - uniform, 1e-12 * max(1.0, abs(bound)))
 
 
 def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
-    """Run ``exact_natural_gradient`` with each of ``EXACT_STEPS``; keep the best policy
-    by its exact objective (``history`` holds both runs' iterations, one after another)."""
-    best, best_value = None, -np.inf
+    """Run ``exact_natural_gradient`` with each of ``EXACT_STEPS`` until one certifies its
+    tolerance (``tol``, ``EXACT_TOL`` by default); keep the best policy by its exact
+    objective (``history`` holds the runs' iterations, one after another)."""
+    best, best_value, bound = None, -np.inf, np.inf
+    tol = options.pop("tol", EXACT_TOL)
+    iterations = options.pop("iterations", 3000)
+    if options:
+        raise ValueError(f"method 'exact' takes iterations, step_size, adversary_step and "
+                         f"tol, got {sorted(options)}")
+    uniform = evaluate_policy(mdp, posterior, np.full((mdp.n_states, mdp.n_actions),
+                                                       1.0 / mdp.n_actions), alpha, lam).objective
     for step_size, adversary_step in EXACT_STEPS:
-        policy = exact_natural_gradient(mdp, posterior, alpha, lam, step_size=step_size,
-                                        adversary_step=adversary_step, history=history,
-                                        **options)
+        policy, bound = _exact_natural_gradient(mdp, posterior, alpha, lam, iterations,
+                                                step_size, adversary_step, history, tol, bound)
         value = evaluate_policy(mdp, posterior, policy, alpha, lam).objective
         if value > best_value:
             best, best_value = policy, value
-    if history is not None:  # report the best so far across both runs
+        if tol is not None and certified_gap(bound, best_value, uniform) <= tol:
+            break
+    if history is not None:  # report the best so far across the runs
         history[:] = np.maximum.accumulate(history).tolist()
     return best
-
-
-#: what ``train`` sets for the sampled methods unless given: ``pg.Config`` fields, and the
-#: options of their ``CountModel`` estimator (every method takes psi from the count model).
-#: Chosen on the agreement table's four environments at training seed 0 and checked at
-#: seeds 1-5 (docs/lp-vs-pg.md gives each choice's measurements): a linear softmax and
-#: critic on one-hot observations (the tabular policy ``exact_gradient`` differentiates);
-#: PPO with annealed rates, a decaying entropy bonus and surrogate weights; VPG and
-#: reward-to-go with more, smaller epochs and iterate averaging, their windows long enough
-#: to outlast most episodes; VPG and PPO with the all-action gradient, so no critic.
-SAMPLED_DEFAULTS = {
-    "ppo": {"epochs": 50, "steps_per_epoch": 8000, "hidden": (), "pi_lr": 3e-2,
-            "vf_lr": 3e-2, "anneal_lr": True, "ent_coef": 0.01, "n_envs": 16},
-    "vpg": {"epochs": 800, "steps_per_epoch": 500, "hidden": (), "pi_lr": 5e-2,
-            "vf_lr": 5e-2, "train_v_iters": 10, "n_envs": 4},
-    "rtg": {"epochs": 400, "steps_per_epoch": 1000, "hidden": (), "pi_lr": 5e-2,
-            "n_envs": 4},
-}
-ESTIMATOR_DEFAULTS = {
-    "ppo": {"all_actions": True, "surrogate_weights": True},
-    "vpg": {"all_actions": True, "average_last": 0.2},
-    "rtg": {"average_last": 0.2},
-}
-#: the options of ``train`` that go to its ``CountModel``, not to ``pg.Config``
-ESTIMATOR_OPTIONS = ("all_actions", "surrogate_weights", "average_last")
-#: the options of ``train`` that the general configuration passes to the general estimator,
-#: ``pg.estimators.Estimator`` (they need no count model: they carry over to continuous states)
-GENERAL_OPTIONS = ("surrogate_weights", "average_last")
-#: ``train``'s configurations of the sampled methods: ``tabular`` (``SAMPLED_DEFAULTS``
-#: and the ``CountModel`` plug-in) or ``general`` (``pg.Config``'s own defaults, the
-#: figures' configuration, at the tabular one's budget)
-CONFIGURATIONS = ("tabular", "general")
-
-
-def general_budget(method: str) -> dict:
-    """The epochs and steps per epoch of ``method``'s general configuration: those of its
-    tabular one (``SAMPLED_DEFAULTS``), so the two differ in configuration only."""
-    return {name: SAMPLED_DEFAULTS[method][name] for name in ("epochs", "steps_per_epoch")}
 
 
 def train(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,

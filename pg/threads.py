@@ -11,8 +11,6 @@ from __future__ import annotations
 
 from contextlib import contextmanager
 
-import torch
-
 DEFAULT_THREADS = 1
 
 
@@ -30,6 +28,8 @@ def check_threads(threads) -> int | None:
 def torch_threads(threads: int | None = DEFAULT_THREADS):
     """Run the block with ``threads`` intra-op torch threads (None: unchanged), restoring
     the caller's count afterwards; ``ValueError`` as ``check_threads``."""
+    import torch  # here, so that the command line's parsers need no torch
+
     threads = check_threads(threads)
     before = torch.get_num_threads()
     if threads is not None:

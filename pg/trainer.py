@@ -660,13 +660,14 @@ def progress_bar(config: Config, n_agents: int, start_epoch: int):
 
 
 def show_progress(bar, histories) -> None:
-    """Advance ``bar`` by an epoch, with the last epoch's true return (and for one agent
-    its discounted CVaR and KL)."""
+    """Advance ``bar`` by an epoch, with the last epoch's true return per episode (and for
+    one agent its discounted CVaR and KL), named as ``metrics.csv`` names them."""
     bar.update(1)
     last = [h[-1] for h in histories]
     if len(last) == 1:
         bar.set_postfix(true_return=f"{last[0]['true_return']:.1f}",
-                        cvar=f"{last[0]['discounted_cvar']:.2f}", kl=f"{last[0]['kl']:.4f}")
+                        discounted_cvar=f"{last[0]['discounted_cvar']:.2f}",
+                        kl=f"{last[0]['kl']:.4f}")
     else:
         bar.set_postfix(true_return=" / ".join(f"{r['true_return']:.0f}" for r in last))
 

@@ -14,12 +14,14 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from broil import brex as brex_module
 from broil.app import cli
-from broil.app.commands import brex as brex_command
+from broil.app import pipeline as pipeline_module
 from broil.app.commands import pipeline as pipeline_command
 from broil.app.commands import sweep as sweep_command
 from broil.app.pipeline import PipelineConfig
 from broil.brex import check_preferences, sample_posterior, to_posterior
+from broil.envs import pointbot_demos
 from broil.envs.posteriors import CARTPOLE, POINTBOT, info_phi_features
 from broil.envs.wrappers import FeatureReward
 from broil.posterior import RewardPosterior
@@ -168,8 +170,9 @@ def _never(*args, **kwargs):
 @pytest.mark.parametrize("call, expected, fragment", list(ROWS.values()), ids=list(ROWS))
 def test_bad_input(call, expected, fragment, monkeypatch, capsys, tmp_path):
     if isinstance(call, list):  # the command line, in-process; no stage may start
-        for module, name in ((brex_command, "sample_posterior"), (brex_command, "demo_set"),
-                             (pipeline_command, "run_pipeline"), (sweep_command, "sweep")):
+        # where the commands look them up when they run (inside ``run``)
+        for module, name in ((brex_module, "sample_posterior"), (pointbot_demos, "demo_set"),
+                             (pipeline_module, "run_pipeline"), (sweep_command, "sweep")):
             monkeypatch.setattr(module, name, _never)
         # pg.train looks its names up first, then hands over to _train, which does the work
         monkeypatch.setattr(trainer, "_train", _never)
@@ -213,7 +216,7 @@ def test_pipeline_quick_gives_way_to_explicit_options(monkeypatch, tmp_path):
         return {"pg": {"true_return": 0.0, "episode_expected_return": 0.0,
                        "episode_cvar": 0.0, "through": 0.0}}
 
-    monkeypatch.setattr(pipeline_command, "run_pipeline", fake_run_pipeline)
+    monkeypatch.setattr(pipeline_module, "run_pipeline", fake_run_pipeline)
     assert cli.main(["pipeline", "--quick", "--pg-epochs", "7", "--brex-steps", "3000",
                      "--out", str(tmp_path)]) == 0
     config = seen["config"]

@@ -110,7 +110,9 @@ def test_pg_and_evaluate(tmp_path, capsys):
     run = tmp_path / "run"
     assert main(["pg", "--epochs", "2", "--steps-per-epoch", "400", "--no-progress",
                  "--out", str(run)]) == 0
-    assert "evaluation over 10 episodes" in capsys.readouterr().out
+    printed = capsys.readouterr().out  # training and evaluation, each quantity by its name
+    assert "evaluation of the saved policy" in printed
+    assert "discounted_cvar" in printed and "episode_cvar" in printed
     for name in ("config.json", "metrics.csv", "checkpoint.pt", "policy.pt"):
         assert (run / name).exists()
     assert main(["evaluate", str(run), "--episodes", "3"]) == 0
@@ -372,27 +374,33 @@ def test_agreement_rows_know_their_configuration(tmp_path):
 
 
 def test_general_rows_export_and_sit_beside_the_tabular_ones(tmp_path, capsys):
-    """A table folder's rows so far become one compact file, and the side-by-side counts
-    each configuration's settings within the target (PPO 0.02) by hand."""
+    """A table folder's rows so far merge into one compact table file (a row measured again
+    replaces its old one; the gap history stays behind), and the side-by-side counts each
+    configuration's settings within the target (PPO 0.02) by hand."""
     from broil.app import agreement
     from broil.io import write_json
 
     def row(alpha, lam, gap, configuration):
         return {"env": "lava", "method": "ppo", "seed": 0, "alpha": alpha, "lam": lam,
-                "gap": gap, "seconds": 1.0, "configuration": configuration}
+                "gap": gap, "seconds": 1.0, "configuration": configuration,
+                "gap_history": [1.0, gap]}
 
     folder = tmp_path / "table" / "lava-ppo-s0"
+    write_json(folder / "a0.5-l1.json", row(0.5, 1.0, 0.5, "general"))
+    general = agreement.export_rows(tmp_path / "table", tmp_path / "general.json")
     write_json(folder / "a0.5-l1.json", row(0.5, 1.0, 0.03, "general"))
     write_json(folder / "a0.5-l0.json", row(0.5, 0.0, 0.001, "general"))
-    [path] = agreement.export_rows(tmp_path / "table", tmp_path / "general")
-    assert [r["lam"] for r in json.loads(path.read_text())] == [0.0, 1.0]
-    write_json(tmp_path / "tabular" / "lava-ppo-s0.json",
-               [row(0.5, 0.0, 0.01, "tabular"), row(0.5, 1.0, 0.01, "tabular"),
-                row(0.9, 0.0, 0.5, "tabular")])
-    text = agreement.configurations_side_by_side([path], tmp_path / "tabular")
+    assert agreement.export_rows(tmp_path / "table", general) == general
+    rows = json.loads(general.read_text())
+    assert [(r["lam"], r["gap"]) for r in rows] == [(0.0, 0.001), (1.0, 0.03)]
+    assert "gap_history" not in rows[0] and len(general.read_text().splitlines()) == 4
+    tabular = tmp_path / "tabular.json"
+    write_json(tabular, [row(0.5, 0.0, 0.01, "tabular"), row(0.5, 1.0, 0.01, "tabular"),
+                         row(0.9, 0.0, 0.5, "tabular")])
+    text = agreement.configurations_side_by_side(general, tabular)
     assert "tabular 2 / 2, general 1 / 2" in text
     assert "| lava | ppo | 0 | 0.5 | 1 | 1.0e-02 | 3.0e-02 |" in text
-    agreement.main([str(tmp_path / "general")])
+    agreement.main([str(general)])
     assert "ppo (general) | 0 | 0.02 | 1 / 2" in capsys.readouterr().out
     with pytest.raises(SystemExit) as info:
         agreement.main(["--export", str(tmp_path / "table")])
@@ -517,6 +525,63 @@ def test_broil_help_imports_no_command():
     from broil.app.commands import SUMMARIES
     for name, summary in SUMMARIES.items():
         assert name in result.stdout and summary.split()[0] in result.stdout
+
+
+#: one bad value per command, each caught where it enters (the parser or the config)
+BAD_VALUES = {
+    "lp": ["--alpha", "1.5"], "frontier": ["--lams", "0.5,2"], "reference":
+    ["--env", "CartPole-v1", "--lam", "5"], "brex": ["--pointbot", "--steps", "0"],
+    "pg": ["--epochs", "0"], "evaluate": ["/nowhere"], "validate": ["--alphas", "1"],
+    "sweep": ["--seeds", "0"], "pipeline": ["--lam", "3"],
+}
+
+
+@pytest.mark.parametrize("command", sorted(BAD_VALUES))
+def test_a_command_answers_help_and_bad_values_without_heavy_imports(command, tmp_path):
+    """Every subcommand's ``--help`` and a bad value of its (exit status 2, one error line
+    naming the setting) import none of torch, cvxpy, scipy, matplotlib, numba, gymnasium or
+    MuJoCo: the commands load those inside ``run``, after their settings are checked (5-9 s
+    before, under 0.5 s after on 2 busy cores)."""
+    from broil.app.commands import SUMMARIES
+
+    assert set(BAD_VALUES) == set(SUMMARIES)
+    probe = ("import contextlib, io, sys\n"
+             "from broil.app.cli import main\n"
+             "out, err = io.StringIO(), io.StringIO()\n"
+             "with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):\n"
+             "    try:\n"
+             "        main(sys.argv[1:])\n"
+             "    except SystemExit as exit:\n"
+             "        print('exit', exit.code, file=sys.__stdout__)\n"
+             "heavy = [m for m in ('torch', 'cvxpy', 'scipy', 'matplotlib', 'numba',\n"
+             "                     'gymnasium', 'mujoco') if m in sys.modules]\n"
+             "print('heavy', heavy)\n"
+             "print(out.getvalue() + err.getvalue())\n")
+    for argv, status in (([command, "--help"], 0), ([command, *BAD_VALUES[command]], 2)):
+        result = subprocess.run([sys.executable, "-c", probe, *argv], capture_output=True,
+                                text=True, check=True, cwd=tmp_path)
+        lines = result.stdout.splitlines()
+        assert lines[0] == f"exit {status}" and lines[1] == "heavy []", result.stdout
+        if status == 0:
+            assert f"usage: broil {command}" in result.stdout
+        else:
+            [error] = [line for line in lines if line.startswith(f"broil {command}: error:")]
+            assert any(word in error for word in ("must", "no saved policy")), error
+
+
+def test_the_names_the_parsers_offer_are_those_of_the_tables():
+    """``broil.choices`` (what the parsers read) keys the environments' tables."""
+    from broil import choices
+    from broil.envs.continuous import MODELS
+    from broil.envs.direct_mujoco import BATCHES
+    from broil.envs.tabular import TABULAR_ENVS
+
+    assert tuple(TABULAR_ENVS) == choices.TABULAR_ENV_NAMES
+    assert set(choices.TABULAR_ENV_NAMES) < set(choices.MDP_NAMES)
+    assert tuple(MODELS) == choices.CONTINUOUS_ENVS
+    assert all(model.name == name for name, model in MODELS.items())
+    assert all(batch.ENV_ID == name for name, batch in BATCHES.items())
+    assert choices.DEFAULT_LAMS == tuple(np.round(np.linspace(0.0, 1.0, 21), 4))
 
 
 def test_colgen_shows_its_certificate_and_json_has_no_nan(tmp_path, capsys):

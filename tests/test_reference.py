@@ -338,6 +338,16 @@ def test_reference_gaps_script_scores_runs_and_resumes(tmp_path, monkeypatch, ca
     assert (tmp_path / "out" / "gaps-fig09.png").exists()
 
 
+def test_the_lp_against_pg_page_holds_the_committed_table():
+    """docs/lp-vs-pg.md opens with what ``seed_summary`` makes of the committed rows."""
+    from broil.app.agreement import read_tables, seed_summary
+
+    root = Path(__file__).resolve().parents[1]
+    page = (root / "docs" / "lp-vs-pg.md").read_text()
+    table = seed_summary(read_tables(root / "docs" / "agreement" / "tabular.json"))
+    assert f"<!-- BEGIN tabular -->\n{table}\n<!-- END tabular -->" in page
+
+
 def test_the_pg_against_references_page_holds_the_committed_tables(monkeypatch):
     """docs/pg-vs-references.md shows what --report makes of the committed scores and what
     --compare makes of the committed general rows, to the character."""
@@ -352,6 +362,5 @@ def test_the_pg_against_references_page_holds_the_committed_tables(monkeypatch):
     page = (root / "docs" / "pg-vs-references.md").read_text()
     for figure in (1, 2, 9, 10):
         assert gaps.report(figure) in page
-    general = sorted((root / "docs" / "agreement" / "general").glob("*-s[0-9]*.json"))
-    assert general and configurations_side_by_side(
-        general, root / "docs" / "agreement" / "v12") in page
+    assert configurations_side_by_side(root / "docs" / "agreement" / "general.json",
+                                       root / "docs" / "agreement" / "tabular.json") in page

@@ -28,6 +28,37 @@ def test_exact_method_matches_the_lp_on_random_mdps(seed, alpha, lam):
     assert relative_gap(mdp, post, policy, alpha, lam) < 1e-3
 
 
+def test_certified_gap_by_hand():
+    """(bound - value) / (bound - uniform), 0 at the bound, inf without one."""
+    assert tabular.certified_gap(10.0, 9.0, 0.0) == pytest.approx(0.1)
+    assert tabular.certified_gap(-1.0, -2.0, -5.0) == pytest.approx(0.25)
+    assert tabular.certified_gap(3.0, 3.0, 1.0) == 0.0
+    assert tabular.certified_gap(np.inf, 1.0, 0.0) == np.inf
+
+
+@pytest.mark.parametrize("env, alpha, lam", [("lava", 0.95, 0.5), ("lava", 0.5, 0.75),
+                                             ("random-mdp", 0.9, 0.25)])
+def test_exact_method_stops_at_a_certified_gap_that_bounds_the_lp_gap(env, alpha, lam):
+    """The exact method's stopping rule: its upper bound is at least the LP optimum, its
+    certificate at least the relative gap to the LP (a second algorithm), and at a loose
+    tolerance it stops well before its iteration budget."""
+    from broil.evaluation import evaluate_policy
+    from lp import solve_broil
+
+    mdp, post = mdp_and_posterior(env)
+    history = []
+    policy, bound = tabular._exact_natural_gradient(
+        mdp, post, alpha, lam, 3000, *tabular.EXACT_STEPS[1], history, 1e-2)
+    optimum = solve_broil(mdp, post, alpha, lam).objective
+    uniform = evaluate_policy(mdp, post, np.full(policy.shape, 1 / policy.shape[1]),
+                                      alpha, lam).objective
+    value = evaluate_policy(mdp, post, policy, alpha, lam).objective
+    assert bound >= optimum - 1e-7 * max(1.0, abs(optimum))
+    certificate = tabular.certified_gap(bound, value, uniform)
+    assert relative_gap(mdp, post, policy, alpha, lam) <= certificate + 1e-9 <= 1e-2 + 1e-9
+    assert len(history) < 3000
+
+
 # Two settings of each agreement environment where the sampled methods reach the LP's
 # optimum at pg.tabular.train's defaults (docs/lp-vs-pg.md, docs/agreement/linear/): the
 # lava corridor and the gridworld get there in a fifth of the default epochs; the

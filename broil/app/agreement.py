@@ -20,12 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from broil.envs import MDP_NAMES, mdp_and_posterior
-from broil.evaluation import evaluate_policy
-from broil.io import exclusive_directory, write_json
+from broil.choices import MDP_NAMES
+from broil.io import atomic_write, exclusive_directory, write_json
 from broil.processes import worker_pool
-from lp import solve_broil
-from pg import tabular
+from pg.tabular_settings import ESTIMATOR_DEFAULTS, SAMPLED_DEFAULTS, general_budget
+
+# The MDPs, the LP and the trainers (scipy, cvxpy, torch) are imported in the functions
+# that run them: ``broil validate --help`` reads this module's settings without them.
 
 ALPHAS = (0.0, 0.5, 0.9, 0.95, 0.99)
 LAMS = (0.0, 0.25, 0.5, 0.75, 1.0)
@@ -39,12 +40,17 @@ def relative_gap(best: float, uniform: float, value: float) -> float:
 
 def uniform_objective(mdp, posterior, alpha: float, lam: float) -> float:
     """The exact BROIL objective of the uniform policy (the gap's reference point)."""
+    from broil.evaluation import evaluate_policy
+
     uniform = np.full((mdp.n_states, mdp.n_actions), 1.0 / mdp.n_actions)
     return evaluate_policy(mdp, posterior, uniform, alpha, lam).objective
 
 
 def policy_gap(mdp, posterior, policy, alpha: float, lam: float) -> float:
     """The relative gap of ``policy`` (S, A) to the LP optimum (``lp.solve_broil``)."""
+    from broil.evaluation import evaluate_policy
+    from lp import solve_broil
+
     return relative_gap(solve_broil(mdp, posterior, alpha, lam).objective,
                         uniform_objective(mdp, posterior, alpha, lam),
                         evaluate_policy(mdp, posterior, policy, alpha, lam).objective)
@@ -53,9 +59,10 @@ def policy_gap(mdp, posterior, policy, alpha: float, lam: float) -> float:
 def sampled_epochs(method: str, epochs: int | None = None) -> int | None:
     """``epochs``, or when None the method's default (``pg.tabular.SAMPLED_DEFAULTS``;
     None for ``exact``, which counts iterations)."""
+
     if epochs is not None or method == "exact":
         return epochs
-    return tabular.SAMPLED_DEFAULTS[method]["epochs"]
+    return SAMPLED_DEFAULTS[method]["epochs"]
 
 
 def measure_setting(mdp, post, env_name: str, method: str, alpha: float, lam: float,
@@ -64,6 +71,10 @@ def measure_setting(mdp, post, env_name: str, method: str, alpha: float, lam: fl
     (LP optimum, uniform policy, the method's policy, the gap, the gap after every
     iteration / epoch in ``gap_history``, to 4 significant digits). ``epochs`` None: the
     method's default (``sampled_epochs``)."""
+    from broil.evaluation import evaluate_policy
+    from lp import solve_broil
+    from pg import tabular
+
     best = solve_broil(mdp, post, alpha, lam)
     base = uniform_objective(mdp, post, alpha, lam)
     history: list[float] = []
@@ -92,6 +103,8 @@ def measure(env_name: str, method: str, alphas=ALPHAS, lams=LAMS, seed: int = 0,
             epochs: int | None = None, progress=None, **options) -> list[dict]:
     """One row per (alpha, lam) (``measure_setting``); ``random-mdp`` is the one of
     ``seed``."""
+    from broil.envs import mdp_and_posterior
+
     mdp, post = mdp_and_posterior(env_name, seed)
     rows = []
     for alpha in alphas:
@@ -109,6 +122,8 @@ SAMPLED_METHODS = ("ppo", "vpg", "rtg")
 
 @cache
 def _instance(env_name: str):
+    from broil.envs import mdp_and_posterior
+
     return mdp_and_posterior(env_name, 0)
 
 
@@ -127,10 +142,11 @@ def _defaults_record(method: str, options: dict) -> dict:
     ``options`` over them; with ``options["configuration"] == "general"``,
     ``pg.tabular.general_budget(method)`` and ``options`` (every other field is
     ``pg.Config``'s default)."""
+
     if options.get("configuration") == "general":
-        return json.loads(json.dumps(tabular.general_budget(method) | options))
-    return json.loads(json.dumps(tabular.SAMPLED_DEFAULTS.get(method, {})
-                                 | tabular.ESTIMATOR_DEFAULTS.get(method, {}) | options))
+        return json.loads(json.dumps(general_budget(method) | options))
+    return json.loads(json.dumps(SAMPLED_DEFAULTS.get(method, {})
+                                 | ESTIMATOR_DEFAULTS.get(method, {}) | options))
 
 
 def _row_is_current(path: Path, method: str, epochs: int | None, options: dict) -> bool:
@@ -215,6 +231,8 @@ def gradient_policy(name: str, mdp, posterior, alpha: float, lam: float, seed: i
     (standard normal logits); ``near-optimum``: 0.9 x the LP's optimal policy + 0.1 x
     uniform (interior, so the gradient is not zero). ``ValueError`` for a name not in
     ``GRADIENT_POLICIES``."""
+    from lp import solve_broil
+
     S, A = mdp.n_states, mdp.n_actions
     if name == "uniform":
         return np.zeros((S, A))
@@ -232,6 +250,9 @@ def gradient_errors(env_name: str, alpha: float = 0.9, lam: float = 0.5,
     ``pg.tabular.exact_gradient``, one row per (policy, variant, episodes, seed). The
     variants share their sampled episodes (``estimate_gradients``); ``progress(rows)`` is
     called after each (policy, episodes, seed), and the ones in ``skip`` are not run."""
+    from broil.envs import mdp_and_posterior
+    from pg import tabular
+
     mdp, post = mdp_and_posterior(env_name)
     rows = []
     for policy in policies:
@@ -285,17 +306,14 @@ def gradient_summary(rows: list[dict]) -> list[dict]:
     return out
 
 
-def markdown_summary(folders) -> str:
-    """One table row per ``agreement.json`` (as written by ``broil validate``; each of
-    ``folders`` is a table folder holding one, or such a JSON file itself, as committed):
-    settings within the target, worst and median gap, seconds per setting, failing
-    settings."""
+def markdown_summary(tables) -> str:
+    """One table row per table of rows (a list of ``broil validate``'s row dicts, one
+    environment, method and seed; ``read_tables`` gives them): settings within the target,
+    worst and median gap, seconds per setting, failing settings."""
     lines = ["| env | method | seed | target | settings within | worst gap | median gap | "
              "s / setting | failing (alpha, lam) |",
              "|---|---|---:|---:|---:|---:|---:|---:|---|"]
-    for folder in folders:
-        path = Path(folder)
-        rows = json.loads((path if path.is_file() else path / "agreement.json").read_text())
+    for rows in tables:
         method, target = rows[0]["method"], TARGETS[rows[0]["method"]]
         gaps = np.array([r["gap"] for r in rows])
         failing = [f"({r['alpha']:g}, {r['lam']:g})" for r in rows if r["gap"] >= target]
@@ -311,20 +329,68 @@ def markdown_summary(folders) -> str:
     return "\n".join(lines)
 
 
-def configurations_side_by_side(general_files, tabular_root) -> str:
-    """Per setting of the general configuration's rows (committed JSON files
-    ``ENV-METHOD-sSEED.json``), its gap beside the tabular configuration's at the same
-    (env, method, seed, alpha, lam) from ``tabular_root`` (files of the same names), and
-    how many of them each gets within ``TARGETS``."""
+def seed_summary(tables) -> str:
+    """One line per (env, method, configuration) over its seeds: the settings within the
+    target at each seed, the worst and median gap over all of them and the mean seconds
+    per setting (the results page's table; ``tables`` as ``read_tables`` gives them)."""
+    groups: dict = {}
+    for rows in tables:
+        key = (rows[0]["env"], rows[0]["method"], rows[0].get("configuration", "tabular"))
+        groups.setdefault(key, {})[rows[0].get("seed", 0)] = rows
+    lines = ["| env | method | target | within target, by seed | worst gap | median gap | "
+             "s / setting |", "|---|---|---:|---|---:|---:|---:|"]
+    for (env, method, configuration), by_seed in groups.items():
+        target = TARGETS[method]
+        within = ", ".join(f"{sum(r['gap'] < target for r in rows)} / {len(rows)} "
+                           f"(s{seed})" for seed, rows in sorted(by_seed.items()))
+        rows = [r for seed_rows in by_seed.values() for r in seed_rows]
+        gaps = np.array([r["gap"] for r in rows])
+        name = method if configuration == "tabular" else f"{method} ({configuration})"
+        lines.append(f"| {env} | {name} | {target:g} | {within} | {gaps.max():.1e} | "
+                     f"{np.median(gaps):.1e} | {np.mean([r['seconds'] for r in rows]):.0f} |")
+    return "\n".join(lines)
+
+
+#: what a committed table keeps of a row (``broil validate`` writes the gap history too;
+#: it stays with the run): one compact file per table, ``docs/agreement/*.json``
+TABLE_FIELDS = ("env", "method", "configuration", "seed", "alpha", "lam", "epochs", "gap",
+                "lp_objective", "uniform_objective", "objective", "expected_return", "cvar",
+                "seconds", "defaults")
+
+
+def _row_key(row: dict) -> tuple:
+    return (row["env"], row["method"], row.get("configuration", "tabular"),
+            row.get("seed", 0), row["alpha"], row["lam"])
+
+
+def read_tables(path) -> list[list[dict]]:
+    """The rows of ``path``, one list per (env, method, configuration, seed) in the file's
+    order: a committed table file (``export_rows``) or a table folder of ``broil validate
+    --all`` (``ENV-METHOD-sSEED/agreement.json``)."""
+    path = Path(path)
+    if path.is_dir():
+        rows = [r for f in sorted(path.glob("*/agreement.json"))
+                for r in json.loads(f.read_text())]
+    else:
+        rows = json.loads(path.read_text())
+    tables: dict = {}
+    for row in rows:
+        tables.setdefault(_row_key(row)[:4], []).append(row)
+    return list(tables.values())
+
+
+def configurations_side_by_side(general_file, tabular_file) -> str:
+    """Per setting of the general configuration's committed rows, its gap beside the
+    tabular configuration's at the same (env, method, seed, alpha, lam), and how many of
+    them each gets within ``TARGETS``."""
     lines = ["| env | method | seed | alpha | lam | tabular gap | general gap |",
              "|---|---|---:|---:|---:|---:|---:|"]
     counts = {"tabular": 0, "general": 0, "settings": 0}
-    for path in general_files:
-        path = Path(path)
-        tabular = {(r["alpha"], r["lam"]): r for r in
-                   json.loads((Path(tabular_root) / path.name).read_text())}
-        for r in sorted(json.loads(path.read_text()), key=lambda r: (r["alpha"], r["lam"])):
-            other = tabular[(r["alpha"], r["lam"])]
+    tabular = {(r["env"], r["method"], r.get("seed", 0), r["alpha"], r["lam"]): r
+               for rows in read_tables(tabular_file) for r in rows}
+    for rows in read_tables(general_file):
+        for r in sorted(rows, key=lambda r: (r["alpha"], r["lam"])):
+            other = tabular[(r["env"], r["method"], r.get("seed", 0), r["alpha"], r["lam"])]
             target = TARGETS[r["method"]]
             counts["settings"] += 1
             counts["tabular"] += other["gap"] < target
@@ -339,48 +405,50 @@ def configurations_side_by_side(general_files, tabular_root) -> str:
     return "\n".join(lines)
 
 
-def export_rows(table_root, target) -> list[Path]:
-    """Each table folder of ``table_root`` (``ENV-METHOD-sSEED/``, finished or not) as one
-    compact file ``target/ENV-METHOD-sSEED.json``: its rows so far, in (alpha, lam) order,
-    to commit."""
-    written = []
+def export_rows(table_root, target) -> Path:
+    """The rows so far of every table folder of ``table_root`` (``ENV-METHOD-sSEED/``,
+    finished or not) merged into the committed table file ``target``: a row of the same
+    (env, method, configuration, seed, alpha, lam) is replaced, the others kept; each row
+    with ``TABLE_FIELDS`` only, one per line, sorted. Returns ``target``."""
+    target = Path(target)
+    rows = {_row_key(r): r for rows in (read_tables(target) if target.exists() else [])
+            for r in rows}
     for folder in sorted(p for p in Path(table_root).iterdir() if p.is_dir()):
-        rows = [json.loads(f.read_text()) for f in folder.glob("a*-l*.json")]
-        if rows:
-            rows.sort(key=lambda r: (r["alpha"], r["lam"]))
-            written.append(write_json(Path(target) / f"{folder.name}.json", rows))
-    return written
+        for f in folder.glob("a*-l*.json"):
+            row = json.loads(f.read_text())
+            rows[_row_key(row)] = {k: row[k] for k in TABLE_FIELDS if k in row}
+    ordered = [rows[key] for key in sorted(rows)]
+    text = "[\n" + ",\n".join(json.dumps(r, separators=(",", ":")) for r in ordered) + "\n]\n"
+    atomic_write(target, lambda f: f.write(text.encode()))
+    return target
 
 
 def main(argv=None) -> None:
-    """``python -m broil.app.agreement [ROOT]``: the summary of a table's saved rows
-    (folders ``ROOT/*/agreement.json`` or committed files ``ROOT/*-sSEED.json``);
+    """``python -m broil.app.agreement [TABLE]``: the summary of a table's rows (a table
+    folder of ``broil validate --all`` or a committed table file, ``read_tables``);
     ``--export ROOT TARGET``: ``export_rows``; ``--compare GENERAL TABULAR``:
-    ``configurations_side_by_side`` of two folders of committed files."""
+    ``configurations_side_by_side`` of two committed table files."""
     import argparse
 
     parser = argparse.ArgumentParser(prog="python -m broil.app.agreement",
                                      description="Summaries of the agreement table's rows.")
     parser.add_argument("root", nargs="?", type=Path, default=Path("results/validate"),
-                        help="a table's folder, or a folder of committed row files "
+                        help="a table's folder, or a committed table file "
                              "(default %(default)s)")
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument("--export", nargs=2, type=Path, metavar=("ROOT", "TARGET"),
-                      help="write each table folder of ROOT as one compact file in TARGET")
+                      help="merge the rows of each table folder of ROOT into the table file "
+                           "TARGET")
     mode.add_argument("--compare", nargs=2, type=Path, metavar=("GENERAL", "TABULAR"),
                       help="the general configuration's gaps beside the tabular one's")
     args = parser.parse_args(argv)
     if args.export:
-        for path in export_rows(*args.export):
-            print(f"wrote {path}")
+        print(f"wrote {export_rows(*args.export)}")
         return
     if args.compare:
-        general, tabular_root = args.compare
-        print(configurations_side_by_side(sorted(general.glob("*-s[0-9]*.json")),
-                                          tabular_root))
+        print(configurations_side_by_side(*args.compare))
         return
-    print(markdown_summary(sorted(p.parent for p in args.root.glob("*/agreement.json"))
-                           or sorted(args.root.glob("*-s[0-9]*.json"))))
+    print(markdown_summary(read_tables(args.root)))
 
 
 if __name__ == "__main__":

@@ -13,9 +13,18 @@ from __future__ import annotations
 import argparse
 import difflib
 import importlib
+import shutil
 import sys
 
 from broil.app.commands import SUMMARIES
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """argparse's, at most 100 columns wide, with the help beside flags up to 30 long."""
+
+    def __init__(self, prog):
+        width = min(100, shutil.get_terminal_size().columns) - 2
+        super().__init__(prog, max_help_position=32, width=width)
 
 
 class CommandParser(argparse.ArgumentParser):
@@ -25,7 +34,22 @@ class CommandParser(argparse.ArgumentParser):
 
     def __init__(self, *args, **kwargs):
         kwargs.setdefault("allow_abbrev", False)
+        kwargs.setdefault("formatter_class", HelpFormatter)
         super().__init__(*args, **kwargs)
+
+    def format_usage(self):
+        """``usage: broil CMD [options] POSITIONALS``: the flags are listed in the help."""
+        return f"usage: {self._short_usage()}\n"
+
+    def format_help(self):
+        """argparse's help, under the short usage line (the flags follow, one per line)."""
+        self.usage = self._short_usage()
+        return super().format_help()
+
+    def _short_usage(self) -> str:
+        positionals = [a.metavar or a.dest for a in self._actions
+                       if not a.option_strings and a.dest != "help"]
+        return " ".join([self.prog, "[options]", *positionals])
 
     def parse_known_args(self, args=None, namespace=None):
         """``argparse``'s, but an argument left over is an error of this parser (its

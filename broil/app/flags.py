@@ -17,6 +17,7 @@ import argparse
 import ast
 import dataclasses
 import inspect
+import re
 import textwrap
 import types
 import typing
@@ -128,7 +129,7 @@ def add_dataclass_flags(parser, cls, names: Iterable[str] | None = None, *,
         f = fields[name]
         default = defaults[name] if name in defaults else field_default(f)
         flag = flag_name(name)
-        text = helps.get(name, docs.get(name, ""))
+        text = helps.get(name, brief(docs.get(name, "")))
         text = (text + " " if text else "") + f"(default: {format_default(default)})"
         options: dict = {"default": default, "dest": name}
         if "choices" in f.metadata:
@@ -137,12 +138,15 @@ def add_dataclass_flags(parser, cls, names: Iterable[str] | None = None, *,
             options["action"] = argparse.BooleanOptionalAction
         elif isinstance(default, int | float | str):
             options["type"] = type(default)
+            if "choices" not in options:  # short, so the help fits beside the flag
+                options["metavar"] = {int: "N", float: "X", str: "NAME"}[type(default)]
         elif isinstance(default, tuple) and default and all(
                 isinstance(v, int | float) and not isinstance(v, bool) for v in default):
             kind = int if all(isinstance(v, int) for v in default) else float
             options["type"], options["metavar"] = _number_list(kind, flag), "N,N,..."
         elif default is None and _optional_type(_hint(cls, name)) is not None:
             options["type"] = _optional_type(_hint(cls, name))
+            options["metavar"] = {int: "N", float: "X", str: "NAME"}.get(options["type"])
         else:
             raise TypeError(f"{cls.__name__}.{name}: no flag for a default of "
                             f"{type(default).__name__}; exclude the field or add a type")
@@ -151,6 +155,26 @@ def add_dataclass_flags(parser, cls, names: Iterable[str] | None = None, *,
         # "(default: ...)"; '%' would start an argparse format
         action.help = text.replace("%", "%%")
     return names
+
+
+def brief(text: str) -> str:
+    """A field's docstring as a flag's help: its first sentence, without the remarks in
+    parentheses (``--help`` stays a page; the reference keeps the whole docstring). A
+    remark opens with a parenthesis and a letter: ``(1 - alpha)`` and ``[0, 1)`` stay."""
+    text = " ".join(text.split())
+    kept, depth = [], 0
+    for i, char in enumerate(text):
+        if char == "(" and (depth or text[i + 1:i + 2].isalpha()):
+            depth += 1
+        elif char == ")" and depth:
+            depth -= 1
+        elif not depth:
+            kept.append(char)
+    short = " ".join("".join(kept).split()).replace(" ,", ",").replace(" .", ".")
+    short = short.replace("``", "")
+    short = re.split(r"(?<!\bEq)(?<!\bSec)(?<!\bFig)(?<!e\.g)(?<!i\.e)\. (?=[A-Z])|; | : ",
+                     short, maxsplit=1)[0]
+    return short.rstrip(".;: ")
 
 
 def values(args: argparse.Namespace, names: Iterable[str]) -> dict:

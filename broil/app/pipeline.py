@@ -29,15 +29,15 @@ undiscounted episode sums (``episode_*``), the LP's of discounted returns.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Rectangle
 
-from broil._validation import check_alpha, check_int, check_lam, check_positive
-from broil.app.stages import Stages, settings_through, timing_text
+from broil.app.pipeline_settings import PipelineConfig
+from broil.app.stages import Stages, timing_text
 from broil.brex import BrexResult, sample_posterior
 from broil.envs import pointbot_geometry as geo
 from broil.envs import pointbot_grid
@@ -56,7 +56,6 @@ from broil.posterior import RewardPosterior
 from lp import exact_frontier, frontier
 from pg import Config, run_policy, train
 from pg.evaluation import summarize_episodes
-from pg.threads import check_threads
 
 #: an episode "goes through" the obstacle when it spends at least this many steps inside
 #: (crossing the 30-unit square at top speed 5 takes 6; grazing a corner takes 1 or 2)
@@ -171,65 +170,6 @@ def train_pointbot(spec, run_dir, algo: str = "ppo", alpha: float = 0.95, lam: f
 
 
 # ----------------------------------------------------------------- the main job
-#: the settings each stage's output depends on besides every earlier stage's, in stage order
-STAGE_SETTINGS = {"demos": ("seed", "n_through", "n_around"),
-                  "brex": ("brex_steps", "brex_chains"),
-                  "lp": ("cost_scale", "alpha", "lp_lams"),
-                  "pg": ("lam", "pg_epochs", "pg_steps_per_epoch", "eval_episodes"),
-                  "report": ()}
-
-
-@dataclass
-class PipelineConfig:
-    """Settings of ``broil pipeline`` (one flag per field). The defaults finish in about
-    3.5 minutes on 2 idle CPU cores."""
-
-    seed: int = 0
-    """seeds the demonstrations, the chains and PPO"""
-    n_through: int = 5
-    """demonstrations through the obstacle (Figure 6's set)"""
-    n_around: int = 5
-    """demonstrations around it"""
-    brex_steps: int = 200_000
-    """MCMC steps per chain"""
-    brex_chains: int = 4
-    """MCMC chains"""
-    cost_scale: float = 100.0
-    """Eq. 21 costs = this x the unit B-REX weights"""
-    alpha: float = 0.95
-    """CVaR tail level in [0, 1): CVaR averages the worst (1 - alpha) of the posterior;
-    higher alpha = more risk-averse"""
-    lam: float = 0.5
-    """weight on the expected return in [0, 1] of the PPO policy: lam * E + (1 - lam) *
-    CVaR; lam = 1 is risk-neutral"""
-    lp_lams: int = 21
-    """lam values of the exact frontier"""
-    pg_epochs: int = 250
-    """BROIL-PPO epochs (1M steps: about 3.5 minutes on 2 idle cores)"""
-    pg_steps_per_epoch: int = 4000
-    """environment steps per epoch"""
-    eval_episodes: int = 20
-    """episodes to evaluate the PPO policy"""
-    threads: int = 1
-    """torch threads of the PPO stage (more only help on an idle machine with big networks;
-    on a busy one extra threads spin: benchmarks/threads_under_load.py)"""
-
-    def __post_init__(self):
-        self.alpha, self.lam = check_alpha(self.alpha), check_lam(self.lam)
-        self.threads = check_threads(self.threads)
-        for name in ("n_through", "n_around", "brex_steps", "brex_chains", "lp_lams",
-                     "pg_epochs", "pg_steps_per_epoch", "eval_episodes"):
-            setattr(self, name, check_int(getattr(self, name), name, minimum=1))
-        self.seed = check_int(self.seed, "seed", minimum=0)
-        if self.n_through + self.n_around < 2:
-            raise ValueError("need at least two demonstrations to rank")
-        self.cost_scale = check_positive(self.cost_scale, "cost_scale")
-
-    def stage_settings(self, stage: str) -> dict:
-        """The settings a stage's output depends on (its own and every earlier stage's)."""
-        return settings_through(self, STAGE_SETTINGS, stage)
-
-
 #: the files each stage writes under ``out``: its marker records their sizes and hashes
 OUTPUTS = {"demos": ("demos.npz", "preferences.json"),
            "brex": ("brex_chain.npz", "posterior.npz", "brex.png"),

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from broil.chain import Chain, Grid, build_chain, gauss_hermite
+from broil.choices import CONTINUOUS_ENVS
 from broil.envs import pointbot_geometry as geo
 from broil.envs.pointbot import START_NOISE
 
@@ -307,12 +308,11 @@ class CartPoleModel(ContinuousModel):
 
 
 #: the models by environment id
-MODELS = {
-    "PointBot-v0": PointBotModel(),
-    "PointBotTwoObstacles-v0": PointBotModel(name="PointBotTwoObstacles-v0",
-                                             obstacles=(geo.OBSTACLE, geo.SECOND_OBSTACLE)),
-    "CartPole-v1": CartPoleModel(),
-}
+MODELS = dict(zip(CONTINUOUS_ENVS, (
+    PointBotModel(),
+    PointBotModel(name="PointBotTwoObstacles-v0", obstacles=(geo.OBSTACLE, geo.SECOND_OBSTACLE)),
+    CartPoleModel(),
+), strict=True))
 
 
 def get_model(env: str) -> ContinuousModel:

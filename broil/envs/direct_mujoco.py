@@ -30,6 +30,8 @@ import mujoco
 import numpy as np
 from gymnasium.utils import seeding
 
+from broil.choices import DIRECT_MUJOCO_ENVS
+
 ASSETS = Path(gymnasium.__file__).parent / "envs" / "mujoco" / "assets"
 #: gymnasium's HalfCheetah-v5 model file and constants (``half_cheetah_v5.py``)
 MODEL_FILE = ASSETS / "half_cheetah.xml"
@@ -200,7 +202,7 @@ class AntBatch(_LocomotionBatch):
 
 
 #: the batches by gymnasium id: the environments ``env_backend="direct-mujoco"`` steps
-BATCHES = {cls.ENV_ID: cls for cls in (HalfCheetahBatch, AntBatch)}
+BATCHES = dict(zip(DIRECT_MUJOCO_ENVS, (HalfCheetahBatch, AntBatch), strict=True))
 
 
 class DirectMujocoVectorEnv(gym.vector.VectorEnv):

@@ -19,6 +19,7 @@ from statistics import NormalDist
 
 import numpy as np
 
+from broil.choices import BREX_POINTBOT_FEATURES
 from broil.envs import pointbot_geometry as geo
 from broil.io import sha256_of
 from broil.learned import load_features
@@ -288,11 +289,6 @@ def _reopen_learned(features: str, where: str) -> None:
 
 
 # ----------------------------------------------------------------- posterior files
-#: what ``broil brex`` samples on its built-in PointBot demonstrations: weights over these
-#: two of PointBot's three features, which Eq. 21 (``pointbot_brex_spec``) puts on all three
-BREX_POINTBOT_FEATURES = ("inside_obstacle", "outside_obstacle")
-
-
 def load_posterior_file(path, feature_names, env: str = "the environment") -> RewardPosterior:
     """The posterior of the file ``path`` (``RewardPosterior.save``, as ``broil brex``
     writes it) over the features ``feature_names`` of ``env``: as it is when it is over

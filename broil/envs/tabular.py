@@ -13,6 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from broil._validation import as_finite_array, plain
+from broil.choices import MDP_NAMES, TABULAR_ENV_NAMES
 from broil.envs import pointbot_geometry as geo
 from broil.mdp import TabularMDP
 from broil.posterior import RewardPosterior
@@ -243,15 +244,10 @@ def _cell_index(cell, n_rows, n_cols, name):
 
 
 #: name -> factory, for the command line
-TABULAR_ENVS = {
-    "lava": lava_corridor,
-    "gridworld": random_gridworld,
-    "pointbot-grid": pointbot_grid,
-}
+TABULAR_ENVS = dict(zip(TABULAR_ENV_NAMES, (lava_corridor, random_gridworld, pointbot_grid),
+                        strict=True))
 
 
-#: the names ``mdp_and_posterior`` takes: the registered environments and a random MDP
-MDP_NAMES = ("lava", "gridworld", "pointbot-grid", "random-mdp")
 
 
 def mdp_and_posterior(name: str, seed: int = 0) -> tuple[TabularMDP, RewardPosterior]:

@@ -10,11 +10,8 @@ import numpy as np
 from broil._validation import check_int
 from broil.app.commands import SUMMARIES
 from broil.app.commands.common import print_table
-from broil.brex import check_sampler_settings, sample_posterior
-from broil.envs.pointbot_demos import demo_set, rank_by_return
-from broil.envs.posteriors import BREX_POINTBOT_FEATURES
+from broil.choices import BREX_POINTBOT_FEATURES
 from broil.io import read_npz, reading, write_json
-from broil.plots import plot_distribution, plot_trace
 
 
 def add_parser(subparsers):
@@ -98,13 +95,18 @@ def run(args) -> int:
     """``broil brex``: a B-REX posterior from the PointBot or the given demonstrations;
     every option is checked first. Returns the exit status.
     ``ValueError`` for a bad option (``main`` prints it)."""
-    # every option is checked before any demonstration is made or the chain runs
+    from broil.brex import check_sampler_settings, sample_posterior
+
+    # every option is checked before any demonstration is made or the chain runs, and
+    # before the plots' libraries load
     check_sampler_settings(beta=args.beta, n_steps=args.steps, step_size=args.step_size,
                            burn_in=args.burn_in, thin=args.thin, chains=args.chains,
                            seed=args.seed, adapt=args.adapt, target_accept=args.target_accept)
     bins = check_int(args.bins, "--bins", minimum=1)
     if not args.pointbot and args.prefs is None:
         raise ValueError("--prefs is required with --demos")
+    from broil.plots import plot_distribution, plot_trace
+
     features, prefs, saved_names = _demonstrations(args)
     res = sample_posterior(features, prefs, beta=args.beta, n_steps=args.steps,
                            step_size=args.step_size, burn_in=args.burn_in, thin=args.thin,
@@ -140,6 +142,8 @@ def run(args) -> int:
 def _demonstrations(args) -> tuple:
     """The feature counts (n, k), the preferences and the weights' names (None: w0, w1,
     ...) of ``--pointbot`` or ``--demos`` and ``--prefs``."""
+    from broil.envs.pointbot_demos import demo_set, rank_by_return
+
     if not args.pointbot:
         return load_demo_features(args.demos), load_preferences(args.prefs), None
     demos = demo_set(args.through, args.around, seed=args.seed)

@@ -4,14 +4,18 @@ table."""
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import sys
 from pathlib import Path
 
-from broil.envs import TABULAR_ENVS, make_tabular
-from broil.envs.posteriors import load_posterior_file
-from broil.plots import snap
+from broil._validation import check_alpha, check_lam
+from broil.choices import TABULAR_ENV_NAMES
 from pg.threads import DEFAULT_THREADS
+
+# A command's module imports at its top only what its parser needs (broil.choices, the
+# config dataclasses); what it runs on (torch, cvxpy, scipy, matplotlib) is imported in its
+# ``run``, so that ``broil CMD --help`` and every argument error answer at once.
 
 ALPHA_HELP = ("CVaR tail level in [0, 1): CVaR averages the worst (1 - alpha) of the posterior; "
               "higher alpha = more risk-averse")
@@ -22,20 +26,20 @@ LAM_HELP = ("weight on the expected return in [0, 1]: lam * E + (1 - lam) * CVaR
 def add_threads_flag(parser) -> None:
     """``--threads``: torch threads, ``pg.threads.DEFAULT_THREADS`` by default."""
     parser.add_argument("--threads", type=int, default=DEFAULT_THREADS,
-                        help=f"torch threads (default {DEFAULT_THREADS}: small networks gain "
-                        "nothing from more, and on a busy machine extra threads spin)")
+                        help=f"torch threads (default {DEFAULT_THREADS}; more spin on a busy "
+                             "machine)")
 
 
 def add_exact_solver_flags(parser, lam: bool) -> None:
     """The flags of the exact commands (``lp``, ``frontier``): ``--env`` (a tabular
     environment), ``--alpha``, ``--lam`` when ``lam``, ``--solver``, ``--method``,
     ``--posterior``, ``--out``."""
-    parser.add_argument("--env", default="pointbot-grid", choices=sorted(TABULAR_ENVS),
+    parser.add_argument("--env", default="pointbot-grid", choices=sorted(TABULAR_ENV_NAMES),
                         help="tabular environment (default: pointbot-grid)")
-    parser.add_argument("--alpha", type=float, default=0.95,
+    parser.add_argument("--alpha", type=alpha_arg, default=0.95,
                         help=ALPHA_HELP + " (default 0.95)")
     if lam:
-        parser.add_argument("--lam", type=float, default=0.5, help=LAM_HELP + " (default 0.5)")
+        parser.add_argument("--lam", type=lam_arg, default=0.5, help=LAM_HELP + " (default 0.5)")
     parser.add_argument("--solver", default="clarabel", choices=["clarabel", "highs"],
                         help="LP solver (default: clarabel)")
     parser.add_argument("--method", default="auto", choices=["auto", "lp", "colgen"],
@@ -52,6 +56,9 @@ def add_exact_solver_flags(parser, lam: bool) -> None:
 def tabular_problem(args):
     """The tabular environment of ``--env`` with the posterior of ``--posterior`` when one
     is given (``broil.envs.posteriors.load_posterior_file``)."""
+    from broil.envs import make_tabular
+    from broil.envs.posteriors import load_posterior_file
+
     env = make_tabular(args.env)
     if args.posterior is None:
         return env
@@ -73,6 +80,14 @@ def solution_row(env, solution) -> dict:
                 "columns": solution.columns}
     return row
 
+
+#: what ``broil pg`` (after training) and ``broil evaluate`` print of an evaluation
+#: (``pg.evaluate``): the true return and the posterior's E, CVaR and VaR of the undiscounted
+#: episode sums (``episode_*``), and E and CVaR of the discounted ones (``discounted_*``: the
+#: training objective's, as in ``metrics.csv`` and the progress bar)
+EVALUATION_COLUMNS = ["episodes", "alpha", "lam", "true_return", "true_return_std",
+                      "episode_expected_return", "episode_cvar", "episode_var",
+                      "discounted_expected_return", "discounted_cvar"]
 
 #: the fields column generation adds to a row (``solution_row``), printed by ``colgen_note``
 COLGEN_FIELDS = ("certified_gap", "iterations", "columns")
@@ -102,6 +117,53 @@ def risk_note(env) -> str:
             f"{env.feature_names[env.risk_feature]!r})")
 
 
+def _checked(check, text: str):
+    """``check(float(text))`` for an argparse ``type``: a bad value is reported by argparse
+    with the flag's name, before the command imports anything heavy."""
+    try:
+        number = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    try:
+        return check(number)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def alpha_arg(text: str) -> float:
+    """argparse ``type`` of an alpha: a CVaR tail level in [0, 1)."""
+    return _checked(check_alpha, text)
+
+
+def lam_arg(text: str) -> float:
+    """argparse ``type`` of a lam in [0, 1]."""
+    return _checked(check_lam, text)
+
+
+def _checked_list(check, text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be comma-separated numbers, got {text!r}") from None
+    if not values:
+        raise argparse.ArgumentTypeError(f"must hold at least one number, got {text!r}")
+    try:
+        return [check(v) for v in values]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def alphas_arg(text: str) -> list[float]:
+    """argparse ``type`` of comma-separated alphas, each in [0, 1)."""
+    return _checked_list(check_alpha, text)
+
+
+def lams_arg(text: str) -> list[float]:
+    """argparse ``type`` of comma-separated lams, each in [0, 1]."""
+    return _checked_list(check_lam, text)
+
+
 def parse_floats(text: str, flag: str) -> list[float]:
     """The comma-separated numbers of a flag's value; ``ValueError`` naming ``flag``."""
     try:
@@ -120,6 +182,8 @@ def _shown(values: list) -> list:
     """A column as the table shows it: floats within ``broil.plots.SHOW_REL_TOL`` of each
     other equal, and of 0 zero (not 8.8e-10)."""
     if values and all(isinstance(v, float) for v in values):
+        from broil.plots import snap
+
         return [float(v) for v in snap(values)]
     return values
 

@@ -3,12 +3,12 @@ directory alone."""
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from broil.app.commands import SUMMARIES
-from broil.app.commands.common import add_threads_flag, print_table
+from broil.app.commands.common import EVALUATION_COLUMNS, add_threads_flag, print_table
 from broil.io import write_json
-from pg import evaluate
 
 
 def add_parser(subparsers):
@@ -17,7 +17,8 @@ def add_parser(subparsers):
         "evaluate", help=SUMMARIES["evaluate"],
         description="Run a saved policy and report its true return and the posterior's "
                     "expected return, CVaR and VaR.")
-    parser.add_argument("run_dir", type=Path, help="a run directory written by broil pg")
+    parser.add_argument("run_dir", type=run_dir_arg,
+                        help="a run directory written by broil pg (holding its policy.pt)")
     parser.add_argument("--episodes", type=int, default=None,
                         help="episodes to run (default 20; 2000 with --reference)")
     parser.add_argument("--reference", type=Path, default=None, metavar="DIR",
@@ -50,13 +51,22 @@ def run(args) -> int:
                        if "gap_to_reference_policy" in gap else []))
         print(f"wrote {write_json(_target(args, 'reference_gap.json'), gap)}")
         return 0
+    from pg import evaluate
+
     ev = evaluate(args.run_dir, episodes=args.episodes or 20, seed=args.seed,
                   deterministic=args.deterministic, threads=args.threads)
-    print_table([ev], ["episodes", "alpha", "lam", "true_return", "true_return_std",
-                       "episode_expected_return", "episode_cvar", "episode_var",
-                       "discounted_expected_return", "discounted_cvar"])
+    print_table([ev], EVALUATION_COLUMNS)
     print(f"wrote {write_json(_target(args, 'evaluation.json'), ev)}")
     return 0
+
+
+def run_dir_arg(text: str) -> Path:
+    """argparse ``type`` of a run directory: one that holds a saved policy (``policy.pt``),
+    checked before torch loads (``pg.load_policy`` reads the file itself)."""
+    path = Path(text)
+    if not (path / "policy.pt").is_file():
+        raise argparse.ArgumentTypeError(f"no saved policy at {path / 'policy.pt'}")
+    return path
 
 
 def _target(args, name: str) -> Path:

@@ -11,16 +11,15 @@ from broil.app.commands.common import (
     LAM_HELP,
     add_exact_solver_flags,
     colgen_note,
-    parse_floats,
+    lams_arg,
     print_table,
     risk_note,
     solution_row,
     table_columns,
     tabular_problem,
 )
+from broil.choices import DEFAULT_LAMS
 from broil.io import write_json
-from broil.plots import plot_frontier
-from lp import DEFAULT_LAMS, baselines, exact_frontier, frontier
 
 
 def add_parser(subparsers):
@@ -30,7 +29,7 @@ def add_parser(subparsers):
         description="Solve exact BROIL over a grid of lam at one alpha; print the table and "
                     "write the frontier plot.")
     add_exact_solver_flags(parser, lam=False)
-    parser.add_argument("--lams", default=None,
+    parser.add_argument("--lams", type=lams_arg, default=None,
                         help="comma-separated lam values (default: 0, 0.05, ..., 1). "
                         + LAM_HELP)
     parser.set_defaults(func=run)
@@ -40,9 +39,12 @@ def add_parser(subparsers):
 def run(args) -> int:
     """``broil frontier``: the exact frontier over lam with the baselines; prints the
     rows, writes the plot. Returns the exit status; ``ValueError`` for a bad ``--lams``."""
+    from broil.plots import plot_frontier
+    from lp import baselines, exact_frontier, frontier
+
     env = tabular_problem(args)
     out = args.out or Path("results") / f"frontier-{args.env}"
-    lams = DEFAULT_LAMS if args.lams is None else parse_floats(args.lams, "--lams")
+    lams = DEFAULT_LAMS if args.lams is None else args.lams
     print(f"{env.name}: {env.mdp}, posterior of m={env.posterior.m} rewards, alpha={args.alpha}")
     start = time.perf_counter()
 

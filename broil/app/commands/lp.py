@@ -15,8 +15,6 @@ from broil.app.commands.common import (
     tabular_problem,
 )
 from broil.io import write_json
-from broil.plots import plot_occupancy
-from lp import solve_broil
 
 
 def add_parser(subparsers):
@@ -33,6 +31,9 @@ def add_parser(subparsers):
 def run(args) -> int:
     """``broil lp``: exact BROIL on a tabular environment; prints its row, writes the
     policy plot. Returns the exit status."""
+    from broil.plots import plot_occupancy
+    from lp import solve_broil
+
     env = tabular_problem(args)
     out = args.out or Path("results") / f"lp-{args.env}"
     sol = solve_broil(env.mdp, env.posterior, alpha=args.alpha, lam=args.lam,

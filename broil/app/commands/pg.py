@@ -10,9 +10,9 @@ import argparse
 from pathlib import Path
 
 from broil.app.commands import SUMMARIES
-from broil.app.commands.common import add_threads_flag, print_table
+from broil.app.commands.common import EVALUATION_COLUMNS, add_threads_flag, print_table
 from broil.app.flags import add_dataclass_flags, field_names, values
-from pg import Config, Estimator, evaluate, train
+from pg.config import Config
 
 #: every ``pg.Config`` field is a flag
 PG_FIELDS = field_names(Config)
@@ -28,13 +28,12 @@ def add_parser(subparsers):
                         PG_FIELDS)
     estimator = parser.add_argument_group("estimator options (pg.Estimator)")
     estimator.add_argument("--average-last", type=float, default=0.0,
-                           help="fraction in [0, 1) of the epochs, the last ones, whose "
-                                "policy weights are averaged into the returned policy "
-                                "(default %(default)s: the last epoch's)")
+                           help="average the policy over this last fraction of the epochs, "
+                                "in [0, 1) (default %(default)s)")
     estimator.add_argument("--surrogate-weights", action=argparse.BooleanOptionalAction,
                            default=False,
-                           help="PPO: recompute the BROIL weights before every policy step "
-                                "at the first-order surrogate returns (default %(default)s)")
+                           help="PPO: the BROIL weights recomputed before every policy step "
+                                "(default %(default)s)")
     add_threads_flag(parser)
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its last checkpoint")
@@ -49,7 +48,9 @@ def run(args) -> int:
     """``broil pg``: train policy-gradient BROIL (``pg.train``) into a run directory.
     Returns the exit status.
     ``ValueError`` for a bad option (``main`` prints it)."""
-    config = Config(**values(args, PG_FIELDS))
+    config = Config(**values(args, PG_FIELDS))  # every setting checked before torch loads
+    from pg import Estimator, evaluate, train
+
     out = args.out or Path("results/pg") / (
         f"{args.env}-{args.posterior}-{args.algo}-a{args.alpha:g}-l{args.lam:g}-s{args.seed}")
     if not args.resume and (out / "checkpoint.pt").exists():
@@ -62,8 +63,8 @@ def run(args) -> int:
                "discounted_var", "kl", "entropy", "steps_per_second"]
     print_table([result.history[-1]], columns)
     ev = evaluate(out, episodes=10, threads=args.threads)
-    print(f"evaluation over 10 episodes: true return {ev['true_return']:.1f}, posterior "
-          f"E {ev['episode_expected_return']:.1f}, CVaR {ev['episode_cvar']:.1f} "
-          "(undiscounted episode returns)")
+    print("evaluation of the saved policy (broil evaluate's; episode_*: undiscounted "
+          "episode sums, discounted_*: the training objective's):")
+    print_table([ev], EVALUATION_COLUMNS)
     print(f"wrote {out}/ (config.json, metrics.csv, checkpoint.pt, policy.pt)")
     return 0

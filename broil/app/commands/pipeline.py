@@ -13,8 +13,7 @@ from pathlib import Path
 
 from broil.app.commands import SUMMARIES
 from broil.app.flags import add_dataclass_flags, field_names, flag_name, values
-from broil.app.learned_pipeline import LearnedPipelineConfig, run_learned_pipeline
-from broil.app.pipeline import PipelineConfig, run_pipeline
+from broil.app.pipeline_settings import LearnedPipelineConfig, PipelineConfig
 
 #: the environments of ``--env``, each the pipeline of its own
 PIPELINE_ENVS = ("PointBot-v0", "HalfCheetah-v5")
@@ -65,11 +64,8 @@ def add_parser(subparsers):
                         help="output folder (default results/pipeline, or "
                              "results/pipeline-halfcheetah)")
     parser.add_argument("--quick", action="store_true",
-                        help="tiny budgets (seconds to a minute): checks that every stage "
-                             "runs; options given explicitly (--pg-epochs, --brex-steps, ...) "
-                             "override them; writes results/pipeline-quick/ (or "
-                             "results/pipeline-halfcheetah-quick/) unless --out names another "
-                             "folder")
+                        help="tiny budgets, under a minute, that flags given override; "
+                             "writes results/pipeline-quick (or -halfcheetah-quick)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     add_dataclass_flags(parser.add_argument_group(
         "both pipelines (the defaults shown are PointBot-v0's)"), PipelineConfig, SHARED_FIELDS)
@@ -101,6 +97,8 @@ def run(args) -> int:
     out = args.out or Path(DEFAULT_OUT[args.env] + ("-quick" if args.quick else ""))
     if learned:
         config = LearnedPipelineConfig(env=args.env, **settings)
+        from broil.app.learned_pipeline import run_learned_pipeline
+
         summary = run_learned_pipeline(out, config, progress=not args.no_progress)
         for row in summary["pg"]:
             print(f"{row['run']}: true return {row['true_return']:.1f}, posterior E "
@@ -108,6 +106,8 @@ def run(args) -> int:
                   f"{row['distance']:.1f}")
         return 0
     config = PipelineConfig(**settings)  # every option checked before the first stage
+    from broil.app.pipeline import run_pipeline
+
     summary = run_pipeline(out, config, progress=not args.no_progress)
     pg = summary["pg"]
     print(f"PPO policy: true return {pg['true_return']:.1f}, posterior E "

@@ -8,13 +8,9 @@ from pathlib import Path
 import numpy as np
 
 from broil.app.commands import SUMMARIES
-from broil.app.commands.common import print_table
-from broil.envs import pointbot_geometry as geo
-from broil.envs.continuous import MODELS, get_model
-from broil.envs.posteriors import get_posterior
-from broil.evaluation import monte_carlo_summary
+from broil.app.commands.common import ALPHA_HELP, alpha_arg, lam_arg, print_table
+from broil.choices import CONTINUOUS_ENVS
 from broil.io import read_json
-from broil.plots import save_figure, subplots
 
 COLUMNS = ["lam", "objective", "expected_return", "cvar", "mc_objective", "mc_half_width",
            "states", "solve_seconds"]
@@ -31,9 +27,10 @@ def add_parser(subparsers):
                     "cores: PointBot resolution 1-4 has 3.8k / 45k / 203k / 609k states "
                     "and takes about 1 s / 10 s / 70 s / 8 min; CartPole resolution 1-5 "
                     "6.6k to 391k states, 1 s to 3 min (docs/references.md).")
-    parser.add_argument("--env", required=True, choices=sorted(MODELS))
-    parser.add_argument("--alpha", type=float, default=0.95, help="CVaR level (default 0.95)")
-    parser.add_argument("--lam", type=float, nargs="+", required=True, metavar="LAM",
+    parser.add_argument("--env", required=True, choices=sorted(CONTINUOUS_ENVS))
+    parser.add_argument("--alpha", type=alpha_arg, default=0.95,
+                        help=ALPHA_HELP + " (default 0.95)")
+    parser.add_argument("--lam", type=lam_arg, nargs="+", required=True, metavar="LAM",
                         help="one or more lams; several are solved warm, one after another, "
                              "each into OUT/lam-LAM")
     parser.add_argument("--resolution", type=int, default=2,
@@ -81,6 +78,9 @@ def plot_reference(reference, path, episodes: int = 30) -> Path:
     position over the steps of its episodes."""
     from matplotlib.patches import Circle, Rectangle
 
+    from broil.envs import pointbot_geometry as geo
+    from broil.envs.continuous import get_model
+    from broil.plots import save_figure, subplots
     from lp.reference import policy_actor
 
     model = get_model(reference.env)
@@ -128,6 +128,7 @@ def run_gap(run_dir, reference_dir, episodes: int = 2000, seed: int = 12345,
     on another environment."""
     import torch
 
+    from broil.envs.continuous import get_model
     from lp.reference import Reference
     from pg import load_policy
 
@@ -169,6 +170,9 @@ def policy_gap(act, reference, episodes: int = 2000, seed: int = 12345, start=No
     ``lp.reference.Reference``) is: ``episodes`` episodes of ``ContinuousModel.simulate``
     (``act``, ``start`` and ``observe`` as there; the reference's discount, no episode
     limit), summarised against the reference's objective by ``gap_summary``."""
+    from broil.envs.continuous import get_model
+    from broil.envs.posteriors import get_posterior
+
     sums = get_model(reference.env).simulate(act, episodes=episodes, gamma=reference.gamma,
                                              seed=seed, start=start, observe=observe)
     return gap_summary(sums, get_posterior(reference.posterior).posterior, reference.alpha,
@@ -178,6 +182,8 @@ def policy_gap(act, reference, episodes: int = 2000, seed: int = 12345, start=No
 def uniform_gap(reference, episodes: int = 2000, seed: int = 12345, observe=None) -> dict:
     """The baseline of a relative gap: the policy that draws each step's action uniformly
     from the reference's action set (``ContinuousModel.actions``), by ``policy_gap``."""
+    from broil.envs.continuous import get_model
+
     actions = get_model(reference.env).actions(reference.levels)
 
     def act(states, alive, rng):
@@ -191,6 +197,8 @@ def gap_summary(feature_sums, posterior, alpha, lam, reference_objective) -> dic
     ``objective`` and its 95% ``objective_half_width`` (``monte_carlo_summary``), ``gap``
     = reference objective - objective (the same interval), ``relative_gap`` = gap /
     |reference objective|, and the E and CVaR."""
+    from broil.evaluation import monte_carlo_summary
+
     mc = monte_carlo_summary(feature_sums, posterior, alpha, lam)
     gap = float(reference_objective) - mc["objective"]
     return {"alpha": alpha, "lam": lam, "episodes": mc["episodes"],

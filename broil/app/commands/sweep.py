@@ -8,12 +8,13 @@ live there.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from broil.app.commands import SUMMARIES
 from broil.app.commands.common import print_table
 from broil.app.flags import add_dataclass_flags, field_names, values
-from pg import Config
+from pg.config import Config
 from pg.sweep import AGENTS_PER_PROCESS, SweepSpec, aggregate, sweep
 
 #: the grid's flags (``SweepSpec``) ...
@@ -21,12 +22,17 @@ SWEEP_FIELDS = field_names(SweepSpec, exclude=("config",))
 #: ... and the training settings of every run (the ``pg.Config`` fields the sweep leaves)
 SWEEP_TRAINING_FIELDS = field_names(Config, exclude=SweepSpec.SET_BY_SWEEP)
 
+#: ``SweepSpec().config``, without making a spec (that checks the environment and the
+#: posterior, which ``broil sweep --help`` does not need)
+SWEEP_CONFIG = next(field for field in dataclasses.fields(SweepSpec)
+                    if field.name == "config").default_factory()
+
 
 def sweep_training_defaults() -> dict:
     """The sweep's training settings by default: ``pg.Config``'s defaults overridden by
     ``SweepSpec().config`` (the paper's MuJoCo settings)."""
     config = Config()
-    return {name: getattr(config, name) for name in SWEEP_TRAINING_FIELDS} | SweepSpec().config
+    return {name: getattr(config, name) for name in SWEEP_TRAINING_FIELDS} | SWEEP_CONFIG
 
 
 def add_parser(subparsers):

@@ -32,13 +32,17 @@ from broil.app.agreement import (
     measure,
 )
 from broil.app.commands import SUMMARIES
-from broil.app.commands.common import ALPHA_HELP, LAM_HELP, parse_floats, print_table
-from broil.envs import mdp_and_posterior
+from broil.app.commands.common import (
+    alpha_arg,
+    alphas_arg,
+    lam_arg,
+    lams_arg,
+    parse_floats,
+    print_table,
+)
 from broil.io import write_json
-from broil.plots import plot_agreement_frontier, plot_gap_history, plot_gradient_errors
-from lp import exact_frontier
-from pg import tabular
-from pg.core import ADVANTAGE_SCALINGS
+from pg import tabular_settings
+from pg.config import ADVANTAGE_SCALINGS
 
 #: the default mode as the titles of the argument groups name it
 MODE_ONE = "one environment and method (default)"
@@ -49,43 +53,29 @@ def add_parser(subparsers):
     of modes they apply to. Returns its parser."""
     parser = subparsers.add_parser(
         "validate", help=SUMMARIES["validate"],
-        description="Train BROIL with a policy-gradient method on a tabular MDP for each "
-                    "(alpha, lam), evaluate the policy exactly, and compare with the LP: "
-                    "gap = (LP - PG) / (LP - uniform policy). Three modes. One environment "
-                    "and method (the default): 25 settings on one process, about 4-11 "
-                    "minutes for a sampled method; writes OUT/agreement.json, frontier.png "
-                    "and gap_history.png. --all: the whole table (3 methods x 4 "
-                    "environments x 25 settings, about 41 minutes on 2 cores, resumable); "
-                    "writes OUT/table.md and one folder of rows per environment, method and "
-                    "seed. --gradient: the gradient check instead, every estimator's "
-                    "sampled gradient against the exact one over the number of episodes "
-                    "(0.5-7 minutes per environment); writes OUT/gradient.json and "
-                    "gradient.png. Each group of flags below names the modes it applies to.")
-    mode = parser.add_argument_group(
-        "mode", f"{MODE_ONE} unless --all or --gradient is given (--gradient wins over --all)")
+        description="Train BROIL with a policy-gradient method on a tabular MDP at each "
+                    "(alpha, lam), evaluate the policy exactly and compare with the LP: gap = "
+                    "(LP - PG) / (LP - uniform policy). Three modes, times on 2 cores: one "
+                    "environment and method (the default; 25 settings, a sampled method 4-11 "
+                    "minutes, --method exact about 15 s on lava and up to 8 minutes on "
+                    "random-mdp: it stops at a certified gap of 5e-4); --all, the whole table "
+                    "(41 minutes, resumable); --gradient, the gradient check (0.5-7 minutes "
+                    "per environment). Each group of flags names its modes; docs/cli.md has "
+                    "the details.")
+    mode = parser.add_argument_group("mode (--gradient wins over --all)")
     mode.add_argument("--all", action="store_true", help="run the whole table")
     mode.add_argument("--gradient", action="store_true", help="run the gradient check")
     every = parser.add_argument_group("every mode")
     every.add_argument("--out", type=Path, default=None,
-                       help="output folder (default results/validate-ENV-METHOD; with "
-                            "--all results/validate; with --gradient "
-                            "results/validate-gradient-ENV)")
+                       help="output folder (default results/validate-ENV-METHOD, "
+                            "results/validate, results/validate-gradient-ENV)")
     _add_one_and_gradient_flags(parser.add_argument_group(f"{MODE_ONE} and --gradient"))
     _add_one_flags(parser.add_argument_group(f"{MODE_ONE} only"))
     _add_one_and_table_flags(parser.add_argument_group(f"{MODE_ONE} and --all"))
     _add_table_flags(parser.add_argument_group(
-        "--all only (the whole agreement table)",
-        "every environment x sampled method x (alpha, lam) x seed on a process pool, "
-        "resumable (each setting's row is kept in OUT/ENV-METHOD-sSEED/); prints the "
-        "summary table"))
+        "--all only: every environment x method x (alpha, lam) x seed, resumable"))
     _add_gradient_flags(parser.add_argument_group(
-        "--gradient only (the gradient check)",
-        "relative error |g_hat - g| / |g| and cosine of the estimators rtg, gae (exact "
-        "successor-feature critic), paper (Eq. 9 weights), gae without gamma^t and "
-        "all-actions (every action's exact advantage), against "
-        "pg.tabular.exact_gradient, at --alpha and --lam; the slope of log error against "
-        "log episodes is fitted from 1,000 episodes up (nan without two episode counts of "
-        "1,000 or more); resumable (finished points are kept in OUT)"))
+        "--gradient only: each estimator's sampled gradient against the exact one"))
     parser.set_defaults(func=run)
     return parser
 
@@ -96,7 +86,7 @@ def _add_one_and_gradient_flags(group) -> None:
 
 
 def _add_one_flags(group) -> None:
-    group.add_argument("--method", default="ppo", choices=tabular.METHODS,
+    group.add_argument("--method", default="ppo", choices=tabular_settings.METHODS,
                        help="exact (natural gradient from exact quantities, no sampling) or a "
                             "sampled method (default %(default)s)")
     group.add_argument("--seed", type=int, default=0,
@@ -105,45 +95,34 @@ def _add_one_flags(group) -> None:
 
 
 def _add_one_and_table_flags(group) -> None:
-    group.add_argument("--configuration", choices=tabular.CONFIGURATIONS, default="tabular",
-                       help="the sampled methods' configuration: tabular (default; "
-                            "pg.tabular.SAMPLED_DEFAULTS and the CountModel plug-in: linear "
-                            "softmax, count-model returns and advantages) or general "
-                            "(pg.Config's own defaults, as the figures run on gymnasium "
-                            "environments: (64, 64) networks, sampled GAE advantages, "
-                            "returns from the batch's episodes; the tabular budget)")
-    group.add_argument("--alphas", default="0,0.5,0.9,0.95,0.99",
-                       help="comma-separated alphas (default %(default)s). " + ALPHA_HELP)
-    group.add_argument("--lams", default="0,0.25,0.5,0.75,1",
-                       help="comma-separated lams (default %(default)s). " + LAM_HELP)
+    group.add_argument("--configuration", choices=tabular_settings.CONFIGURATIONS,
+                       default="tabular",
+                       help="tabular (default: linear softmax, count-model returns and "
+                            "advantages) or general (pg.Config's defaults, as the figures run)")
+    group.add_argument("--alphas", type=alphas_arg, default="0,0.5,0.9,0.95,0.99",
+                       help="comma-separated alphas in [0, 1) (default %(default)s)")
+    group.add_argument("--lams", type=lams_arg, default="0,0.25,0.5,0.75,1",
+                       help="comma-separated lams in [0, 1] (default %(default)s)")
     group.add_argument("--epochs", type=int, default=None,
-                       help="epochs per run (sampled methods; default: that of "
-                       "pg.tabular.train, " + ", ".join(
-                           f"{values['epochs']} for {method.upper()}"
-                           for method, values in tabular.SAMPLED_DEFAULTS.items()) + ")")
+                       help="epochs per run (default " + ", ".join(
+                           f"{method.upper()} {values['epochs']}"
+                           for method, values in tabular_settings.SAMPLED_DEFAULTS.items()) + ")")
     group.add_argument("--pi-lr", type=float, default=None,
-                       help="policy learning rate of the sampled methods (default: "
-                            "pg.tabular.SAMPLED_DEFAULTS, 3e-2 for PPO, 5e-2 for VPG and RTG, "
-                            "which take one step per epoch)")
+                       help="policy learning rate (default " + ", ".join(
+                           f"{method.upper()} {values['pi_lr']:g}"
+                           for method, values in tabular_settings.SAMPLED_DEFAULTS.items()) + ")")
     group.add_argument("--advantage-scaling", choices=ADVANTAGE_SCALINGS, default=None,
-                       help="how the sampled methods scale each batch's advantages "
-                            "(pg.Config.advantage_scaling; default: standardize, minus the "
-                            "mean over the standard deviation)")
+                       help="how each batch's advantages are scaled (default standardize)")
     group.add_argument("--all-actions", action=argparse.BooleanOptionalAction, default=None,
-                       help="VPG and PPO: the all-action policy gradient, every action's "
-                            "advantage from the count model "
-                            "(pg.tabular.CountModel(all_actions=True)); "
-                            "--no-all-actions: the sampled action's (default: "
-                            "pg.tabular.SAMPLED_DEFAULTS)")
+                       help="VPG, PPO: every action's advantage from the count model (default "
+                            "on in the tabular configuration)")
     group.add_argument("--surrogate-weights", action=argparse.BooleanOptionalAction,
                        default=None,
-                       help="PPO: recompute the BROIL weights before every policy step, at "
-                            "the returns the policy has moved to (pg.estimators.Estimator; "
-                            "default: on in the tabular configuration, off in the general)")
+                       help="PPO: the BROIL weights recomputed before every policy step "
+                            "(default: tabular on, general off)")
     group.add_argument("--average-last", type=float, default=None, metavar="FRACTION",
-                       help="return the mean of the policy weights over this last fraction "
-                            "of the epochs, in [0, 1) (pg.estimators.Estimator; default: 0.2 "
-                            "for VPG and RTG in the tabular configuration, else 0)")
+                       help="average the policy over this last fraction of the epochs, in "
+                            "[0, 1) (default: VPG, RTG 0.2 when tabular, else 0)")
 
 
 def _add_table_flags(group) -> None:
@@ -152,15 +131,15 @@ def _add_table_flags(group) -> None:
     group.add_argument("--envs", default=",".join(VALIDATION_ENVS),
                        help="environments of the table (default %(default)s)")
     group.add_argument("--table-seeds", default="0",
-                       help="training seeds of the table (default %(default)s); the "
-                            "random MDP stays the one of seed 0 (with one --env, --seed "
-                            "picks the random MDP too)")
+                       help="training seeds (default %(default)s; the random MDP stays "
+                            "seed 0's)")
     group.add_argument("--workers", type=int, default=2, help="processes (default 2)")
 
 
 def _add_gradient_flags(group) -> None:
-    group.add_argument("--alpha", type=float, default=0.9, help=ALPHA_HELP + " (default 0.9)")
-    group.add_argument("--lam", type=float, default=0.5, help=LAM_HELP + " (default 0.5)")
+    group.add_argument("--alpha", type=alpha_arg, default=0.9,
+                       help="CVaR tail level in [0, 1) (default 0.9)")
+    group.add_argument("--lam", type=lam_arg, default=0.5, help="lam in [0, 1] (default 0.5)")
     group.add_argument("--episodes", default=",".join(map(str, GRADIENT_EPISODES)),
                        help="numbers of episodes (default %(default)s)")
     group.add_argument("--seeds", type=int, default=3, help="seeds per point (default 3)")
@@ -185,7 +164,11 @@ def run_one(args) -> int:
     every (alpha, lam) of ``--alphas`` x ``--lams``. Returns the exit status.
     ``ValueError`` for a bad option, e.g. a sampled method's option with ``--method
     exact`` (``main`` prints it)."""
-    alphas, lams = parse_floats(args.alphas, "--alphas"), parse_floats(args.lams, "--lams")
+    from broil.envs import mdp_and_posterior
+    from broil.plots import plot_agreement_frontier, plot_gap_history
+    from lp import exact_frontier
+
+    alphas, lams = args.alphas, args.lams
     out = args.out or Path("results") / f"validate-{args.env}-{args.method}"
     target = TARGETS[args.method]
     print(f"{args.env}, {args.method}: gap = (LP - PG) / (LP - uniform); target < {target:g}")
@@ -249,8 +232,9 @@ def run_table(args) -> int:
     out = args.out or Path("results/validate")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     envs = [e.strip() for e in args.envs.split(",") if e.strip()]
-    if not methods or set(methods) - set(tabular.METHODS):
-        raise ValueError(f"--methods must be among {tabular.METHODS}, got {args.methods!r}")
+    if not methods or set(methods) - set(tabular_settings.METHODS):
+        raise ValueError(f"--methods must be among {tabular_settings.METHODS}, "
+                         f"got {args.methods!r}")
     if not envs or set(envs) - set(VALIDATION_ENVS):
         raise ValueError(f"--envs must be among {VALIDATION_ENVS}, got {args.envs!r}")
     seeds = [int(x) for x in parse_floats(args.table_seeds, "--table-seeds")]
@@ -258,11 +242,11 @@ def run_table(args) -> int:
         raise ValueError("--all-actions is for vpg and ppo (reward-to-go has no critic): "
                          "leave rtg out of --methods")
     start = time.perf_counter()
-    folders = agreement_table(out, envs, methods, parse_floats(args.alphas, "--alphas"),
-                              parse_floats(args.lams, "--lams"), seeds, args.epochs,
+    folders = agreement_table(out, envs, methods, args.alphas, args.lams, seeds, args.epochs,
                               args.workers, log=lambda line: print(line, flush=True),
                               options=_sampled_options(args, methods))
-    summary = markdown_summary(folders)
+    summary = markdown_summary([json.loads((f / "agreement.json").read_text())
+                                for f in folders])
     (out / "table.md").write_text(summary + "\n")
     print(summary)
     print(f"wrote {out}/table.md ({(time.perf_counter() - start) / 60:.1f} min in this run)")
@@ -273,6 +257,8 @@ def run_gradient_check(args) -> int:
     """``broil validate --gradient``: the sampled against the exact gradient.
     Returns the exit status.
     ``ValueError`` for a bad option (``main`` prints it)."""
+    from broil.plots import plot_gradient_errors
+
     out = args.out or Path("results") / f"validate-gradient-{args.env}"
     episodes = [int(n) for n in parse_floats(args.episodes, "--episodes")]
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
