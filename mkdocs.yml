@@ -53,14 +53,22 @@ nav:
       - api/pg.md
       - api/app.md
 
-# generated tables beside their data (docs/agreement/), kept out of the navigation
+# generated pages beside their data, kept out of the navigation (the data, JSON, stays
+# out of the site: exclude_docs)
 not_in_nav: |
-  agreement/
   references/
   learned/
 exclude_docs: |
   __pycache__/
   tutorial/conftest.py
+  agreement/
+  references/*.json
+  gradient_check/*.json
+  learned/**/*.json
+
+# the tutorial's notebook pages share one style sheet (docs_hooks.py)
+hooks:
+  - docs_hooks.py
 
 plugins:
   - search
@@ -85,6 +93,7 @@ plugins:
             separate_signature: true
             merge_init_into_class: true
             filters: ["!^_"]
+            show_attribute_values: false   # a field's default is in its table, not its code
 
 markdown_extensions:
   - tables

@@ -7,6 +7,7 @@ a notebook's inline backend (or any other) as it was.
 
 from __future__ import annotations
 
+import io
 import sys
 import textwrap
 from pathlib import Path
@@ -26,13 +27,35 @@ def subplots(nrows: int = 1, ncols: int = 1, figsize=None, **subplot_kw):
     return fig, fig.subplots(nrows, ncols, **subplot_kw)
 
 
+def small_png(data: bytes) -> bytes:
+    """A PNG as a 256-colour palette image (Pillow's fast octree, optimised): a plot's
+    few colours survive, and the file is about a quarter of matplotlib's RGBA one (the
+    documentation site's figures: 6.4 MB -> 1.7 MB)."""
+    from PIL import Image
+
+    image = Image.open(io.BytesIO(data)).convert("RGBA")
+    out = io.BytesIO()
+    image.quantize(colors=256, method=Image.Quantize.FASTOCTREE).save(out, format="PNG",
+                                                                      optimize=True)
+    return out.getvalue()
+
+
 def save_figure(fig, path) -> Path:
-    """Write ``fig`` atomically (format from the suffix) and release it."""
+    """Write ``fig`` atomically (format from the suffix; a PNG as ``small_png``) and
+    release it."""
     path = Path(path)
+    kind = path.suffix.lstrip(".") or "png"
+
+    def write(fh):
+        if kind != "png":
+            fig.savefig(fh, format=kind, dpi=120, bbox_inches="tight")
+            return
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format="png", dpi=120, bbox_inches="tight")
+        fh.write(small_png(buffer.getvalue()))
+
     try:
-        return atomic_write(path, lambda fh: fig.savefig(
-            fh, format=path.suffix.lstrip(".") or "png", dpi=120, bbox_inches="tight"),
-            path.suffix)
+        return atomic_write(path, write, path.suffix)
     finally:
         pyplot = sys.modules.get("matplotlib.pyplot")
         if pyplot is not None:  # a figure made with pyplot by the caller: free it

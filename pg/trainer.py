@@ -371,10 +371,16 @@ class TrainResult:
     (a metrics row per epoch), its ``run_dir`` (None: nothing written) and ``config``."""
 
     actor: torch.nn.Module
+    """the trained policy network (``pg.agents``' actor: ``actor.distribution(obs)``)"""
     critic: torch.nn.Module | None
+    """the successor-feature critic (k outputs), None for reward-to-go"""
     history: list[dict]
+    """one metrics row per epoch, as in ``metrics.csv`` (``true_return``,
+    ``discounted_expected_return``, ``discounted_cvar``, ``kl``, ...)"""
     run_dir: Path | None
+    """where the run was written (None: nothing written)"""
     config: Config
+    """the run's settings"""
 
 
 def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
@@ -383,10 +389,34 @@ def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
           vector_env_fn: Callable[[int], gym.vector.VectorEnv] | None = None,
           threads: int | None = DEFAULT_THREADS,
           estimator: Estimator | None = None) -> TrainResult:
-    """Train one BROIL policy: ``train_batch([config], [run_dir], ...)``'s one result,
-    with ``epoch_callback(actor, epoch)`` (``epoch`` counted from 1) after every epoch's
-    update. The arguments and errors are ``train_batch``'s; ``resume=True`` also needs a
-    checkpoint in ``run_dir`` (``ValueError`` without one)."""
+    """Train one BROIL policy: ``train_batch([config], [run_dir], ...)``'s one result.
+
+    Parameters
+    ----------
+    config : Config
+        The run's settings (``pg.Config``: environment, posterior, algorithm, alpha, lam,
+        budget, ...).
+    run_dir : path or None
+        Where the run is written (``config.json``, ``metrics.csv``, ``checkpoint.pt``,
+        ``policy.pt``); None writes nothing.
+    resume : bool
+        Continue from the checkpoint in ``run_dir`` (``ValueError`` without one).
+    epoch_callback : callable or None
+        ``epoch_callback(actor, epoch)`` after every epoch's update, ``epoch`` from 1.
+    progress, spec, env_fn, vector_env_fn, threads, estimator
+        As ``train_batch``.
+
+    Returns
+    -------
+    TrainResult
+        The trained ``actor`` and ``critic``, the ``history`` (one metrics row per epoch),
+        the ``run_dir`` and the ``config``.
+
+    Raises
+    ------
+    ValueError
+        As ``train_batch``: a bad setting, environment or posterior, a damaged checkpoint.
+    """
     if resume and (run_dir is None or not (Path(run_dir) / "checkpoint.pt").exists()):
         raise ValueError(f"cannot resume: no checkpoint in {run_dir}")
     callback = None if epoch_callback is None else (

@@ -569,6 +569,30 @@ def test_a_command_answers_help_and_bad_values_without_heavy_imports(command, tm
             assert any(word in error for word in ("must", "no saved policy")), error
 
 
+def test_the_exact_commands_run_without_torch(tmp_path):
+    """broil lp, frontier and brex (with a posterior file) run without importing torch or
+    MuJoCo, which ``pip install -e .`` leaves out (the ``pg`` extra); a command that needs
+    them says which extra to install."""
+    probe = ("import sys\n"
+             "from broil.app.cli import main\n"
+             "out = sys.argv[1]\n"
+             "main(['brex', '--pointbot', '--steps', '3000', '--burn-in', '500', '--chains',\n"
+             "      '1', '--no-progress', '--out', out + '/brex'])\n"
+             "main(['lp', '--env', 'pointbot-grid', '--posterior', out + '/brex/posterior.npz',\n"
+             "      '--out', out + '/lp'])\n"
+             "main(['frontier', '--env', 'lava', '--lams', '0,1', '--out', out + '/front'])\n"
+             "print('heavy', [m for m in ('torch', 'mujoco') if m in sys.modules])\n")
+    result = subprocess.run([sys.executable, "-c", probe, str(tmp_path)], capture_output=True,
+                            text=True, check=True, cwd=tmp_path)
+    assert result.stdout.strip().endswith("heavy []"), result.stdout[-500:]
+    assert (tmp_path / "lp" / "solution.json").exists()
+    message = subprocess.run(
+        [sys.executable, "-c", "import sys; sys.modules['torch'] = None\n"
+         "from broil.app.cli import main; main(['pg', '--epochs', '1'])"],
+        capture_output=True, text=True, cwd=tmp_path)
+    assert message.returncode == 2 and 'pip install -e ".[pg]"' in message.stderr, message.stderr
+
+
 def test_the_names_the_parsers_offer_are_those_of_the_tables():
     """``broil.choices`` (what the parsers read) keys the environments' tables."""
     from broil import choices

@@ -282,3 +282,27 @@ def test_every_option_help_shows_its_default():
 def test_pipeline_quick_help_names_its_folder():
     sub = next(a for a in build_parser()._actions if a.choices and isinstance(a.choices, dict))
     assert "results/pipeline-quick" in sub.choices["pipeline"].format_help()
+
+
+def test_a_saved_png_is_a_small_palette_image_of_the_same_picture(tmp_path):
+    """save_figure writes PNGs as 256-colour palette images: the same size in pixels, a
+    plot's colours kept to within the palette's rounding, a fraction of the bytes."""
+    import io
+
+    from matplotlib.figure import Figure
+    from PIL import Image
+
+    from broil.plots import save_figure
+
+    fig = Figure(figsize=(4, 3))
+    ax = fig.add_subplot()
+    ax.plot([0, 1, 2], [0, 1, 0], color="tab:blue", lw=3)
+    ax.fill_between([0, 1, 2], [0, 0.5, 0], color="tab:red", alpha=0.3)
+    raw = io.BytesIO()
+    fig.savefig(raw, format="png", dpi=120, bbox_inches="tight")
+    path = save_figure(fig, tmp_path / "plot.png")
+    small, full = Image.open(path), Image.open(io.BytesIO(raw.getvalue()))
+    assert small.mode == "P" and small.size == full.size
+    difference = np.abs(np.asarray(small.convert("RGBA"), float)
+                        - np.asarray(full.convert("RGBA"), float))
+    assert difference.mean() < 2.0 and path.stat().st_size < len(raw.getvalue())

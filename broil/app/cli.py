@@ -18,6 +18,9 @@ import sys
 
 from broil.app.commands import SUMMARIES
 
+#: what ``pip install -e .`` leaves out (the ``pg`` extra: policy gradients, MuJoCo)
+OPTIONAL_MODULES = ("torch", "mujoco")
+
 
 class HelpFormatter(argparse.HelpFormatter):
     """argparse's, at most 100 columns wide, with the help beside flags up to 30 long."""
@@ -96,6 +99,11 @@ def main(argv=None) -> int:
         return args.func(args)
     except ValueError as exc:
         parser.exit(2, f"broil {args.command}: error: {exc}\n")
+    except ModuleNotFoundError as exc:
+        if exc.name not in OPTIONAL_MODULES:
+            raise
+        parser.exit(2, f"broil {args.command}: error: this needs {exc.name}, which the "
+                       f"plain install leaves out: pip install -e \".[pg]\"\n")
 
 
 if __name__ == "__main__":

@@ -22,7 +22,6 @@ import numpy as np
 from broil.choices import BREX_POINTBOT_FEATURES
 from broil.envs import pointbot_geometry as geo
 from broil.io import sha256_of
-from broil.learned import load_features
 from broil.posterior import RewardPosterior, saved_feature_names
 
 #: phi(obs, action, next_obs, reward, info) -> (k,) features of one step
@@ -261,6 +260,8 @@ def learned_spec(path) -> PosteriorSpec:
                          f"{LEARNED_ENCODER} and {LEARNED_POSTERIOR}, as written by broil "
                          "pipeline --env HalfCheetah-v5)")
     encoder_path = folder / LEARNED_ENCODER
+    from broil.learned import load_features  # torch: only a learned posterior needs it
+
     encoder = load_features(encoder_path)  # a clear error when missing or damaged
     name = f"{LEARNED_PREFIX}{folder.resolve()}@{sha256_of(encoder_path)[:16]}"
     feature_fn = FEATURES.get(name) or register_features(name, encoder)
