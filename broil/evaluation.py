@@ -43,10 +43,28 @@ class PolicyEvaluation:
 def evaluate_policy(mdp: TabularMDP, posterior: RewardPosterior, policy, alpha, lam):
     """Evaluate ``policy`` exactly (occupancy by a sparse solve, risk by ``broil.risk``).
 
-    ``policy`` is (S, A) action probabilities or (S,) integer actions; returns a
-    ``PolicyEvaluation``. ``ValueError`` when ``alpha`` is not in [0, 1), ``lam`` not in
-    [0, 1], ``posterior`` does not fit the MDP's features or ``policy`` is not a policy of
-    it (``TabularMDP.check_policy``).
+    Parameters
+    ----------
+    mdp : TabularMDP
+        S states, A actions, k features.
+    posterior : RewardPosterior
+        m hypotheses over the k weights.
+    policy : array_like
+        (S, A) action probabilities or (S,) integer actions.
+    alpha, lam : float
+        The CVaR tail level in [0, 1) and the weight of the mean in [0, 1].
+
+    Returns
+    -------
+    PolicyEvaluation
+        ``occupancy`` (S, A), ``feature_expectations`` (k,), ``returns`` (m,) and the
+        ``expected_return``, ``cvar``, ``var`` and ``objective`` at (alpha, lam).
+
+    Raises
+    ------
+    ValueError
+        When ``alpha`` is not in [0, 1), ``lam`` not in [0, 1], ``posterior`` does not fit
+        the MDP's features or ``policy`` is not a policy of it (``TabularMDP.check_policy``).
     """
     alpha, lam = check_alpha(alpha), check_lam(lam)
     mdp.check_posterior(posterior)

@@ -154,17 +154,39 @@ def solve_broil(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95
                 tol: float = 1e-6, **solver_options) -> BroilSolution:
     """Exact BROIL policy: maximise ``lam * E[return] + (1 - lam) * CVaR_alpha[return]``.
 
-    lam = 1 is risk-neutral (posterior mean), lam = 0 pure CVaR. ``method``: ``"lp"``
-    solves Eq. 7 with ``solver`` (``"clarabel"``, interior point, or ``"highs"``);
-    ``"colgen"`` runs column generation over deterministic policies (``lp.colgen``) and
-    stops at a certified relative gap ``tol`` (``solution.certified_gap``); ``"auto"``
-    picks column generation for large MDPs (``COLGEN_MIN_STATE_ACTIONS``).
+    Parameters
+    ----------
+    mdp : TabularMDP
+        S states, A actions, k features per state.
+    posterior : RewardPosterior
+        m hypotheses over the k feature weights, with their probabilities.
+    alpha : float
+        CVaR tail level in [0, 1): CVaR averages the worst ``1 - alpha`` of the posterior.
+    lam : float
+        Weight in [0, 1] of the expected return: 1 is risk-neutral, 0 pure CVaR.
+    solver : str
+        ``"clarabel"`` (interior point) or ``"highs"`` (simplex: a vertex), for ``"lp"``.
+    method : str
+        ``"lp"`` solves Eq. 7; ``"colgen"`` runs column generation over deterministic
+        policies (``lp.colgen``) to a certified relative gap ``tol``; ``"auto"`` picks
+        column generation for large MDPs (``COLGEN_MIN_STATE_ACTIONS``).
+    tol : float
+        Column generation's certified relative gap.
 
-    Returns a ``BroilSolution``: ``policy`` and ``occupancy`` (S, A), ``returns`` (m,),
-    and ``objective``, ``cvar``, ``var``, ``expected_return`` computed exactly from the
-    policy. ``ValueError`` for bad input (naming the argument: the MDP, a posterior that
-    does not fit its k features, alpha, lam, solver, method, tol); ``SolverError`` when the
-    solver fails or reports the problem infeasible or unbounded.
+    Returns
+    -------
+    BroilSolution
+        ``policy`` and ``occupancy`` (S, A), ``returns`` (m,), and ``objective``, ``cvar``,
+        ``var``, ``expected_return`` computed exactly from the policy; for column
+        generation also ``certified_gap``, ``iterations`` and ``columns``.
+
+    Raises
+    ------
+    ValueError
+        For bad input, naming the argument (the MDP, a posterior that does not fit its k
+        features, alpha, lam, solver, method, tol).
+    SolverError
+        When the solver fails or reports the problem infeasible or unbounded.
     """
     if choose_method(mdp, method) == "colgen":
         return BroilColumnGeneration(mdp, posterior, alpha, tol=tol).solve(lam)

@@ -52,9 +52,26 @@ def frontier(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
     """Exact BROIL for every lam. With the LP, Eq. 7 is compiled once and re-solved per
     lam; with column generation, each lam starts from the columns of the previous ones.
 
-    ``progress``, if given, is called as ``progress(i, n, solution)`` after each solve.
-    ``lams`` has shape (n,). ``ValueError`` when ``lams`` is empty or a lam is not in
-    [0, 1] (or as ``solve_broil``); ``SolverError`` as ``solve_broil``.
+    Parameters
+    ----------
+    mdp, posterior, alpha, solver, method, tol
+        As ``solve_broil``.
+    lams : array_like
+        (n,) lams in [0, 1].
+    progress : callable or None
+        Called as ``progress(i, n, solution)`` after each solve.
+
+    Returns
+    -------
+    Frontier
+        ``alpha``, ``lams`` (n,) and the n ``BroilSolution``s in the same order.
+
+    Raises
+    ------
+    ValueError
+        When ``lams`` is empty or a lam is not in [0, 1], or as ``solve_broil``.
+    SolverError
+        As ``solve_broil``.
     """
     lams = as_finite_array(lams, "lams", ndim=1)
     if lams.size == 0:

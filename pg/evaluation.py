@@ -147,9 +147,40 @@ def run_policy(path, episodes: int = 20, seed: int = 12345, spec: PosteriorSpec 
 def evaluate(path, episodes: int = 20, seed: int = 12345, spec: PosteriorSpec | None = None,
              env_fn=None, deterministic: bool = False, record_obs: bool = False,
              threads: int | None = DEFAULT_THREADS) -> dict:
-    """Run a saved policy for ``episodes`` seeded episodes and summarise them
-    (``summarize_episodes``) at the run's alpha and lam; with ``record_obs`` also every
-    observation (``observations``, (total steps, obs_dim))."""
+    """Run a saved policy for ``episodes`` seeded episodes and summarise them at the run's
+    alpha and lam.
+
+    Parameters
+    ----------
+    path : path
+        A run directory (its ``policy.pt``) or the policy file itself.
+    episodes : int
+        Episodes to run, seeded from ``seed``.
+    spec : PosteriorSpec or None
+        The posterior to score them under (default: the run's own).
+    env_fn : callable or None
+        Makes one environment instead of ``gym.make(config.env)``.
+    deterministic : bool
+        Act by the mean (or most likely) action instead of sampling.
+    record_obs : bool
+        Also return every observation.
+    threads : int or None
+        torch threads (``pg.threads``).
+
+    Returns
+    -------
+    dict
+        ``summarize_episodes``'s: ``true_return`` (and its ``_std``), the posterior's
+        ``episode_expected_return``, ``episode_cvar``, ``episode_var`` and
+        ``episode_objective`` of the undiscounted episode sums, ``discounted_expected_return``
+        and ``discounted_cvar`` of the discounted ones, ``episodes``, ``alpha``, ``lam``;
+        with ``record_obs`` also ``observations`` (total steps, obs_dim).
+
+    Raises
+    ------
+    ValueError
+        As ``load_policy``: no policy at ``path``, a damaged or foreign file.
+    """
     eps, config, spec = run_policy(path, episodes, seed, spec, env_fn,
                                    deterministic=deterministic, record_obs=record_obs,
                                    threads=threads)

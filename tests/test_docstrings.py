@@ -26,6 +26,8 @@ import pkgutil
 import re
 import warnings
 
+import pytest
+
 PACKAGES = ("broil", "lp", "pg")
 
 #: argument names that hold arrays: their docstring must give a shape (generic names such
@@ -152,3 +154,18 @@ def test_the_heuristics():
     assert problems(shapeless) == ["shape of values"]
     assert problems(silent) == ["ValueError"]
     assert problems(lambda: None) == ["docstring"]
+
+
+#: the entry points a user calls first: their docstrings have numpy-style sections (the
+#: project's one style, ``docstring_style: numpy`` in mkdocs.yml), which the API reference
+#: renders as tables
+ENTRY_POINTS = ("lp.solve_broil", "lp.frontier", "broil.evaluate_policy",
+                "broil.sample_posterior", "pg.train", "pg.evaluate")
+
+
+@pytest.mark.parametrize("name", ENTRY_POINTS)
+def test_an_entry_point_has_parameters_and_returns_sections(name):
+    module, attr = name.rsplit(".", 1)
+    doc = inspect.getdoc(getattr(importlib.import_module(module), attr))
+    for section in ("Parameters", "Returns"):
+        assert f"\n{section}\n{'-' * len(section)}\n" in doc, (name, section)
