@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from broil import risk
+from broil import risk as risk_measures
 from broil._validation import check_alpha, check_lam
 from broil.mdp import TabularMDP
 from broil.posterior import RewardPosterior
@@ -18,7 +18,9 @@ class PolicyEvaluation:
 
     ``policy`` and ``occupancy`` have shape (S, A), ``feature_expectations`` (k,),
     ``returns`` (m,): ``returns[i]`` is the discounted return under hypothesis i (not
-    rescaled by 1-gamma); ``objective = lam * expected_return + (1 - lam) * cvar``.
+    rescaled by 1-gamma); ``objective = lam * expected_return + (1 - lam) * cvar``, or with
+    ``risk == "erm"`` ``lam * expected_return + (1 - lam) * erm`` (the entropic risk at
+    ``beta``; the CVaR and VaR at alpha are still reported).
     """
 
     policy: np.ndarray  # (S, A)
@@ -31,16 +33,23 @@ class PolicyEvaluation:
     objective: float
     alpha: float
     lam: float
+    risk: str = "cvar"
+    beta: float | None = None
+    erm: float | None = None
 
     def summary(self) -> dict:
-        """The scalar fields, for tables and JSON."""
-        return {
+        """The scalar fields, for tables and JSON (the entropic risk's with ``risk="erm"``)."""
+        out = {
             "alpha": self.alpha, "lam": self.lam, "expected_return": self.expected_return,
             "cvar": self.cvar, "var": self.var, "objective": self.objective,
         }
+        if self.risk == "erm":
+            out |= {"risk": self.risk, "beta": self.beta, "erm": self.erm}
+        return out
 
 
-def evaluate_policy(mdp: TabularMDP, posterior: RewardPosterior, policy, alpha, lam):
+def evaluate_policy(mdp: TabularMDP, posterior: RewardPosterior, policy, alpha, lam,
+                    risk: str = "cvar", beta: float | None = None):
     """Evaluate ``policy`` exactly (occupancy by a sparse solve, risk by ``broil.risk``).
 
     Parameters
@@ -53,6 +62,11 @@ def evaluate_policy(mdp: TabularMDP, posterior: RewardPosterior, policy, alpha, 
         (S, A) action probabilities or (S,) integer actions.
     alpha, lam : float
         The CVaR tail level in [0, 1) and the weight of the mean in [0, 1].
+    risk : str
+        ``"cvar"`` (the objective mixes the CVaR at alpha) or ``"erm"`` (the entropic risk
+        at ``beta``), ``broil.risk.RISKS``.
+    beta : float or None
+        The entropic risk's aversion, > 0 (``risk="erm"`` only).
 
     Returns
     -------
@@ -64,17 +78,23 @@ def evaluate_policy(mdp: TabularMDP, posterior: RewardPosterior, policy, alpha, 
     ------
     ValueError
         When ``alpha`` is not in [0, 1), ``lam`` not in [0, 1], ``posterior`` does not fit
-        the MDP's features or ``policy`` is not a policy of it (``TabularMDP.check_policy``).
+        the MDP's features or ``policy`` is not a policy of it (``TabularMDP.check_policy``),
+        ``risk`` is not one of ``broil.risk.RISKS`` or beta not > 0 (``risk="erm"``).
     """
     alpha, lam = check_alpha(alpha), check_lam(lam)
+    if risk == "erm" and beta is None:
+        raise ValueError("beta (the entropic risk's aversion) is needed with risk='erm'")
     mdp.check_posterior(posterior)
     pi = mdp.check_policy(policy)
     u = mdp.occupancy(pi)
     mu = mdp.feature_expectations(occupancy=u)
     psi = posterior.returns(mu)
     return PolicyEvaluation(policy=pi, occupancy=u, feature_expectations=mu, returns=psi,
-                            **risk.summary(psi, posterior.probs, alpha, lam),
-                            alpha=alpha, lam=lam)
+                            **risk_measures.summary(psi, posterior.probs, alpha, lam,
+                                                    risk=risk,
+                                                    beta=1.0 if beta is None else beta),
+                            alpha=alpha, lam=lam, risk=risk,
+                            beta=None if risk == "cvar" else float(beta))
 
 
 #: the normal quantile of a two-sided 95% interval
@@ -121,10 +141,10 @@ def monte_carlo_summary(feature_sums, posterior: RewardPosterior, alpha, lam) ->
                          f"k={posterior.k}")
     per_episode = sums @ posterior.weights.T  # (E, m)
     psi = per_episode.mean(axis=0)
-    out = dict(risk.summary(psi, posterior.probs, alpha, lam))
-    directions = {"objective": risk.broil_weights(psi, posterior.probs, alpha, lam),
+    out = dict(risk_measures.summary(psi, posterior.probs, alpha, lam))
+    directions = {"objective": risk_measures.broil_weights(psi, posterior.probs, alpha, lam),
                   "expected_return": posterior.probs,
-                  "cvar": risk.broil_weights(psi, posterior.probs, alpha, 0.0)}
+                  "cvar": risk_measures.broil_weights(psi, posterior.probs, alpha, 0.0)}
     for name, c in directions.items():
         sd = float(np.std(per_episode @ c, ddof=1))
         out[f"{name}_half_width"] = Z_95 * sd / np.sqrt(sums.shape[0])

@@ -17,16 +17,37 @@ atom: the smallest x with ``P(X <= x) >= t``. This equals the Rockafellar-Uryase
 The BROIL objective ``lam * E[X] + (1 - lam) * CVaR_alpha[X]`` is linear in the values for
 a fixed ordering, with (super)gradient ``c = lam * p + (1 - lam) * q`` (``broil_weights``).
 Every function sorts once: O(m log m).
+
+The entropic risk measure (``risk="erm"``) with aversion ``beta > 0`` is
+
+    ERM_beta[X] = -(1 / beta) log sum_i p_i exp(-beta x_i),
+
+the mean as beta -> 0 and the minimum over the support as beta -> infinity; it is smooth
+and concave in the values, with gradient the tilted probabilities
+``w_i = p_i exp(-beta x_i) / sum_j p_j exp(-beta x_j)`` (``erm_weights``). Both are
+computed about the support's minimum (log-sum-exp), so returns of any scale and large beta
+stay finite. ``broil_weights``, ``broil_objective`` and ``summary`` take ``risk`` (one of
+``RISKS``) and ``beta``: BROIL's mixture ``lam * E + (1 - lam) * risk`` is the same for both.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from broil._validation import as_finite_array, check_alpha, check_lam, check_probabilities
+from broil._validation import (
+    as_finite_array,
+    check_alpha,
+    check_lam,
+    check_positive,
+    check_probabilities,
+)
 
-__all__ = ["var", "cvar", "broil_objective", "broil_weights", "broil_mixture", "summary",
-           "tail_weights", "project_to_envelope"]
+__all__ = ["var", "cvar", "erm", "erm_weights", "broil_objective", "broil_weights",
+           "broil_mixture", "summary", "tail_weights", "project_to_envelope", "RISKS"]
+
+#: the risk measures BROIL mixes with the mean: CVaR at a tail level alpha, entropic risk
+#: at an aversion beta
+RISKS = ("cvar", "erm")
 
 # cumulative sums are compared against the tail mass with this slack, so that a boundary
 # that is exact in decimal (p = 0.05, alpha = 0.95) is not missed by float rounding
@@ -100,6 +121,77 @@ def tail_weights(values, probs=None, alpha=0.95):
     return q
 
 
+def check_beta(beta) -> float:
+    """The entropic risk's aversion: a finite number > 0; ``ValueError`` naming it."""
+    return check_positive(beta, "beta (the entropic risk's aversion)")
+
+
+def check_risk(risk: str) -> str:
+    """One of ``RISKS``; ``ValueError`` naming the choices."""
+    if risk not in RISKS:
+        raise ValueError(f"risk must be one of {RISKS}, got {risk!r}")
+    return risk
+
+
+def _tilted(values, probs, beta):
+    """``(low, log_mass, z)``: the support's minimum (...,), ``log sum_i p_i exp(-beta
+    (x_i - low))`` (...,) and the unnormalised tilted weights ``p_i exp(-beta (x_i -
+    low))`` (..., m), every exponent <= 0 on the support (atoms of probability 0 get 0)."""
+    support = probs > 0
+    low = np.min(np.where(support, values, np.inf), axis=-1)
+    gap = np.where(support, values - low[..., None], 0.0)
+    z = np.where(support, probs * np.exp(-beta * gap), 0.0)
+    # near the mean (small beta * gap) log1p of the expm1 sum keeps the digits that
+    # log(sum z), a number close to 1, would lose
+    near = np.sum(np.where(support, probs * np.expm1(-beta * gap), 0.0), axis=-1)  # mass - 1
+    log_mass = np.where(near > -0.5, np.log1p(np.maximum(near, -0.5)), np.log(z.sum(axis=-1)))
+    return low, log_mass, z
+
+
+def erm(values, probs=None, beta=1.0):
+    """The entropic risk ``-(1 / beta) log sum_i p_i exp(-beta x_i)`` of the returns.
+
+    ``values`` (..., m), ``probs`` (m,) (uniform when None); returns shape
+    ``values.shape[:-1]`` (a float for 1-D ``values``). Between the minimum over the
+    support and the mean; ``ERM(x + c) = ERM(x) + c``. ``ValueError`` as ``var``, or when
+    ``beta`` is not a finite number > 0.
+    """
+    values, probs, _ = _prepare(values, probs, 0.0)
+    beta = check_beta(beta)
+    low, log_mass, _ = _tilted(values, probs, beta)
+    return _scalar(low - log_mass / beta)
+
+
+def erm_weights(values, probs=None, beta=1.0):
+    """The gradient of ``erm`` in the values (shape of ``values``, (..., m)): the tilted
+    probabilities ``p_i exp(-beta x_i) / sum_j p_j exp(-beta x_j)``, summing to 1 and
+    putting more weight on the worse atoms. ``ValueError`` as ``erm``."""
+    values, probs, _ = _prepare(values, probs, 0.0)
+    beta = check_beta(beta)
+    _, _, z = _tilted(values, probs, beta)
+    return z / z.sum(axis=-1, keepdims=True)
+
+
+def _risk_weights(values, probs, alpha, risk, beta):
+    """The weights of the risk term (shape of ``values``): CVaR's tail weights q or the
+    entropic risk's tilted probabilities."""
+    if risk == "erm":
+        _, _, z = _tilted(values, probs, beta)
+        return z / z.sum(axis=-1, keepdims=True)
+    order, _, weights, _ = _sorted_tail(values, probs, alpha)
+    q = np.empty_like(weights)
+    np.put_along_axis(q, order, weights, axis=-1)
+    return q
+
+
+def _risk_inputs(values, probs, alpha, lam, risk, beta):
+    """The checked arguments of the BROIL functions; beta is checked for ERM only."""
+    lam = check_lam(lam)
+    risk = check_risk(risk)
+    values, probs, alpha = _prepare(values, probs, alpha)
+    return values, probs, alpha, lam, risk, (check_beta(beta) if risk == "erm" else beta)
+
+
 def broil_mixture(mean_part, cvar_part, lam):
     """``lam * mean_part + (1 - lam) * cvar_part``: the one place BROIL's lam mixes the
     risk-neutral and the CVaR term (numbers, or weight vectors such as p and q, shape (m,)).
@@ -107,48 +199,59 @@ def broil_mixture(mean_part, cvar_part, lam):
     return lam * mean_part + (1.0 - lam) * cvar_part
 
 
-def broil_weights(values, probs=None, alpha=0.95, lam=0.5):
-    """Weights c with ``broil_objective == sum(c * values)``; a supergradient in values.
+def broil_weights(values, probs=None, alpha=0.95, lam=0.5, risk="cvar", beta=1.0):
+    """Weights c of the BROIL objective's (super)gradient in the values.
 
     ``c = lam * p + (1 - lam) * q`` with q the exact CVaR tail weights (the boundary atom
-    gets only its share of the tail, unlike Eq. 9 of the paper). ``values`` (..., m),
+    gets only its share of the tail, unlike Eq. 9 of the paper), so that
+    ``broil_objective == sum(c * values)``; with ``risk="erm"`` q is ``erm_weights`` (the
+    gradient of a smooth objective, not a decomposition of its value). ``values`` (..., m),
     ``probs`` (m,); c has the shape of ``values``. ``ValueError`` as ``var``, or when
-    ``lam`` is not in [0, 1].
+    ``lam`` is not in [0, 1], ``risk`` not one of ``RISKS`` or beta not > 0 (ERM).
     """
-    lam = check_lam(lam)
-    values, probs, alpha = _prepare(values, probs, alpha)
-    order, _, weights, _ = _sorted_tail(values, probs, alpha)
-    q = np.empty_like(weights)
-    np.put_along_axis(q, order, weights, axis=-1)
-    return broil_mixture(probs, q, lam)
+    values, probs, alpha, lam, risk, beta = _risk_inputs(values, probs, alpha, lam, risk,
+                                                         beta)
+    return broil_mixture(probs, _risk_weights(values, probs, alpha, risk, beta), lam)
 
 
-def broil_objective(values, probs=None, alpha=0.95, lam=0.5):
-    """``lam * E[values] + (1 - lam) * CVaR_alpha[values]``; lam = 1 is risk-neutral.
+def broil_objective(values, probs=None, alpha=0.95, lam=0.5, risk="cvar", beta=1.0):
+    """``lam * E[values] + (1 - lam) * CVaR_alpha[values]`` (``risk="erm"``: ``ERM_beta``
+    in place of the CVaR); lam = 1 is risk-neutral.
 
     ``values`` (..., m), ``probs`` (m,); returns shape ``values.shape[:-1]`` (a float for
     1-D ``values``). ``ValueError`` as ``broil_weights``.
     """
-    lam = check_lam(lam)
-    values, probs, alpha = _prepare(values, probs, alpha)
-    _, sorted_values, weights, _ = _sorted_tail(values, probs, alpha)
+    values, probs, alpha, lam, risk, beta = _risk_inputs(values, probs, alpha, lam, risk,
+                                                         beta)
     mean = values @ probs
+    if risk == "erm":
+        low, log_mass, _ = _tilted(values, probs, beta)
+        return _scalar(broil_mixture(mean, low - log_mass / beta, lam))
+    _, sorted_values, weights, _ = _sorted_tail(values, probs, alpha)
     return _scalar(broil_mixture(mean, np.sum(weights * sorted_values, axis=-1), lam))
 
 
-def summary(values, probs=None, alpha=0.95, lam=0.5) -> dict:
+def summary(values, probs=None, alpha=0.95, lam=0.5, risk="cvar", beta=1.0) -> dict:
     """``{"expected_return", "cvar", "var", "objective"}`` of the returns ``values``
     (shape ``(m,)``, or ``(..., m)`` for arrays of summaries), from one sort: what every
-    report of a policy's risk (exact, per training batch, per evaluation) shows.
-    ``probs`` (m,); ``ValueError`` as ``broil_weights``."""
-    lam = check_lam(lam)
-    values, probs, alpha = _prepare(values, probs, alpha)
+    report of a policy's risk (exact, per training batch, per evaluation) shows. With
+    ``risk="erm"`` also ``"erm"``, and the objective is ``lam * E + (1 - lam) * ERM_beta``
+    (the CVaR and VaR at alpha are still reported). ``probs`` (m,); ``ValueError`` as
+    ``broil_weights``."""
+    values, probs, alpha, lam, risk, beta = _risk_inputs(values, probs, alpha, lam, risk,
+                                                         beta)
     _, sorted_values, weights, value_at_risk = _sorted_tail(values, probs, alpha)
     mean = values @ probs
     tail_mean = np.sum(weights * sorted_values, axis=-1)
-    return {"expected_return": _scalar(mean), "cvar": _scalar(tail_mean),
-            "var": _scalar(value_at_risk), "objective": _scalar(broil_mixture(mean, tail_mean,
-                                                                             lam))}
+    out = {"expected_return": _scalar(mean), "cvar": _scalar(tail_mean),
+           "var": _scalar(value_at_risk), "objective": _scalar(broil_mixture(mean, tail_mean,
+                                                                            lam))}
+    if risk == "erm":
+        low, log_mass, _ = _tilted(values, probs, beta)
+        entropic = low - log_mass / beta
+        out |= {"erm": _scalar(entropic), "objective": _scalar(broil_mixture(mean, entropic,
+                                                                            lam))}
+    return out
 
 
 def project_to_envelope(y, probs, alpha):

@@ -11,6 +11,11 @@ row at k + 2 nonzeros instead of S*A, so the LP stays sparse for large posterior
 The policy is recovered as pi(a|s) = u(s,a) / sum_a u(s,a) (Eq. 5), then evaluated
 exactly: ``objective``, ``cvar``, ``var`` and ``returns`` come from that policy, not
 from the solver's sigma (which is arbitrary at lam = 1).
+
+With the entropic risk in place of the CVaR (``risk="erm"``, ``BroilERM``) the objective
+``lam * p^T psi - (1 - lam) / beta * log sum_i p_i exp(-beta psi_i)`` is concave in the
+occupancy (psi is linear in it): an exponential-cone program over the same polytope, which
+cvxpy hands to Clarabel.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ import scipy.sparse as sp
 from broil import RewardPosterior, TabularMDP
 from broil._validation import check_alpha, check_lam
 from broil.evaluation import evaluate_policy
-from broil.risk import broil_mixture
+from broil.risk import RISKS, broil_mixture, check_beta
 from lp.colgen import BroilColumnGeneration
 from lp.solution import BroilSolution, SolverError, check_mdp, check_problem
 
@@ -129,6 +134,60 @@ class BroilLP:
         )
 
 
+class BroilERM:
+    """ERM-BROIL, ``max lam E[psi] + (1 - lam) ERM_beta[psi]`` over occupancies, compiled
+    once for an (mdp, posterior, beta); ``solve(lam)`` re-solves it (lam and 1 - lam are
+    cvxpy Parameters: the problem is DPP). Atoms of probability 0 play no role. ``alpha``
+    is only the tail level at which the solution's CVaR is reported. ``ValueError`` as
+    ``BroilLP``, or when beta is not > 0 or ``solver`` is not Clarabel (HiGHS has no
+    exponential cone)."""
+
+    def __init__(self, mdp: TabularMDP, posterior: RewardPosterior, beta: float,
+                 alpha: float = 0.95, solver: str = "clarabel"):
+        check_problem(mdp, posterior)
+        self.mdp, self.posterior = mdp, posterior
+        self.beta, self.alpha = check_beta(beta), check_alpha(alpha)
+        self.solver = _check_solver(solver)
+        if self.solver != "clarabel":
+            raise ValueError(f"risk 'erm' needs solver 'clarabel' (an exponential cone), got "
+                             f"{solver!r}")
+        start = time.perf_counter()
+        self.lam = cp.Parameter(nonneg=True, value=0.5, name="lam")
+        self.risk_weight = cp.Parameter(nonneg=True, value=0.5, name="one_minus_lam")
+        u, mu, polytope = occupancy_polytope(mdp)
+        support = posterior.probs > 0
+        W, p = posterior.weights[support], posterior.probs[support]
+        psi = W @ mu
+        # ERM = -(1 / beta) log sum_i p_i exp(-beta psi_i), as one log-sum-exp
+        entropic = -cp.log_sum_exp(np.log(p) - self.beta * psi) / self.beta
+        self.problem = cp.Problem(cp.Maximize(self.lam * (p @ psi)
+                                              + self.risk_weight * entropic), polytope)
+        self.u = u
+        self.build_time = time.perf_counter() - start
+
+    def solve(self, lam: float, **solver_options) -> BroilSolution:
+        """Re-solve at ``lam``; the policy comes from the occupancy (Eq. 5) and is evaluated
+        exactly (``evaluate_policy(..., risk="erm", beta=...)``). ``ValueError`` when ``lam``
+        is not in [0, 1]; ``SolverError`` when Clarabel fails or does not report an optimum."""
+        lam = check_lam(lam)
+        self.lam.value, self.risk_weight.value = lam, 1.0 - lam
+        start = time.perf_counter()
+        try:
+            self.problem.solve(solver=cp.CLARABEL, **solver_options)
+        except cp.error.SolverError as exc:
+            raise SolverError(f"clarabel failed on the ERM-BROIL program: {exc}") from exc
+        solve_time = time.perf_counter() - start
+        check_status(self.problem, self.solver)
+        policy = self.mdp.policy_from_occupancy(self.u.value)
+        exact = evaluate_policy(self.mdp, self.posterior, policy, self.alpha, lam,
+                                risk="erm", beta=self.beta)
+        return BroilSolution(
+            **exact.__dict__,
+            lp_objective=float(self.problem.value), status=self.problem.status,
+            solver=self.solver, build_time=self.build_time, solve_time=solve_time,
+        )
+
+
 METHODS = ("auto", "lp", "colgen")
 #: ``method="auto"`` uses column generation from this many state-action pairs up
 #: (benchmarks/lp_scaling.py: the LP is faster on 20 x 20 gridworlds, column generation
@@ -151,7 +210,8 @@ def choose_method(mdp: TabularMDP, method: str) -> str:
 
 def solve_broil(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
                 lam: float = 0.5, solver: str = "clarabel", method: str = "auto",
-                tol: float = 1e-6, **solver_options) -> BroilSolution:
+                tol: float = 1e-6, risk: str = "cvar", beta: float = 1.0,
+                **solver_options) -> BroilSolution:
     """Exact BROIL policy: maximise ``lam * E[return] + (1 - lam) * CVaR_alpha[return]``.
 
     Parameters
@@ -172,6 +232,12 @@ def solve_broil(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95
         column generation for large MDPs (``COLGEN_MIN_STATE_ACTIONS``).
     tol : float
         Column generation's certified relative gap.
+    risk : str
+        ``"cvar"`` (Eq. 7) or ``"erm"``: the entropic risk at ``beta`` in place of the CVaR,
+        an exponential-cone program (``BroilERM``; Clarabel, ``method`` "auto" or "lp").
+    beta : float
+        The entropic risk's aversion, > 0 (``risk="erm"``); ``alpha`` then only sets the
+        tail level of the CVaR the solution reports.
 
     Returns
     -------
@@ -188,6 +254,12 @@ def solve_broil(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95
     SolverError
         When the solver fails or reports the problem infeasible or unbounded.
     """
+    if risk not in RISKS:
+        raise ValueError(f"risk must be one of {RISKS}, got {risk!r}")
+    if risk == "erm":
+        if method == "colgen":
+            raise ValueError("method 'colgen' solves risk 'cvar' only; use 'lp' or 'auto'")
+        return BroilERM(mdp, posterior, beta, alpha, solver).solve(lam, **solver_options)
     if choose_method(mdp, method) == "colgen":
         return BroilColumnGeneration(mdp, posterior, alpha, tol=tol).solve(lam)
     return BroilLP(mdp, posterior, alpha, solver).solve(lam, **solver_options)

@@ -10,7 +10,8 @@ from broil import RewardPosterior, TabularMDP
 from broil._validation import as_finite_array, check_lam
 from broil.choices import DEFAULT_LAMS, DENSE_LAMS
 from broil.evaluation import PolicyEvaluation, evaluate_policy
-from lp.broil_lp import BroilLP, choose_method, solve_maxmin
+from broil.risk import RISKS
+from lp.broil_lp import BroilERM, BroilLP, choose_method, solve_maxmin
 from lp.colgen import BroilColumnGeneration
 from lp.solution import BroilSolution
 
@@ -48,13 +49,15 @@ class Frontier:
 
 def frontier(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
              lams=DEFAULT_LAMS, solver: str = "clarabel", progress=None,
-             method: str = "auto", tol: float = 1e-6) -> Frontier:
+             method: str = "auto", tol: float = 1e-6, risk: str = "cvar",
+             beta: float = 1.0) -> Frontier:
     """Exact BROIL for every lam. With the LP, Eq. 7 is compiled once and re-solved per
-    lam; with column generation, each lam starts from the columns of the previous ones.
+    lam; with column generation, each lam starts from the columns of the previous ones;
+    with ``risk="erm"`` the exponential-cone program (``BroilERM``) is compiled once.
 
     Parameters
     ----------
-    mdp, posterior, alpha, solver, method, tol
+    mdp, posterior, alpha, solver, method, tol, risk, beta
         As ``solve_broil``.
     lams : array_like
         (n,) lams in [0, 1].
@@ -78,7 +81,13 @@ def frontier(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
         raise ValueError("lams must not be empty")
     for lam in lams:
         check_lam(lam)
-    if choose_method(mdp, method) == "colgen":
+    if risk not in RISKS:
+        raise ValueError(f"risk must be one of {RISKS}, got {risk!r}")
+    if risk == "erm":
+        if method == "colgen":
+            raise ValueError("method 'colgen' solves risk 'cvar' only; use 'lp' or 'auto'")
+        problem = BroilERM(mdp, posterior, beta, alpha, solver)
+    elif choose_method(mdp, method) == "colgen":
         problem = BroilColumnGeneration(mdp, posterior, alpha, tol=tol)
     else:
         problem = BroilLP(mdp, posterior, alpha, solver)

@@ -583,7 +583,8 @@ def test_the_exact_commands_run_without_torch(tmp_path):
              "main(['frontier', '--env', 'lava', '--lams', '0,1', '--out', out + '/front'])\n"
              "print('heavy', [m for m in ('torch', 'mujoco') if m in sys.modules])\n")
     result = subprocess.run([sys.executable, "-c", probe, str(tmp_path)], capture_output=True,
-                            text=True, check=True, cwd=tmp_path)
+                            text=True, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-2000:]
     assert result.stdout.strip().endswith("heavy []"), result.stdout[-500:]
     assert (tmp_path / "lp" / "solution.json").exists()
     message = subprocess.run(

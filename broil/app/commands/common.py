@@ -11,6 +11,7 @@ from pathlib import Path
 
 from broil._validation import check_alpha, check_lam
 from broil.choices import TABULAR_ENV_NAMES
+from broil.risk import check_beta
 from pg.threads import DEFAULT_THREADS
 
 # A command's module imports at its top only what its parser needs (broil.choices, the
@@ -138,6 +139,11 @@ def alpha_arg(text: str) -> float:
 def lam_arg(text: str) -> float:
     """argparse ``type`` of a lam in [0, 1]."""
     return _checked(check_lam, text)
+
+
+def beta_arg(text: str) -> float:
+    """argparse ``type`` of the entropic risk's aversion beta > 0."""
+    return _checked(check_beta, text)
 
 
 def _checked_list(check, text: str) -> list[float]:

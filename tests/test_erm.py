@@ -1,0 +1,200 @@
+"""The entropic risk measure (broil.risk.erm) and ERM-BROIL, exact (lp, risk="erm").
+
+The values are checked by hand (two and three atoms, the formula written out with math),
+by the measure's properties (its limits in beta, translation equivariance, monotonicity,
+between the minimum and the mean), its weights by finite differences, and the exact solver
+against a second algorithm: the optimum over mixtures of the MDP's deterministic policies
+(every occupancy is one), found by SLSQP on the simplex, where the objective is concave.
+"""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from helpers import random_instance
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.optimize import minimize
+
+from broil import risk
+from broil.evaluation import evaluate_policy
+from lp import solve_broil
+
+
+def test_two_and_three_atoms_by_hand():
+    assert risk.erm([1.0, 3.0], [0.5, 0.5], beta=1.0) == pytest.approx(
+        -math.log(0.5 * math.exp(-1.0) + 0.5 * math.exp(-3.0)), rel=1e-14)
+    by_hand = -0.5 * math.log(0.2 * math.exp(0.0) + 0.3 * math.exp(-2.0)
+                              + 0.5 * math.exp(-4.0))
+    assert risk.erm([0.0, 1.0, 2.0], [0.2, 0.3, 0.5], beta=2.0) == pytest.approx(by_hand,
+                                                                                rel=1e-14)
+    # batch axes: one value per row
+    assert np.allclose(risk.erm(np.array([[1.0, 3.0], [2.0, 2.0]]), [0.5, 0.5], 1.0),
+                       [risk.erm([1.0, 3.0], [0.5, 0.5], 1.0), 2.0])
+
+
+def test_the_limits_in_beta_are_the_mean_and_the_minimum():
+    x, p = np.array([-1.0, 0.5, 4.0]), np.array([0.1, 0.6, 0.3])
+    assert risk.erm(x, p, beta=1e-9) == pytest.approx(x @ p, abs=1e-8)
+    # ERM_beta - min = -(1/beta) log(p_min + ...) in [0, log(1/p_min) / beta]
+    high = risk.erm(x, p, beta=1e4)
+    assert x.min() <= high <= x.min() + math.log(1 / 0.1) / 1e4 + 1e-15
+
+
+def test_atoms_of_probability_zero_play_no_role():
+    assert risk.erm([-1000.0, 1.0, 3.0], [0.0, 0.5, 0.5], beta=50.0) == pytest.approx(
+        risk.erm([1.0, 3.0], [0.5, 0.5], beta=50.0), rel=1e-14)
+    assert risk.erm_weights([-1000.0, 1.0], [0.0, 1.0], beta=5.0).tolist() == [0.0, 1.0]
+
+
+def test_large_returns_and_beta_stay_finite():
+    x = np.array([1e4, 1e4 + 1.0, 2e4])
+    value = risk.erm(x, [0.5, 0.25, 0.25], beta=100.0)
+    # only the two lowest atoms matter: 1e4 - log(0.5 + 0.25 e^-100) / 100
+    assert value == pytest.approx(1e4 - math.log(0.5 + 0.25 * math.exp(-100.0)) / 100.0,
+                                  rel=1e-15)
+    weights = risk.erm_weights(x, [0.5, 0.25, 0.25], beta=100.0)
+    assert np.all(np.isfinite(weights)) and weights[0] == pytest.approx(1.0)
+
+
+atoms = st.lists(st.floats(-100, 100), min_size=1, max_size=6)
+
+
+@settings(max_examples=60, deadline=None, derandomize=True, database=None)
+@given(atoms, st.integers(0, 10_000), st.floats(0.01, 10.0), st.floats(-50, 50))
+def test_properties(values, seed, beta, shift):
+    """Between the minimum and the mean, translation equivariant, monotone."""
+    x = np.array(values)
+    p = np.random.default_rng(seed).dirichlet(np.ones(x.size))
+    value = risk.erm(x, p, beta)
+    scale = 1e-9 * max(1.0, np.abs(x).max())
+    assert x.min() - scale <= value <= x @ p + scale
+    assert risk.erm(x + shift, p, beta) == pytest.approx(value + shift, abs=1e-9 * (
+        1.0 + abs(shift) + np.abs(x).max()))
+    assert risk.erm(x + np.abs(x) + 1.0, p, beta) >= value - scale  # a better X everywhere
+
+
+@settings(max_examples=30, deadline=None, derandomize=True, database=None)
+@given(st.lists(st.floats(-5, 5), min_size=2, max_size=5), st.integers(0, 10_000),
+       st.sampled_from([0.1, 1.0, 5.0]))
+def test_the_weights_are_the_gradient(values, seed, beta):
+    x = np.array(values)
+    p = np.random.default_rng(seed).dirichlet(np.ones(x.size))
+    w = risk.erm_weights(x, p, beta)
+    assert w.sum() == pytest.approx(1.0) and np.all(w >= 0)
+    h = 1e-6
+    numeric = [(risk.erm(x + h * e, p, beta) - risk.erm(x - h * e, p, beta)) / (2 * h)
+               for e in np.eye(x.size)]
+    assert np.allclose(w, numeric, atol=1e-7)
+
+
+def test_the_broil_functions_mix_it_with_the_mean():
+    x, p = np.array([1.0, 3.0, -2.0]), np.array([0.3, 0.5, 0.2])
+    for lam in (0.0, 0.3, 1.0):
+        objective = risk.broil_objective(x, p, lam=lam, risk="erm", beta=2.0)
+        assert objective == pytest.approx(lam * (x @ p) + (1 - lam) * risk.erm(x, p, 2.0))
+        c = risk.broil_weights(x, p, lam=lam, risk="erm", beta=2.0)
+        assert np.allclose(c, lam * p + (1 - lam) * risk.erm_weights(x, p, 2.0))
+        report = risk.summary(x, p, alpha=0.9, lam=lam, risk="erm", beta=2.0)
+        assert report["objective"] == pytest.approx(objective)
+        assert report["cvar"] == risk.cvar(x, p, 0.9)  # still reported
+    assert risk.summary(x, p) == risk.summary(x, p, risk="cvar", beta=-1.0)  # beta unused
+
+
+@pytest.mark.parametrize("beta", [0.0, -1.0, float("nan"), float("inf")])
+def test_a_bad_beta_is_refused_by_name(beta):
+    with pytest.raises(ValueError, match="beta"):
+        risk.erm([1.0, 2.0], beta=beta)
+    with pytest.raises(ValueError, match="beta"):
+        risk.broil_objective([1.0, 2.0], risk="erm", beta=beta)
+    with pytest.raises(ValueError, match="risk must be one of"):
+        risk.summary([1.0, 2.0], risk="entropic")
+
+
+def brute_force(mdp, posterior, lam, beta):
+    """The ERM-BROIL optimum over mixtures of the A^S deterministic policies: each one's
+    returns psi_j, then SLSQP over the simplex of mixture weights (the objective is concave
+    in them, so its local optimum is the global one)."""
+    columns = []
+    for actions in itertools.product(range(mdp.n_actions), repeat=mdp.n_states):
+        policy = np.eye(mdp.n_actions)[list(actions)]
+        columns.append(posterior.returns(mdp.feature_expectations(policy)))
+    psi = np.array(columns).T  # (m, J)
+    p = posterior.probs
+
+    def negative(weights):
+        returns = psi @ weights
+        return -(lam * (returns @ p) + (1 - lam) * risk.erm(returns, p, beta))
+
+    J = psi.shape[1]
+    best = min((minimize(negative, start, method="SLSQP", bounds=[(0, 1)] * J,
+                         constraints=[{"type": "eq", "fun": lambda w: w.sum() - 1.0}],
+                         options={"ftol": 1e-14, "maxiter": 1000})
+                for start in (np.full(J, 1 / J), np.eye(J)[np.argmin([negative(e) for e in
+                                                                       np.eye(J)])])),
+               key=lambda r: r.fun)
+    return -best.fun
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+@pytest.mark.parametrize("lam, beta", [(0.0, 0.5), (0.0, 5.0), (0.5, 1.0), (0.9, 3.0)])
+def test_the_exact_program_matches_the_mixtures_of_deterministic_policies(seed, lam, beta):
+    mdp, post = random_instance(3, 2, 2, 5, seed)
+    solution = solve_broil(mdp, post, lam=lam, risk="erm", beta=beta)
+    expected = brute_force(mdp, post, lam, beta)
+    assert solution.objective == pytest.approx(expected, rel=1e-6, abs=1e-8)
+    # the reported objective is the policy's own, re-evaluated exactly
+    again = evaluate_policy(mdp, post, solution.policy, 0.95, lam, risk="erm", beta=beta)
+    assert again.objective == pytest.approx(solution.objective, rel=1e-12)
+    assert solution.erm == pytest.approx(risk.erm(solution.returns, post.probs, beta))
+    assert solution.summary()["risk"] == "erm" and solution.summary()["beta"] == beta
+
+
+def test_the_exact_program_refuses_what_it_cannot_do():
+    mdp, post = random_instance(3, 2, 2, 5, 0)
+    with pytest.raises(ValueError, match="clarabel"):
+        solve_broil(mdp, post, risk="erm", solver="highs")
+    with pytest.raises(ValueError, match="colgen"):
+        solve_broil(mdp, post, risk="erm", method="colgen")
+    with pytest.raises(ValueError, match="beta"):
+        solve_broil(mdp, post, risk="erm", beta=0.0)
+    with pytest.raises(ValueError, match="risk must be one of"):
+        solve_broil(mdp, post, risk="evar")
+    with pytest.raises(ValueError, match="beta"):
+        evaluate_policy(mdp, post, np.full((3, 2), 0.5), 0.95, 0.5, risk="erm")
+
+
+def test_the_erm_frontier_is_each_lams_solution():
+    """One compiled program re-solved per lam gives each lam's own solve, and the
+    objective at lam = 1 is the risk-neutral optimum, whatever beta."""
+    from broil.envs import lava_corridor
+    from lp import frontier
+
+    env = lava_corridor()
+    front = frontier(env.mdp, env.posterior, lams=[0.0, 0.5, 1.0], risk="erm", beta=0.2)
+    for lam, solution in zip(front.lams, front.solutions, strict=True):
+        alone = solve_broil(env.mdp, env.posterior, lam=float(lam), risk="erm", beta=0.2)
+        assert solution.objective == pytest.approx(alone.objective, rel=1e-6)
+    neutral = solve_broil(env.mdp, env.posterior, lam=1.0)
+    assert front.solutions[-1].objective == pytest.approx(neutral.objective, rel=1e-6)
+    erm = [s.erm for s in front.solutions]
+    assert erm[0] >= erm[1] - 1e-6 >= erm[2] - 2e-6  # more weight on the mean, less ERM
+
+
+def test_broil_lp_solves_the_entropic_objective(tmp_path, capsys):
+    """``broil lp --risk erm --beta B`` prints and saves the ERM-BROIL solution."""
+    import json
+
+    from broil.app.cli import main
+    from broil.envs import lava_corridor
+
+    assert main(["lp", "--env", "lava", "--risk", "erm", "--beta", "0.5", "--lam", "0.3",
+                 "--out", str(tmp_path)]) == 0
+    saved = json.loads((tmp_path / "solution.json").read_text())
+    env = lava_corridor()
+    expected = solve_broil(env.mdp, env.posterior, lam=0.3, risk="erm", beta=0.5)
+    assert saved["risk"] == "erm" and saved["beta"] == 0.5
+    assert saved["objective"] == pytest.approx(expected.objective, rel=1e-6)
+    assert saved["erm"] == pytest.approx(expected.erm, rel=1e-6)
+    assert "erm" in capsys.readouterr().out
