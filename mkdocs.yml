@@ -30,6 +30,7 @@ nav:
       - cli.md
       - brex.md
       - pg.md
+      - erm.md
       - robustness.md
   - Results:
       - lp-benchmark.md

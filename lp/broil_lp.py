@@ -234,7 +234,9 @@ def solve_broil(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95
         Column generation's certified relative gap.
     risk : str
         ``"cvar"`` (Eq. 7) or ``"erm"``: the entropic risk at ``beta`` in place of the CVaR,
-        an exponential-cone program (``BroilERM``; Clarabel, ``method`` "auto" or "lp").
+        an exponential-cone program with ``method="lp"`` (``BroilERM``, Clarabel), column
+        generation with ``"colgen"``; ``"auto"`` takes column generation for large MDPs and
+        where Clarabel stalls.
     beta : float
         The entropic risk's aversion, > 0 (``risk="erm"``); ``alpha`` then only sets the
         tail level of the CVaR the solution reports.
@@ -256,12 +258,19 @@ def solve_broil(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95
     """
     if risk not in RISKS:
         raise ValueError(f"risk must be one of {RISKS}, got {risk!r}")
-    if risk == "erm":
-        if method == "colgen":
-            raise ValueError("method 'colgen' solves risk 'cvar' only; use 'lp' or 'auto'")
-        return BroilERM(mdp, posterior, beta, alpha, solver).solve(lam, **solver_options)
     if choose_method(mdp, method) == "colgen":
-        return BroilColumnGeneration(mdp, posterior, alpha, tol=tol).solve(lam)
+        return BroilColumnGeneration(mdp, posterior, alpha, tol=tol, risk=risk,
+                                     beta=beta).solve(lam)
+    if risk == "erm":
+        try:
+            return BroilERM(mdp, posterior, beta, alpha, solver).solve(lam, **solver_options)
+        except SolverError:
+            if method != "auto":
+                raise
+            # Clarabel stalls on some exponential-cone programs (InsufficientProgress, e.g.
+            # 40 x 40 gridworlds at beta 0.1): column generation certifies them instead
+            return BroilColumnGeneration(mdp, posterior, alpha, tol=tol, risk=risk,
+                                         beta=beta).solve(lam)
     return BroilLP(mdp, posterior, alpha, solver).solve(lam, **solver_options)
 
 

@@ -21,6 +21,13 @@ for every mu, ``max_pi c^T W mu_pi`` bounds the optimum from above: the loop sto
 that bound and the exact value of the current mixture differ by at most ``tol``
 (relative), the certified gap reported with the solution. The returned policy is the
 stochastic policy of the mixed occupancy (Eq. 5), evaluated exactly, as for the LP.
+
+With the entropic risk (``risk="erm"``) f is smooth and concave: the master maximises
+``lam p^T R theta + (1 - lam) ERM_beta(R theta)`` over the simplex (SLSQP with its exact
+gradient; the columns are few), the direction is f's gradient at the mixture,
+``c = lam p + (1 - lam) w`` with w the tilted probabilities, and concavity gives the bound
+``f(mu) <= f(mu_theta) + c^T W (mu - mu_theta)``, so ``f(mu_theta) + max_pi c^T W mu_pi -
+c^T W mu_theta`` bounds the optimum from above.
 """
 
 from __future__ import annotations
@@ -33,7 +40,14 @@ import numpy as np
 from broil import RewardPosterior, TabularMDP
 from broil._validation import check_alpha, check_lam
 from broil.evaluation import evaluate_policy
-from broil.risk import broil_mixture, broil_objective, project_to_envelope
+from broil.risk import (
+    RISKS,
+    broil_mixture,
+    broil_objective,
+    broil_weights,
+    check_beta,
+    project_to_envelope,
+)
 from lp.solution import BroilSolution, SolverError, check_problem
 
 
@@ -52,15 +66,22 @@ class BroilColumnGeneration:
     """Column generation for one (mdp, posterior, alpha); ``solve(lam)`` may be called for
     many lams and keeps its columns (a frontier sweep warm-starts from the previous lam's).
 
-    ``ValueError`` when ``mdp`` is not a ``TabularMDP``, ``posterior`` does not fit its k
-    features, ``alpha`` is not in [0, 1), ``tol`` not in (0, 1) or ``max_iterations`` < 1.
+    ``risk="erm"`` solves ERM-BROIL at ``beta`` instead (``alpha`` then only sets the
+    tail level of the CVaR the solution reports). ``ValueError`` when ``mdp`` is not a
+    ``TabularMDP``, ``posterior`` does not fit its k features, ``alpha`` is not in [0, 1),
+    ``tol`` not in (0, 1), ``max_iterations`` < 1, ``risk`` not one of ``RISKS`` or beta
+    not > 0 (ERM).
     """
 
     SWEEPS = 20  # evaluation sweeps between greedy steps of the pricing
 
     def __init__(self, mdp: TabularMDP, posterior: RewardPosterior, alpha: float,
-                 tol: float = 1e-6, max_iterations: int = 500):
+                 tol: float = 1e-6, max_iterations: int = 500, risk: str = "cvar",
+                 beta: float = 1.0):
         check_problem(mdp, posterior)
+        if risk not in RISKS:
+            raise ValueError(f"risk must be one of {RISKS}, got {risk!r}")
+        self.risk, self.beta = risk, (check_beta(beta) if risk == "erm" else None)
         if not 0 < tol < 1:
             raise ValueError(f"tol must be in (0, 1), got {tol}")
         if int(max_iterations) < 1:
@@ -145,6 +166,37 @@ class BroilColumnGeneration:
         q = project_to_envelope(y / (1.0 - lam), p, alpha)
         return theta, broil_mixture(p, q, lam)
 
+    def _erm_master(self, lam: float):
+        """ERM's master: theta (n,) maximising the smooth concave f over the simplex
+        (SLSQP, warm-started from the last theta), and f's gradient c at the mixture."""
+        from scipy.optimize import minimize
+
+        p, beta = self.posterior.probs, self.beta
+        R = np.stack([c.psi for c in self.columns], axis=1)  # (m, n)
+        n = R.shape[1]
+
+        def negative(theta):
+            return -broil_objective(R @ theta, p, lam=lam, risk="erm", beta=beta)
+
+        def gradient(theta):
+            return -(R.T @ broil_weights(R @ theta, p, lam=lam, risk="erm", beta=beta))
+
+        last = getattr(self, "_erm_theta", None)
+        start = np.full(n, 1.0 / n)
+        if last is not None and len(last) < n:  # the new columns get a little weight
+            start = np.append(0.9 * last, np.full(n - len(last), 0.1 / (n - len(last))))
+        result = minimize(negative, start, jac=gradient, method="SLSQP",
+                          bounds=[(0.0, 1.0)] * n,
+                          constraints=[{"type": "eq", "fun": lambda t: t.sum() - 1.0,
+                                        "jac": lambda t: np.ones(n)}],
+                          options={"ftol": 1e-15, "maxiter": 1000})
+        theta = np.clip(result.x, 0.0, None)
+        theta = theta / theta.sum()
+        # SLSQP's answer is a feasible point whatever its status: the bound below is exact
+        # for any theta, so a poor one only costs an iteration
+        self._erm_theta = theta
+        return theta, broil_weights(R @ theta, p, lam=lam, risk="erm", beta=beta)
+
     # ------------------------------------------------------------- the loop
     def solve(self, lam: float) -> BroilSolution:
         """The BROIL optimum at ``lam``: a ``BroilSolution`` whose policy (S, A) is the
@@ -158,15 +210,23 @@ class BroilColumnGeneration:
         if not self.columns:  # start from the risk-neutral optimum (loosely)
             self.columns.append(self._price(p, np.inf)[0])
         gap_abs = np.inf
+        erm = self.risk == "erm"
+        if erm and getattr(self, "_erm_lam", None) != lam:
+            self._erm_theta, self._erm_lam = None, lam
         for iterations in range(1, self.max_iterations + 1):  # noqa: B007 (reported below)
-            theta, direction = self._master(lam)
+            theta, direction = self._erm_master(lam) if erm else self._master(lam)
             psi = sum(t * c.psi for t, c in zip(theta, self.columns, strict=True))
-            lower = broil_objective(psi, p, self.alpha, lam)  # exact value of the mixture
+            # exact value of the mixture
+            lower = broil_objective(psi, p, self.alpha, lam, risk=self.risk,
+                                    beta=self.beta or 1.0)
             scale = max(abs(lower), 1e-8)
             # price just accurately enough: a tenth of the tolerance, or of the last gap
             accuracy = max(0.1 * self.tol * scale, 0.01 * gap_abs)
             column, upper = self._price(direction, accuracy)
-            # f(mu) <= c^T W mu <= upper for every policy: a certified bound on the optimum
+            if erm:  # concavity: f(mu) <= f(mu_theta) + c^T W (mu - mu_theta)
+                upper = lower + upper - direction @ psi
+            # CVaR: f(mu) <= c^T W mu <= upper for every policy; either way a certified
+            # bound on the optimum
             upper = max(upper, lower)
             gap_abs = upper - lower
             gap = gap_abs / scale
@@ -183,7 +243,8 @@ class BroilColumnGeneration:
                               f"{self.max_iterations} iterations (gap {gap:.2e})")
         self._theta = theta
         policy = self._mixed_policy(theta)
-        exact = evaluate_policy(self.mdp, self.posterior, policy, self.alpha, lam)
+        exact = evaluate_policy(self.mdp, self.posterior, policy, self.alpha, lam,
+                                risk=self.risk, beta=self.beta)
         return BroilSolution(
             **exact.__dict__, lp_objective=lower, status="optimal", solver="colgen",
             build_time=0.0, solve_time=time.perf_counter() - start,

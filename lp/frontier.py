@@ -13,7 +13,7 @@ from broil.evaluation import PolicyEvaluation, evaluate_policy
 from broil.risk import RISKS
 from lp.broil_lp import BroilERM, BroilLP, choose_method, solve_maxmin
 from lp.colgen import BroilColumnGeneration
-from lp.solution import BroilSolution
+from lp.solution import BroilSolution, SolverError
 
 
 @dataclass(frozen=True)
@@ -83,17 +83,23 @@ def frontier(mdp: TabularMDP, posterior: RewardPosterior, alpha: float = 0.95,
         check_lam(lam)
     if risk not in RISKS:
         raise ValueError(f"risk must be one of {RISKS}, got {risk!r}")
-    if risk == "erm":
-        if method == "colgen":
-            raise ValueError("method 'colgen' solves risk 'cvar' only; use 'lp' or 'auto'")
+    if choose_method(mdp, method) == "colgen":
+        problem = BroilColumnGeneration(mdp, posterior, alpha, tol=tol, risk=risk, beta=beta)
+    elif risk == "erm":
         problem = BroilERM(mdp, posterior, beta, alpha, solver)
-    elif choose_method(mdp, method) == "colgen":
-        problem = BroilColumnGeneration(mdp, posterior, alpha, tol=tol)
     else:
         problem = BroilLP(mdp, posterior, alpha, solver)
-    solutions = []
+    solutions, fallback = [], None
     for i, lam in enumerate(lams):
-        solutions.append(problem.solve(float(lam)))
+        try:
+            solutions.append(problem.solve(float(lam)))
+        except SolverError:
+            if not (risk == "erm" and method == "auto" and isinstance(problem, BroilERM)):
+                raise
+            # Clarabel stalled (as solve_broil): column generation certifies this lam
+            fallback = fallback or BroilColumnGeneration(mdp, posterior, alpha, tol=tol,
+                                                         risk=risk, beta=beta)
+            solutions.append(fallback.solve(float(lam)))
         if progress is not None:
             progress(i + 1, lams.size, solutions[-1])
     return Frontier(alpha=problem.alpha, lams=lams, solutions=solutions)

@@ -137,11 +137,14 @@ def brute_force(mdp, posterior, lam, beta):
     return -best.fun
 
 
+@pytest.mark.parametrize("method", ["lp", "colgen"])
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 @pytest.mark.parametrize("lam, beta", [(0.0, 0.5), (0.0, 5.0), (0.5, 1.0), (0.9, 3.0)])
-def test_the_exact_program_matches_the_mixtures_of_deterministic_policies(seed, lam, beta):
+def test_the_exact_program_matches_the_mixtures_of_deterministic_policies(seed, lam, beta,
+                                                                         method):
+    """The exponential-cone program (lp) and column generation with its certified gap."""
     mdp, post = random_instance(3, 2, 2, 5, seed)
-    solution = solve_broil(mdp, post, lam=lam, risk="erm", beta=beta)
+    solution = solve_broil(mdp, post, lam=lam, risk="erm", beta=beta, method=method)
     expected = brute_force(mdp, post, lam, beta)
     assert solution.objective == pytest.approx(expected, rel=1e-6, abs=1e-8)
     # the reported objective is the policy's own, re-evaluated exactly
@@ -149,14 +152,14 @@ def test_the_exact_program_matches_the_mixtures_of_deterministic_policies(seed, 
     assert again.objective == pytest.approx(solution.objective, rel=1e-12)
     assert solution.erm == pytest.approx(risk.erm(solution.returns, post.probs, beta))
     assert solution.summary()["risk"] == "erm" and solution.summary()["beta"] == beta
+    if method == "colgen":
+        assert solution.certified_gap <= 1e-6
 
 
 def test_the_exact_program_refuses_what_it_cannot_do():
     mdp, post = random_instance(3, 2, 2, 5, 0)
     with pytest.raises(ValueError, match="clarabel"):
         solve_broil(mdp, post, risk="erm", solver="highs")
-    with pytest.raises(ValueError, match="colgen"):
-        solve_broil(mdp, post, risk="erm", method="colgen")
     with pytest.raises(ValueError, match="beta"):
         solve_broil(mdp, post, risk="erm", beta=0.0)
     with pytest.raises(ValueError, match="risk must be one of"):
@@ -198,3 +201,37 @@ def test_broil_lp_solves_the_entropic_objective(tmp_path, capsys):
     assert saved["objective"] == pytest.approx(expected.objective, rel=1e-6)
     assert saved["erm"] == pytest.approx(expected.erm, rel=1e-6)
     assert "erm" in capsys.readouterr().out
+
+
+def test_column_generation_certifies_where_the_cone_solver_stalls():
+    """A 30 x 30 gridworld (900 states, 50 hypotheses) at beta 10: column generation's
+    certified bound is above the cone program's optimum and its value within the gap."""
+    from broil.envs import random_gridworld
+
+    env = random_gridworld(30, m=50, seed=1)
+    colgen = solve_broil(env.mdp, env.posterior, lam=0.5, risk="erm", beta=10.0,
+                         method="colgen")
+    cone = solve_broil(env.mdp, env.posterior, lam=0.5, risk="erm", beta=10.0, method="lp")
+    assert colgen.upper_bound >= cone.objective - 1e-6 * abs(cone.objective)
+    assert colgen.objective == pytest.approx(cone.objective, rel=2e-6)
+
+
+def test_auto_falls_back_to_column_generation_where_clarabel_stalls(monkeypatch):
+    """method="auto": a stalled cone solve is answered by column generation, with its
+    certificate; method="lp" reports the failure."""
+    from lp import BroilERM, SolverError, frontier
+
+    mdp, post = random_instance(3, 2, 2, 5, 0)
+    expected = solve_broil(mdp, post, lam=0.5, risk="erm", beta=2.0, method="lp")
+
+    def stall(self, lam, **options):
+        raise SolverError("clarabel failed on the ERM-BROIL program: InsufficientProgress")
+
+    monkeypatch.setattr(BroilERM, "solve", stall)
+    solution = solve_broil(mdp, post, lam=0.5, risk="erm", beta=2.0)
+    assert solution.solver == "colgen" and solution.certified_gap <= 1e-6
+    assert solution.objective == pytest.approx(expected.objective, rel=1e-6)
+    front = frontier(mdp, post, lams=[0.5], risk="erm", beta=2.0)
+    assert front.solutions[0].solver == "colgen"
+    with pytest.raises(SolverError):
+        solve_broil(mdp, post, lam=0.5, risk="erm", beta=2.0, method="lp")
