@@ -114,24 +114,25 @@ def successor_features(mdp: TabularMDP, policy) -> np.ndarray:
 
 
 def exact_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: float, lam: float,
-                   logits) -> np.ndarray:
+                   logits, risk: str = "cvar", beta: float = 1.0) -> np.ndarray:
     """The (super)gradient (S, A) of ``lam E[psi] + (1 - lam) CVaR_alpha[psi]`` with respect
-    to ``logits``, for the discounted returns ``psi`` from ``mdp.initial``.
+    to ``logits``, for the discounted returns ``psi`` from ``mdp.initial``; with
+    ``risk="erm"`` the gradient of ``lam E[psi] + (1 - lam) ERM_beta[psi]``.
 
     ``sum_i c_i d psi_i / d logits`` with ``c`` the exact BROIL weights
-    (``broil.risk.broil_weights``); by the policy gradient theorem for a softmax policy,
-    ``d psi / d logits[s, a] = d(s) pi(a|s) A(s, a)`` with d the discounted state occupancy
-    and A the advantage of the reward ``phi . W^T c``.
+    (``broil.risk.broil_weights``, the tilted probabilities for ERM); by the policy gradient
+    theorem for a softmax policy, ``d psi / d logits[s, a] = d(s) pi(a|s) A(s, a)`` with d
+    the discounted state occupancy and A the advantage of the reward ``phi . W^T c``.
 
     ``ValueError`` when alpha is not in [0, 1) or lam not in [0, 1], when ``posterior`` is
-    not a ``RewardPosterior`` over the MDP's k features, or when ``logits`` is not a finite
-    (S, A) array.
+    not a ``RewardPosterior`` over the MDP's k features, when ``logits`` is not a finite
+    (S, A) array, or ``risk`` / ``beta`` as ``broil.risk.broil_weights``.
     """
     alpha, lam = check_alpha(alpha), check_lam(lam)
     mdp.check_posterior(posterior)
     policy = softmax(_check_logits(mdp, logits))
     psi = mdp.returns(policy, posterior)
-    c = broil_weights(psi, posterior.probs, alpha, lam)
+    c = broil_weights(psi, posterior.probs, alpha, lam, risk=risk, beta=beta)
     advantage = mdp.advantage(policy, mdp.reward(posterior.weights.T @ c))
     return mdp.state_occupancy(policy)[:, None] * policy * advantage
 

@@ -235,3 +235,27 @@ def test_auto_falls_back_to_column_generation_where_clarabel_stalls(monkeypatch)
     assert front.solutions[0].solver == "colgen"
     with pytest.raises(SolverError):
         solve_broil(mdp, post, lam=0.5, risk="erm", beta=2.0, method="lp")
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("lam, beta", [(0.0, 0.5), (0.5, 3.0)])
+def test_the_exact_erm_gradient_equals_central_differences(seed, lam, beta):
+    """pg.tabular.exact_gradient(risk="erm") against central differences of the exact
+    objective in the logits (ERM is smooth, so the gradient is unique)."""
+    from pg import tabular
+
+    mdp, post = random_instance(4, 3, 2, 6, seed)
+    logits = np.random.default_rng(seed).normal(size=(4, 3))
+    g = tabular.exact_gradient(mdp, post, 0.95, lam, logits, risk="erm", beta=beta)
+
+    def objective(z):
+        return evaluate_policy(mdp, post, tabular.softmax(z), 0.95, lam, risk="erm",
+                               beta=beta).objective
+
+    h = 1e-6
+    numeric = np.zeros_like(logits)
+    for index in np.ndindex(*logits.shape):
+        e = np.zeros_like(logits)
+        e[index] = h
+        numeric[index] = (objective(logits + e) - objective(logits - e)) / (2 * h)
+    assert np.allclose(g, numeric, atol=1e-6 * max(1.0, np.abs(numeric).max()))
