@@ -250,6 +250,27 @@ def plot_frontier(frontier, path, baselines=None, title: str | None = None,
     return save_figure(fig, path)
 
 
+def plot_erm_frontier(frontier, path, title: str | None = None) -> Path:
+    """Expected return against the entropic risk over lam (a frontier solved with
+    ``risk="erm"``): its optima as a line of dots, the first and last labelled with their
+    lams."""
+    fig, ax = subplots(figsize=(6.4, 4.8))
+    xs = [s.erm for s in frontier.solutions]
+    ys = [s.expected_return for s in frontier.solutions]
+    ax.plot(xs, ys, "o-", color="C0", ms=4, lw=1.2,
+            label=f"ERM-BROIL optima at lam = {_lams_text(frontier.lams)}")
+    for i in {0, len(xs) - 1}:
+        ax.annotate(f"lam {frontier.lams[i]:g}", (xs[i], ys[i]), textcoords="offset points",
+                    xytext=(4, 4), fontsize=7)
+    beta = frontier.solutions[0].beta
+    ax.set_xlabel(f"entropic risk (beta = {beta:g})")
+    ax.set_ylabel("expected return")
+    ax.set_title(title or "ERM-BROIL frontier over lam (lam = 1 is risk-neutral)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    return save_figure(fig, path)
+
+
 def draw_trace(ax, result, feature_names=None) -> None:
     """MCMC trace of the first chain: each weight coordinate over the kept draws."""
     k = result.chains.shape[-1]

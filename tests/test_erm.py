@@ -259,3 +259,22 @@ def test_the_exact_erm_gradient_equals_central_differences(seed, lam, beta):
         e[index] = h
         numeric[index] = (objective(logits + e) - objective(logits - e)) / (2 * h)
     assert np.allclose(g, numeric, atol=1e-6 * max(1.0, np.abs(numeric).max()))
+
+
+def test_broil_frontier_solves_the_entropic_frontier(tmp_path):
+    """``broil frontier --risk erm``: one row per lam, each the ERM-BROIL optimum, and the
+    plot of expected return against the entropic risk."""
+    import json
+
+    from broil.app.cli import main
+    from broil.envs import lava_corridor
+
+    assert main(["frontier", "--env", "lava", "--risk", "erm", "--beta", "0.2", "--lams",
+                 "0,0.5,1", "--out", str(tmp_path)]) == 0
+    saved = json.loads((tmp_path / "frontier.json").read_text())
+    env = lava_corridor()
+    assert saved["risk"] == "erm" and [r["lam"] for r in saved["rows"]] == [0.0, 0.5, 1.0]
+    for row in saved["rows"]:
+        alone = solve_broil(env.mdp, env.posterior, lam=row["lam"], risk="erm", beta=0.2)
+        assert row["objective"] == pytest.approx(alone.objective, rel=1e-6)
+    assert (tmp_path / "frontier.png").stat().st_size > 0

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from broil._validation import check_alpha, check_lam
 from broil.choices import TABULAR_ENV_NAMES
-from broil.risk import check_beta
+from broil.risk import RISKS, check_beta
 from pg.threads import DEFAULT_THREADS
 
 # A command's module imports at its top only what its parser needs (broil.choices, the
@@ -34,7 +34,7 @@ def add_threads_flag(parser) -> None:
 def add_exact_solver_flags(parser, lam: bool) -> None:
     """The flags of the exact commands (``lp``, ``frontier``): ``--env`` (a tabular
     environment), ``--alpha``, ``--lam`` when ``lam``, ``--solver``, ``--method``,
-    ``--posterior``, ``--out``."""
+    ``--posterior``, ``--risk`` and ``--beta``, ``--out``."""
     parser.add_argument("--env", default="pointbot-grid", choices=sorted(TABULAR_ENV_NAMES),
                         help="tabular environment (default: pointbot-grid)")
     parser.add_argument("--alpha", type=alpha_arg, default=0.95,
@@ -50,6 +50,11 @@ def add_exact_solver_flags(parser, lam: bool) -> None:
                         help="a posterior file (.npz: broil brex's posterior.npz) in place of "
                              "the environment's own: over its features, or on pointbot-grid "
                              "over B-REX's (inside, outside), which Eq. 21 completes")
+    parser.add_argument("--risk", choices=RISKS, default="cvar",
+                        help="the risk term mixed with the mean: cvar (at --alpha) or erm, the "
+                             "entropic risk at --beta (default cvar)")
+    parser.add_argument("--beta", type=beta_arg, default=1.0,
+                        help="the entropic risk's aversion, > 0 (--risk erm; default 1)")
     parser.add_argument("--out", type=Path, default=None,
                         help="output folder (default: results/<command>-<env>)")
 

@@ -52,13 +52,15 @@ def run(args) -> int:
         print(f"\r  solved {i}/{n} (lam={sol.lam:g})", end="", file=sys.stderr, flush=True)
 
     front = frontier(env.mdp, env.posterior, args.alpha, lams, solver=args.solver,
-                     method=args.method, progress=progress)
+                     method=args.method, progress=progress, risk=args.risk, beta=args.beta)
     print(file=sys.stderr)
     rows = [solution_row(env, s) for s in front.solutions]
     print_table(rows, table_columns(rows[0]))
     print(risk_note(env))
     if colgen_note(rows):
         print(colgen_note(rows))
+    if args.risk == "erm":
+        return _erm_outputs(env, args, out, front, rows, start)
     base = baselines(env.mdp, env.posterior, args.alpha, 0.5, solver=args.solver)
     print("\nbaselines (evaluated exactly; objective at lam = 0.5):")
     print_table([{"policy": name} | ev.summary() for name, ev in base.items()],
@@ -72,5 +74,19 @@ def run(args) -> int:
                            method=args.method, solved=front)  # its line: every vertex
     plot = plot_frontier(front, out / "frontier.png", baselines=base, exact=exact,
                          title=f"{env.name}: exact BROIL frontier, alpha = {args.alpha}")
+    print(f"wrote {out / 'frontier.json'} and {plot}")
+    return 0
+
+
+def _erm_outputs(env, args, out, front, rows, start) -> int:
+    """``--risk erm``: the rows and expected return against the entropic risk (the
+    baselines and the vertex line belong to CVaR's piecewise-linear frontier)."""
+    from broil.plots import plot_erm_frontier
+
+    print(f"total time {time.perf_counter() - start:.2f} s")
+    write_json(out / "frontier.json", {"env": env.name, "alpha": args.alpha, "risk": "erm",
+                                       "beta": args.beta, "rows": rows})
+    plot = plot_erm_frontier(front, out / "frontier.png",
+                             title=f"{env.name}: exact ERM-BROIL frontier, beta = {args.beta:g}")
     print(f"wrote {out / 'frontier.json'} and {plot}")
     return 0

@@ -7,7 +7,6 @@ from pathlib import Path
 from broil.app.commands import SUMMARIES
 from broil.app.commands.common import (
     add_exact_solver_flags,
-    beta_arg,
     colgen_note,
     print_table,
     risk_note,
@@ -16,7 +15,6 @@ from broil.app.commands.common import (
     tabular_problem,
 )
 from broil.io import write_json
-from broil.risk import RISKS
 
 
 def add_parser(subparsers):
@@ -26,11 +24,6 @@ def add_parser(subparsers):
         description="Solve exact BROIL for one (alpha, lam); print the summary and write a "
                     "picture of the policy.")
     add_exact_solver_flags(parser, lam=True)
-    parser.add_argument("--risk", choices=RISKS, default="cvar",
-                        help="the risk term mixed with the mean: cvar (at --alpha) or erm, the "
-                             "entropic risk at --beta (default cvar)")
-    parser.add_argument("--beta", type=beta_arg, default=1.0,
-                        help="the entropic risk's aversion, > 0 (--risk erm; default 1)")
     parser.set_defaults(func=run)
     return parser
 
