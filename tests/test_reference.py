@@ -360,7 +360,7 @@ def test_the_pg_against_references_page_holds_the_committed_tables(monkeypatch):
     monkeypatch.syspath_prepend(str(root / "paper_figures"))
     gaps = importlib.import_module("reference_gaps")
     page = (root / "docs" / "pg-vs-references.md").read_text()
-    for figure in (1, 2, 9, 10):
+    for figure in (1, 2, 9, 10, 11):
         assert gaps.report(figure) in page
     assert configurations_side_by_side(root / "docs" / "agreement" / "general.json",
                                        root / "docs" / "agreement" / "tabular.json") in page
