@@ -315,17 +315,24 @@ def exact_natural_gradient(mdp: TabularMDP, posterior: RewardPosterior, alpha: f
                                    adversary_step, history, tol)[0]
 
 
+def _uniform_objective(mdp, posterior, alpha, lam) -> float:
+    """The exact objective of the uniform policy: the relative gap's reference point."""
+    uniform = np.full((mdp.n_states, mdp.n_actions), 1.0 / mdp.n_actions)
+    return evaluate_policy(mdp, posterior, uniform, alpha, lam).objective
+
+
 def _exact_natural_gradient(mdp, posterior, alpha, lam, iterations, step_size,
-                            adversary_step, history, tol, bound=np.inf):
+                            adversary_step, history, tol, bound=np.inf, uniform=None):
     """``exact_natural_gradient``'s work: ``(policy, bound)``, ``bound`` the least upper
-    bound on the optimum found (the given one, ``np.inf`` if none was computed)."""
+    bound on the optimum found (the given one, ``np.inf`` if none was computed);
+    ``uniform``: the uniform policy's objective, when the caller has it."""
     S, A = mdp.n_states, mdp.n_actions
     p = posterior.probs
     logits, q = np.zeros((S, A)), p.copy()
     best_policy, best_value, previous, scale = None, -np.inf, None, None
     average, count, q_sum = np.zeros((S, A)), 0, np.zeros_like(p)
-    uniform = (None if tol is None else
-               evaluate_policy(mdp, posterior, np.full((S, A), 1.0 / A), alpha, lam).objective)
+    if tol is not None and uniform is None:
+        uniform = _uniform_objective(mdp, posterior, alpha, lam)
     for t in range(iterations):
         policy = softmax(logits)
         ev = evaluate_policy(mdp, posterior, policy, alpha, lam)
@@ -383,11 +390,11 @@ def _best_of_step_sizes(mdp, posterior, alpha, lam, history, options):
     if options:
         raise ValueError(f"method 'exact' takes iterations, step_size, adversary_step and "
                          f"tol, got {sorted(options)}")
-    uniform = evaluate_policy(mdp, posterior, np.full((mdp.n_states, mdp.n_actions),
-                                                       1.0 / mdp.n_actions), alpha, lam).objective
+    uniform = _uniform_objective(mdp, posterior, alpha, lam)
     for step_size, adversary_step in EXACT_STEPS:
         policy, bound = _exact_natural_gradient(mdp, posterior, alpha, lam, iterations,
-                                                step_size, adversary_step, history, tol, bound)
+                                                step_size, adversary_step, history, tol, bound,
+                                                uniform)
         value = evaluate_policy(mdp, posterior, policy, alpha, lam).objective
         if value > best_value:
             best, best_value = policy, value
