@@ -157,9 +157,7 @@ def erm(values, probs=None, beta=1.0):
     ``beta`` is not a finite number > 0.
     """
     values, probs, _ = _prepare(values, probs, 0.0)
-    beta = check_beta(beta)
-    low, log_mass, _ = _tilted(values, probs, beta)
-    return _scalar(low - log_mass / beta)
+    return _scalar(_erm_value(values, probs, check_beta(beta)))
 
 
 def erm_weights(values, probs=None, beta=1.0):
@@ -167,9 +165,13 @@ def erm_weights(values, probs=None, beta=1.0):
     probabilities ``p_i exp(-beta x_i) / sum_j p_j exp(-beta x_j)``, summing to 1 and
     putting more weight on the worse atoms. ``ValueError`` as ``erm``."""
     values, probs, _ = _prepare(values, probs, 0.0)
-    beta = check_beta(beta)
-    _, _, z = _tilted(values, probs, beta)
-    return z / z.sum(axis=-1, keepdims=True)
+    return _risk_weights(values, probs, 0.0, "erm", check_beta(beta))
+
+
+def _erm_value(values, probs, beta):
+    """``erm`` of checked arguments."""
+    low, log_mass, _ = _tilted(values, probs, beta)
+    return low - log_mass / beta
 
 
 def _risk_weights(values, probs, alpha, risk, beta):
@@ -225,8 +227,7 @@ def broil_objective(values, probs=None, alpha=0.95, lam=0.5, risk="cvar", beta=1
                                                          beta)
     mean = values @ probs
     if risk == "erm":
-        low, log_mass, _ = _tilted(values, probs, beta)
-        return _scalar(broil_mixture(mean, low - log_mass / beta, lam))
+        return _scalar(broil_mixture(mean, _erm_value(values, probs, beta), lam))
     _, sorted_values, weights, _ = _sorted_tail(values, probs, alpha)
     return _scalar(broil_mixture(mean, np.sum(weights * sorted_values, axis=-1), lam))
 
@@ -247,8 +248,7 @@ def summary(values, probs=None, alpha=0.95, lam=0.5, risk="cvar", beta=1.0) -> d
            "var": _scalar(value_at_risk), "objective": _scalar(broil_mixture(mean, tail_mean,
                                                                             lam))}
     if risk == "erm":
-        low, log_mass, _ = _tilted(values, probs, beta)
-        entropic = low - log_mass / beta
+        entropic = _erm_value(values, probs, beta)
         out |= {"erm": _scalar(entropic), "objective": _scalar(broil_mixture(mean, entropic,
                                                                             lam))}
     return out
