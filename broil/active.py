@@ -162,7 +162,10 @@ class ActiveBrex:
     """The state of an active B-REX run in ``folder``: the trajectories' feature sums
     (``features`` (n, k)), the preferences so far ((i, j): i worse than j), the queries
     asked (their ids) and the last chains (``folder/chains.npz``). ``sampler`` holds
-    ``sample_posterior``'s settings (beta, n_steps, burn_in, thin, chains, ...)."""
+    ``sample_posterior``'s settings (beta, n_steps, burn_in, thin, chains, ...).
+    ``shown`` (n, k') is what a synthetic oracle is shown of each trajectory (``None``:
+    its features; a true return may read more than B-REX's features do, such as PointBot's
+    distance to the goal), ``labels`` (n,) where each trajectory came from."""
 
     folder: Path
     features: np.ndarray
@@ -170,28 +173,43 @@ class ActiveBrex:
     asked: list = field(default_factory=list)
     sampler: dict = field(default_factory=dict)
     rounds: int = 0
+    shown: np.ndarray | None = None
+    labels: list = field(default_factory=list)
 
     def save(self) -> None:
         """Write the state to ``folder/active.json``, atomically."""
         write_json(Path(self.folder) / STATE, {
             "features": np.asarray(self.features).tolist(), "preferences": self.preferences,
-            "asked": self.asked, "sampler": self.sampler, "rounds": self.rounds})
+            "asked": self.asked, "sampler": self.sampler, "rounds": self.rounds,
+            "shown": None if self.shown is None else np.asarray(self.shown).tolist(),
+            "labels": self.labels})
 
     @classmethod
-    def open(cls, folder, features=None, preferences=(), sampler=None) -> ActiveBrex:
+    def open(cls, folder, features=None, preferences=(), sampler=None, shown=None,
+             labels=None) -> ActiveBrex:
         """The run in ``folder`` as it was saved, or a new one from ``features`` (n, k)
-        and the initial ``preferences`` when there is none. ``ValueError`` when there is
-        none and no features, or the features are not a finite (n, k) array."""
+        and the initial ``preferences`` when there is none (``shown`` and ``labels`` as the
+        class says; labels default to "0", "1", ...). ``ValueError`` when there is none
+        and no features, or the features (or ``shown``) are not a finite array of n
+        rows."""
         path = Path(folder) / STATE
         if path.exists():
             saved = read_json(path, "active B-REX state")
+            shown = saved.get("shown")
             return cls(Path(folder), np.asarray(saved["features"], float),
                        [tuple(p) for p in saved["preferences"]], list(saved["asked"]),
-                       dict(saved["sampler"]), int(saved["rounds"]))
+                       dict(saved["sampler"]), int(saved["rounds"]),
+                       None if shown is None else np.asarray(shown, float),
+                       list(saved.get("labels", [])))
         if features is None:
             raise ValueError(f"{folder} holds no active run: give the features to start one")
-        run = cls(Path(folder), as_finite_array(features, "features", ndim=2),
-                  [tuple(map(int, p)) for p in preferences], [], dict(sampler or {}))
+        features = as_finite_array(features, "features", ndim=2)
+        n = len(features)
+        labels = [str(i) for i in range(n)] if labels is None else [str(x) for x in labels]
+        if len(labels) != n:
+            raise ValueError(f"labels must name each of the {n} trajectories, got {len(labels)}")
+        run = cls(Path(folder), features, [tuple(map(int, p)) for p in preferences], [],
+                  dict(sampler or {}), shown=_check_shown(shown, n), labels=labels)
         run.save()
         return run
 
@@ -205,25 +223,39 @@ class ActiveBrex:
         result.save(chains_path)
         return result
 
-    def add_trajectories(self, features) -> range:
-        """Append trajectories (m, k) (the learner's new roll-outs); returns their indices.
-        ``ValueError`` when they are not a finite (m, k) array of the run's k."""
+    def add_trajectories(self, features, shown=None, label: str = "") -> range:
+        """Append trajectories (m, k) (the learner's new roll-outs), what the oracle is
+        shown of them (m, k') when the run keeps that, and their ``label``; returns their
+        indices. ``ValueError`` when they are not a finite (m, k) array of the run's k (or
+        ``shown`` is missing or does not fit)."""
         new = as_finite_array(features, "features", ndim=2)
         if new.shape[1] != self.features.shape[1]:
             raise ValueError(f"features must have the run's k = {self.features.shape[1]} "
                              f"columns, got {new.shape[1]}")
+        if (shown is None) != (self.shown is None):
+            raise ValueError("shown must be given exactly when the run keeps what the oracle "
+                             "is shown")
+        if shown is not None:
+            shown = _check_shown(shown, len(new))
+            if shown.shape[1] != self.shown.shape[1]:
+                raise ValueError(f"shown must have {self.shown.shape[1]} columns, got "
+                                 f"{shown.shape[1]}")
+            self.shown = np.vstack([self.shown, shown])
         start = len(self.features)
         self.features = np.vstack([self.features, new])
+        self.labels += [label or str(i) for i in range(start, start + len(new))]
         self.save()
         return range(start, start + len(new))
 
     def round(self, oracle, acquisition: str = "information_gain", batch: int = 10,
-              candidates=None, seed: int = 0, beta: float | None = None) -> list[dict]:
-        """One round: sample the posterior, score every candidate pair (``candidates``,
-        pairs of trajectory indices; default every pair not asked yet), choose ``batch``
-        of them (``choose_queries``), ask ``oracle`` (``answer(first, second)`` or
+              candidates=None, seed: int = 0, beta: float | None = None,
+              draws=None) -> list[dict]:
+        """One round: sample the posterior (or take its ``draws`` (n, k) when given),
+        score every candidate pair (``candidates``, pairs of trajectory indices; default
+        every pair not asked yet), choose ``batch`` of them (``choose_queries``), ask
+        ``oracle`` (``answer(first, second)`` with what it is shown of each, or
         ``answer_query(id)``), append the answers and save. Returns the asked queries."""
-        draws = self.posterior(seed).samples
+        draws = self.posterior(seed).samples if draws is None else draws
         n = len(self.features)
         pairs = [(i, j) for i in range(n) for j in range(i + 1, n)] if candidates is None \
             else [tuple(map(int, c)) for c in candidates]
@@ -236,12 +268,13 @@ class ActiveBrex:
         probs = preference_probabilities(draws, first, second,
                                          beta or self.sampler.get("beta", 1.0))
         scores = acquisition_scores(acquisition, probs, rng=seed + self.rounds)
+        shown = self.features if self.shown is None else self.shown
         asked = []
         for index in choose_queries(scores, second - first, batch):
             i, j = pairs[index]
             qid = query_id(i, j)
             answer = (oracle.answer_query(qid) if hasattr(oracle, "answer_query")
-                      else oracle.answer(self.features[i], self.features[j]))
+                      else oracle.answer(shown[i], shown[j]))
             self.preferences.append((i, j) if answer == 1 else (j, i))
             self.asked.append(qid)
             asked.append({"query": qid, "first": i, "second": j, "answer": answer,
@@ -250,6 +283,15 @@ class ActiveBrex:
         self.rounds += 1
         self.save()
         return asked
+
+
+def _check_shown(shown, n: int) -> np.ndarray | None:
+    if shown is None:
+        return None
+    shown = as_finite_array(shown, "shown", ndim=2)
+    if len(shown) != n:
+        raise ValueError(f"shown must have one row per trajectory ({n}), got {len(shown)}")
+    return shown
 
 
 def query_id(first: int, second: int) -> str:

@@ -134,3 +134,109 @@ def test_a_person_answers_through_a_file(tmp_path):
     assert oracle.answer_query("0-3") == 1
     with pytest.raises(ValueError, match="0 or 1"):
         oracle.answer_query("1-2")
+
+
+def test_the_oracle_is_shown_what_the_run_keeps_of_each_trajectory(tmp_path):
+    """B-REX reads the features; the oracle judges by what it is shown (a true return that
+    reads more than the features): here the first column only, which the features lack."""
+    features = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    shown = np.array([[3.0], [1.0], [2.0]])
+    seen = []
+
+    class Recording(active.SyntheticOracle):
+        def answer(self, first, second):
+            seen.append((tuple(first), tuple(second)))
+            return super().answer(first, second)
+
+    sampler = {"n_steps": 400, "burn_in": 100, "thin": 5, "chains": 2}
+    run = active.ActiveBrex.open(tmp_path, features, [(1, 0)], sampler=sampler, shown=shown,
+                                 labels=["a", "b", "c"])
+    asked = run.round(Recording(lambda s: s[0]), "random", batch=3)
+    assert seen and all(len(pair[0]) == 1 for pair in seen)
+    for q in asked:  # the answer follows the shown column: 0 (3) beats 2 (2) beats 1 (1)
+        i, j = q["first"], q["second"]
+        assert q["answer"] == int(shown[j, 0] > shown[i, 0])
+    with pytest.raises(ValueError, match="shown must be given"):
+        run.add_trajectories([[0.5, 0.5]])
+    run.add_trajectories([[0.5, 0.5]], shown=[[0.0]], label="new")
+    again = active.ActiveBrex.open(tmp_path)
+    assert again.labels == ["a", "b", "c", "new"] and again.shown[:, 0].tolist() == [3, 1, 2, 0]
+
+
+# ----------------------------------------------------------------- the PointBot pipeline
+def _active_config(**changes):
+    from broil.app.pipeline_settings import PipelineConfig
+
+    return PipelineConfig(**{"active": True, "queries": 15, "active_brex_steps": 4_000,
+                             "brex_chains": 2} | changes)
+
+
+def test_arena_demonstrations_stay_outside_and_are_ranked_by_the_true_return():
+    from broil.app.active_pointbot import arena_demonstrations
+
+    features, preferences = arena_demonstrations(6, seed=3)
+    assert features.shape == (6, 3) and np.all(features[:, 1] == 0)
+    true_return = -features[:, 0] - 100.0 * features[:, 1]  # Eq. 20 with cost -100
+    assert {(i, j) for i, j in preferences} == {
+        (i, j) for i in range(6) for j in range(6) if true_return[i] < true_return[j]}
+
+
+def test_the_active_pointbot_rounds_end_on_the_true_optimums_route(tmp_path):
+    """No demonstration enters the obstacle, so at first every lam's BROIL policy goes
+    straight through it; after 15 answers each one's true return is the optimum's, found
+    here by policy iteration on the true reward (not by the LP the rounds use)."""
+    from broil.app.active_pointbot import TRUE_WEIGHTS, arena_demonstrations, run_active
+    from broil.envs import pointbot_grid
+
+    config = _active_config()
+    features, preferences = arena_demonstrations(config.active_demos, config.seed)
+    rows = run_active(tmp_path, config, features, preferences, log=lambda _: None)
+    mdp = pointbot_grid().mdp
+    best = mdp.policy_iteration(mdp.reward(TRUE_WEIGHTS))
+    best_value = float(mdp.feature_expectations(best.policy) @ TRUE_WEIGHTS)
+    assert all(p["time_in_obstacle"] > 3 for p in rows[0]["policies"])
+    assert rows[-1]["queries"] == 15
+    for p in rows[-1]["policies"]:
+        assert p["true_value"] == pytest.approx(best_value, abs=0.5)
+        assert p["time_in_obstacle"] < 1e-6
+    assert rows[-1]["mass_on_hack"] < rows[0]["mass_on_hack"]
+    for name in ("rounds.json", "posterior.npz", "active.png", "chains.npz"):
+        assert (tmp_path / name).exists()
+
+
+def test_a_killed_active_pointbot_run_resumes_without_asking_twice(tmp_path, monkeypatch):
+    from broil.app import active_pointbot
+    from broil.app.active_pointbot import arena_demonstrations, run_active
+
+    config = _active_config(queries=12)
+    features, preferences = arena_demonstrations(config.active_demos, config.seed)
+    calls = []
+
+    class Dying(active.SyntheticOracle):
+        def answer(self, first, second):
+            if len(calls) == 7:
+                raise KeyboardInterrupt
+            calls.append(1)
+            return super().answer(first, second)
+
+    monkeypatch.setattr(active_pointbot, "SyntheticOracle", Dying)
+    with pytest.raises(KeyboardInterrupt):
+        run_active(tmp_path, config, features, preferences, log=lambda _: None)
+    monkeypatch.setattr(active_pointbot, "SyntheticOracle", active.SyntheticOracle)
+    rows = run_active(tmp_path, config, features, preferences, log=lambda _: None)
+    state = json.loads((tmp_path / active.STATE).read_text())
+    assert len(state["asked"]) == len(set(state["asked"])) == 12
+    assert len(state["preferences"]) == len(preferences) + 12
+    queries = [r["queries"] for r in rows]
+    assert queries == sorted(set(queries)) and queries[-1] == 12
+    asked = [q["query"] for r in rows for q in r["asked"]]
+    assert len(asked) == len(set(asked))
+
+
+def test_the_active_pipeline_settings_refuse_bad_values():
+    for bad, match in (({"acquisition": "entropy"}, "acquisition"),
+                       ({"oracle_mistakes": 0.7}, "oracle_mistakes"),
+                       ({"active_lams": ()}, "active_lams"), ({"active_demos": 1}, "active_demos"),
+                       ({"active_beta": 0.0}, "active_beta")):
+        with pytest.raises(ValueError, match=match):
+            _active_config(**bad)

@@ -148,3 +148,29 @@ def test_quick_pipeline_writes_every_artefact_and_reuses_them(tmp_path):
                  log=logs.append, progress=False)  # a new posterior: PPO must not be reused
     assert "[brex] reused" not in logs and "[pg] reused" not in logs
     assert (tmp_path / "ppo" / "policy.pt").read_bytes() != before
+
+
+@pytest.mark.slow
+def test_the_active_pipeline_reports_its_rounds_and_resumes(tmp_path):
+    from broil.app.pipeline import PipelineConfig, run_pipeline
+
+    settings = dict(active=True, queries=6, active_brex_steps=2_000, brex_chains=2, lp_lams=3,
+                    pg_epochs=1, pg_steps_per_epoch=200, eval_episodes=2)
+    logs = []
+    summary = run_pipeline(tmp_path, PipelineConfig(**settings), log=logs.append,
+                           progress=False)
+    for name in ("active/rounds.json", "active/active.png", "active/posterior.npz",
+                 "lp_frontier.json", "ppo/policy.pt", "report.md"):
+        assert (tmp_path / name).exists(), name
+    assert not (tmp_path / "brex_chain.npz").exists()  # the active rounds replace B-REX's
+    assert summary["active"][-1]["queries"] == 6
+    report = (tmp_path / "report.md").read_text()
+    assert "active B-REX" in report and "| queries | mass on the straight route |" in report
+    logs.clear()
+    run_pipeline(tmp_path, PipelineConfig(**settings), log=logs.append, progress=False)
+    assert all(f"[{s}] reused" in logs for s in ("demos", "active", "lp", "pg"))
+    logs.clear()
+    run_pipeline(tmp_path, PipelineConfig(**settings | {"queries": 8}), log=logs.append,
+                 progress=False)  # more queries: a new posterior, so a new LP and PPO
+    assert "[active] reused" not in logs and "[lp] reused" not in logs
+    assert json.loads((tmp_path / "active" / "rounds.json").read_text())[-1]["queries"] == 8

@@ -36,6 +36,16 @@ import numpy as np
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Rectangle
 
+from broil.app.active_pointbot import FIGURE as ACTIVE_FIGURE
+from broil.app.active_pointbot import OUTPUTS as ACTIVE_OUTPUTS
+from broil.app.active_pointbot import POSTERIOR as ACTIVE_POSTERIOR
+from broil.app.active_pointbot import (
+    ROUNDS,
+    TRUE_WEIGHTS,
+    active_spec,
+    arena_demonstrations,
+    run_active,
+)
 from broil.app.pipeline_settings import PipelineConfig
 from broil.app.stages import Stages, timing_text
 from broil.brex import BrexResult, sample_posterior
@@ -60,6 +70,9 @@ from pg.evaluation import summarize_episodes
 #: an episode "goes through" the obstacle when it spends at least this many steps inside
 #: (crossing the 30-unit square at top speed 5 takes 6; grazing a corner takes 1 or 2)
 THROUGH_STEPS = 3
+#: the active stage's folder under ``out``; a regret below ``ACTIVE_REGRET_TOL``
+#: (discounted; the arena's returns are about -1,300) counts as the true optimum's route
+ACTIVE_FOLDER, ACTIVE_REGRET_TOL = "active", 0.5
 
 
 # ----------------------------------------------------------------- shared helpers
@@ -173,6 +186,7 @@ def train_pointbot(spec, run_dir, algo: str = "ppo", alpha: float = 0.95, lam: f
 #: the files each stage writes under ``out``: its marker records their sizes and hashes
 OUTPUTS = {"demos": ("demos.npz", "preferences.json"),
            "brex": ("brex_chain.npz", "posterior.npz", "brex.png"),
+           "active": tuple(f"{ACTIVE_FOLDER}/{name}" for name in ACTIVE_OUTPUTS),
            "lp": ("lp_frontier.json", "lp_frontier.png"),
            "pg": ("ppo/policy.pt", "pg_summary.json", "pg_trajectories.png"),
            "report": ("summary.json", "report.md")}
@@ -189,9 +203,14 @@ def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
         stages = Stages(Path(out), config, log, OUTPUTS, progress)
         stages.run("demos", _demos_stage)
         demo_features, routes, prefs = _read_demos(stages.out)
-        stages.run("brex", _brex_stage, demo_features, prefs)
-        brex_post = RewardPosterior.load(stages.out / "posterior.npz")
-        spec = pointbot_brex_spec(brex_post, config.cost_scale)
+        if config.active:
+            stages.run("active", _active_stage, demo_features, prefs)
+            spec = active_spec(RewardPosterior.load(stages.out / ACTIVE_FOLDER / ACTIVE_POSTERIOR))
+            brex_post = None
+        else:
+            stages.run("brex", _brex_stage, demo_features, prefs)
+            brex_post = RewardPosterior.load(stages.out / "posterior.npz")
+            spec = pointbot_brex_spec(brex_post, config.cost_scale)
         stages.run("lp", _lp_stage, spec)
         # a summary of an older broil lacks the episode_* numbers: the stage runs again
         stages.run("pg", _pg_stage, spec,
@@ -203,8 +222,18 @@ def run_pipeline(out="results/pipeline", config: PipelineConfig | None = None,
 
 
 def _demos_stage(stages: Stages) -> None:
-    """1. Scripted demonstrations, ranked by their true return."""
+    """1. Scripted demonstrations, ranked by their true return (with ``active``: noisy
+    roll-outs of the arena's optimum that stay outside the obstacle, their features the
+    three of ``geo.FEATURE_NAMES``)."""
     out, config = stages.out, stages.config
+    if config.active:
+        stages.log(f"[demos] {config.active_demos} arena demonstrations outside the obstacle")
+        features, prefs = arena_demonstrations(config.active_demos, config.seed)
+        save_npz(out / "demos.npz", features=features,
+                 routes=np.array(["around"] * len(features)),
+                 true_returns=features @ TRUE_WEIGHTS)
+        write_json(out / "preferences.json", [list(map(int, p)) for p in prefs])
+        return
     stages.log(f"[demos] {config.n_through} through, {config.n_around} around the obstacle")
     demos = demo_set(config.n_through, config.n_around, seed=config.seed)
     prefs = rank_by_return(demos)
@@ -237,6 +266,18 @@ def _brex_stage(stages: Stages, demo_features: np.ndarray, prefs: list[tuple]) -
     post.save(out / "posterior.npz", feature_names=BREX_POINTBOT_FEATURES)
     plot_brex(res, post, out / "brex.png", feature_names=["inside", "outside"],
               title=f"B-REX: {len(demo_features)} demonstrations, {len(prefs)} preferences")
+
+
+def _active_stage(stages: Stages, demo_features: np.ndarray, prefs: list[tuple]) -> None:
+    """2. Active B-REX: rounds of BROIL on the arena, roll-outs and synthetic queries; a
+    killed run resumes in ``active/`` (kept only if the same settings made it)."""
+    config = stages.config
+    stages.log(f"[active] {config.queries} queries, {config.queries_per_round} a round, "
+               f"by {config.acquisition}; learner: exact BROIL on the arena at lams "
+               + ", ".join(f"{lam:g}" for lam in config.active_lams))
+    folder = stages.out / ACTIVE_FOLDER
+    stages.keep_run_directory(folder, config.stage_settings("active"))
+    run_active(folder, config, demo_features, prefs, log=stages.log)
 
 
 def _lp_stage(stages: Stages, spec) -> None:
@@ -282,16 +323,23 @@ def _read_pg_summary(out: Path) -> dict:
 def _summary(stages: Stages, routes: np.ndarray, prefs: list[tuple],
              brex_post: RewardPosterior) -> dict:
     """What ``summary.json`` holds and the report shows, from the stages' saved outputs
-    (``routes`` (n,): each demonstration's route)."""
-    res = BrexResult.load(stages.out / "brex_chain.npz")
+    (``routes`` (n,): each demonstration's route; ``brex_post`` None with ``active``, whose
+    rounds the summary adds as ``active``)."""
+    active = stages.config.active
+    res = BrexResult.load(stages.out / (f"{ACTIVE_FOLDER}/chains.npz" if active
+                                      else "brex_chain.npz"))
+    rounds = {"active": read_json(stages.out / ACTIVE_FOLDER / ROUNDS, "active rounds")} \
+        if active else {}
     return {
         "config": asdict(stages.config),
         "demos": {"n": int(len(routes)), "through": int(np.sum(routes == "through")),
                   "preferences": len(prefs)},
-        "brex": {"accept_rate": float(res.accept_rate), "boxes": int(brex_post.m),
+        "brex": {"accept_rate": float(res.accept_rate),
+                 "boxes": None if active else int(brex_post.m),
                  "mean_weights": res.mean_weights.tolist(),
                  "map_weights": res.map_weights.tolist(),
                  "rhat_max": float(np.max(res.diagnostics()["rhat"]))},
+        **rounds,
         "lp": json.loads((stages.out / "lp_frontier.json").read_text()),
         "pg": _read_pg_summary(stages.out),
         **stages.timing()}
@@ -334,14 +382,11 @@ def _lp_table(rows: list[dict]) -> list[str]:
               f"{_fixed(cols['time_in_obstacle'][i], 3)} |" for i in shown], *note]
 
 
-def _report(s: dict) -> str:
-    c, b, pg = s["config"], s["brex"], s["pg"]
-    lp_at = min(s["lp"], key=lambda r: abs(r["lam"] - c["lam"]))
-    switch = switch_lams(s["lp"])["enters"]
+def _brex_section(s: dict) -> list[str]:
+    """The report's first section without ``active``: the demonstrations and B-REX."""
+    c, b = s["config"], s["brex"]
     w_in, w_out = (c["cost_scale"] * w for w in b["mean_weights"])
-    lines = [
-        "# broil pipeline: PointBot from ranked demonstrations to a robust policy", "",
-        f"Seed {c['seed']}. {timing_text(s)}", "",
+    return [
         "## 1. Demonstrations and B-REX", "",
         f"{s['demos']['n']} scripted demonstrations ({s['demos']['through']} through the "
         f"obstacle), ranked by their true return (collision cost "
@@ -351,7 +396,59 @@ def _report(s: dict) -> str:
         f"the 50 x 50 grid. Mean (inside, outside) weights ({b['mean_weights'][0]:.3f}, "
         f"{b['mean_weights'][1]:.3f}); Eq. 21 reward: -distance {w_in:+.1f} x inside "
         f"{w_out:+.1f} x outside (mean, x {c['cost_scale']:g}).", "",
-        "![B-REX](brex.png)", "",
+        "![B-REX](brex.png)", ""]
+
+
+def _active_section(s: dict) -> list[str]:
+    """The report's first section with ``active``: the demonstrations and the rounds."""
+    c, b, rows = s["config"], s["brex"], s["active"]
+    oracle = ("always the better one" if c["oracle_rationality"] is None else
+              f"Boltzmann-rational with confidence {c['oracle_rationality']:g}")
+    if c["oracle_mistakes"]:
+        oracle += f", flipping {c['oracle_mistakes']:.0%} of its answers"
+    lams = [p["lam"] for p in rows[0]["policies"]]
+    right = next((r["queries"] for r in rows
+                  if all(p["regret"] < ACTIVE_REGRET_TOL for p in r["policies"])), None)
+    last = rows[-1]
+    verdict = (f"After {right} queries the route at every lam is the LP's optimum under the "
+               "true reward (regret below 0.5)" if right is not None else
+               "After the last query the routes still differ from the LP's optimum under "
+               "the true reward (regrets " + ", ".join(
+                   f"{p['regret']:.1f}" for p in last["policies"]) + ")")
+    head = " | ".join(f"lam {lam:g}: time inside / regret" for lam in lams)
+    return [
+        "## 1. Demonstrations and active B-REX", "",
+        f"{s['demos']['n']} demonstrations on the discretised arena, none entering the "
+        f"obstacle, ranked by their true return (collision cost {geo.TRUE_COLLISION_COST:g}): "
+        f"{s['demos']['preferences']} preferences. Then {last['queries']} queries, at most "
+        f"{c['queries_per_round']} a round, chosen by {c['acquisition'].replace('_', ' ')} "
+        "among this round's roll-outs of the learner (exact BROIL on the arena at lam "
+        + ", ".join(f"{lam:g}" for lam in lams) + f", {c['rollouts']} roll-outs each) "
+        f"against every earlier trajectory; the oracle prefers the higher true return, "
+        f"{oracle}. B-REX over (distance / 100, inside, outside), confidence "
+        f"{c['active_beta']:g}, {c['active_brex_steps']:,} steps x {c['brex_chains']} chains "
+        f"a round, warm-started; last round: acceptance {b['accept_rate']:.2f}, max split "
+        f"R-hat {b['rhat_max']:.4f}.", "",
+        f"**{verdict}**; the posterior mass that rates the straight route through the "
+        f"obstacle above the true optimum's route went from {rows[0]['mass_on_hack']:.2f} to "
+        f"{last['mass_on_hack']:.2f}. Regret: the true optimum's discounted true return "
+        "minus the policy's.", "",
+        f"| queries | mass on the straight route | {head} |",
+        "|---:|---:|" + "---:|" * len(lams),
+        *[f"| {r['queries']} | {r['mass_on_hack']:.3f} | " + " | ".join(
+            f"{p['time_in_obstacle']:.2f} / {_fixed(p['regret'], 1)}" for p in r["policies"])
+          + " |" for r in rows],
+        "", f"![active B-REX]({ACTIVE_FOLDER}/{ACTIVE_FIGURE})", ""]
+
+
+def _report(s: dict) -> str:
+    c, pg = s["config"], s["pg"]
+    lp_at = min(s["lp"], key=lambda r: abs(r["lam"] - c["lam"]))
+    switch = switch_lams(s["lp"])["enters"]
+    lines = [
+        "# broil pipeline: PointBot from ranked demonstrations to a robust policy", "",
+        f"Seed {c['seed']}. {timing_text(s)}", "",
+        *(_active_section(s) if c.get("active") else _brex_section(s)),
         "## 2. Exact BROIL on the discretised arena", "",
         f"alpha = {c['alpha']}; discounted (gamma 0.99) returns. The optimal policy first "
         "enters the obstacle at lam = " + ("never (it avoids it for every lam)"

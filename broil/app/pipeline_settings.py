@@ -8,11 +8,12 @@ help) needs none of what the pipelines run on (torch, cvxpy, matplotlib, MuJoCo)
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from broil._validation import as_finite_array, check_alpha, check_int, check_lam, check_positive
+from broil.active import ACQUISITIONS
 from broil.app.stages import settings_through
 from broil.choices import DIRECT_MUJOCO_ENVS, NOISE_LEVELS
 from pg.config import Config
@@ -20,8 +21,12 @@ from pg.threads import check_threads
 
 # ----------------------------------------------------------------- PointBot
 #: the settings each stage's output depends on besides every earlier stage's, in stage order
-POINTBOT_STAGE_SETTINGS = {"demos": ("seed", "n_through", "n_around"),
+POINTBOT_STAGE_SETTINGS = {"demos": ("seed", "n_through", "n_around", "active",
+                            "active_demos"),
                   "brex": ("brex_steps", "brex_chains"),
+                  "active": ("queries", "queries_per_round", "acquisition", "active_lams",
+                             "rollouts", "active_beta", "active_brex_steps",
+                             "oracle_rationality", "oracle_mistakes"),
                   "lp": ("cost_scale", "alpha", "lp_lams"),
                   "pg": ("lam", "pg_epochs", "pg_steps_per_epoch", "eval_episodes"),
                   "report": ()}
@@ -61,13 +66,54 @@ class PipelineConfig:
     threads: int = 1
     """torch threads of the PPO stage (more only help on an idle machine with big networks;
     on a busy one extra threads spin: benchmarks/threads_under_load.py)"""
+    active: bool = False
+    """ask about the learner's own routes (``broil.app.active_pointbot``): demonstrations
+    that stay outside the obstacle, then rounds of exact BROIL on the arena, roll-outs and
+    synthetic queries, instead of the demonstrations-only posterior"""
+    active_demos: int = 8
+    """demonstrations of the active pipeline (noisy roll-outs of the arena's optimum that
+    never enter the obstacle; n_through and n_around are the other pipeline's)"""
+    queries: int = 40
+    """queries the oracle answers in all (active)"""
+    queries_per_round: int = 5
+    """most queries asked per round, chosen not alike (active)"""
+    acquisition: str = field(default="information_gain", metadata={"choices": ACQUISITIONS})
+    """how queries are chosen over the posterior (active)"""
+    active_lams: tuple[float, ...] = (0.0, 0.5, 1.0)
+    """lams of the learner's BROIL policies each round (active)"""
+    rollouts: int = 2
+    """roll-outs of each policy per round, the new query candidates (active)"""
+    active_beta: float = 10.0
+    """B-REX's confidence in the answers (active; 1 under-trusts a noiseless oracle: see
+    docs/brex.md)"""
+    active_brex_steps: int = 20_000
+    """MCMC steps per chain each round, warm-started (active)"""
+    oracle_rationality: float | None = None
+    """the synthetic oracle's Boltzmann confidence (active; none: always the better one)"""
+    oracle_mistakes: float = 0.0
+    """probability that the synthetic oracle flips an answer (active)"""
 
     def __post_init__(self):
         self.alpha, self.lam = check_alpha(self.alpha), check_lam(self.lam)
         self.threads = check_threads(self.threads)
         for name in ("n_through", "n_around", "brex_steps", "brex_chains", "lp_lams",
-                     "pg_epochs", "pg_steps_per_epoch", "eval_episodes"):
+                     "pg_epochs", "pg_steps_per_epoch", "eval_episodes", "queries",
+                     "queries_per_round", "rollouts", "active_brex_steps"):
             setattr(self, name, check_int(getattr(self, name), name, minimum=1))
+        self.active_demos = check_int(self.active_demos, "active_demos", minimum=2)
+        if self.acquisition not in ACQUISITIONS:
+            raise ValueError(f"acquisition must be one of {ACQUISITIONS}, got "
+                             f"{self.acquisition!r}")
+        lams = as_finite_array(self.active_lams, "active_lams", ndim=1)
+        if lams.size == 0:
+            raise ValueError("active_lams must hold at least one lam")
+        self.active_lams = tuple(check_lam(v) for v in lams)
+        self.active_beta = check_positive(self.active_beta, "active_beta")
+        if self.oracle_rationality is not None:
+            self.oracle_rationality = check_positive(self.oracle_rationality,
+                                                     "oracle_rationality")
+        if not 0.0 <= float(self.oracle_mistakes) <= 0.5:
+            raise ValueError(f"oracle_mistakes must be in [0, 0.5], got {self.oracle_mistakes}")
         self.seed = check_int(self.seed, "seed", minimum=0)
         if self.n_through + self.n_around < 2:
             raise ValueError("need at least two demonstrations to rank")

@@ -21,7 +21,8 @@ PIPELINE_ENVS = ("PointBot-v0", "HalfCheetah-v5")
 #: about a minute), enough to check that every stage runs; a flag given explicitly beats them
 QUICK = {
     "PointBot-v0": {"brex_steps": 2_000, "brex_chains": 2, "lp_lams": 3, "pg_epochs": 2,
-                    "pg_steps_per_epoch": 400, "eval_episodes": 3},
+                    "pg_steps_per_epoch": 400, "eval_episodes": 3, "queries": 10,
+                    "active_brex_steps": 2_000},
     "HalfCheetah-v5": {"anchor_epochs": 3, "snapshot_epochs": (1, 2), "checkpoint_episodes": 1,
                        "backward_epochs": 2, "steps_per_epoch": 2000, "max_episode_steps": 100,
                        "demo_episodes": 2, "heldout_episodes": 1, "k": 8, "feature_steps": 100,
@@ -36,7 +37,10 @@ PIPELINE_FIELDS = field_names(PipelineConfig)
 #: ... and of the HalfCheetah one: the fields of ``LearnedPipelineConfig`` but ``env``
 LEARNED_PIPELINE_FIELDS = field_names(LearnedPipelineConfig, exclude=("env",))
 SHARED_FIELDS = [n for n in PIPELINE_FIELDS if n in LEARNED_PIPELINE_FIELDS]
-POINTBOT_ONLY_FIELDS = [n for n in PIPELINE_FIELDS if n not in LEARNED_PIPELINE_FIELDS]
+#: the active PointBot pipeline's flags (``--active`` and the fields after it)
+ACTIVE_FIELDS = PIPELINE_FIELDS[PIPELINE_FIELDS.index("active"):]
+POINTBOT_ONLY_FIELDS = [n for n in PIPELINE_FIELDS
+                        if n not in LEARNED_PIPELINE_FIELDS and n not in ACTIVE_FIELDS]
 LEARNED_ONLY_FIELDS = [n for n in LEARNED_PIPELINE_FIELDS if n not in PIPELINE_FIELDS]
 
 #: the value of a flag that was not given
@@ -71,6 +75,9 @@ def add_parser(subparsers):
         "both pipelines (the defaults shown are PointBot-v0's)"), PipelineConfig, SHARED_FIELDS)
     add_dataclass_flags(parser.add_argument_group("PointBot-v0 only (the default --env)"),
                         PipelineConfig, POINTBOT_ONLY_FIELDS)
+    add_dataclass_flags(parser.add_argument_group(
+        "PointBot-v0 with --active: queries on the learner's own routes (broil.active)"),
+        PipelineConfig, ACTIVE_FIELDS)
     add_dataclass_flags(parser.add_argument_group("HalfCheetah-v5 only (--env HalfCheetah-v5)"),
                         LearnedPipelineConfig, LEARNED_ONLY_FIELDS)
     # a flag left out stays _UNSET (its help still shows the config's default), so that
@@ -109,6 +116,11 @@ def run(args) -> int:
     from broil.app.pipeline import run_pipeline
 
     summary = run_pipeline(out, config, progress=not args.no_progress)
+    if config.active:
+        last = summary["active"][-1]
+        print(f"active B-REX: {last['queries']} queries; posterior mass on the straight "
+              f"route {last['mass_on_hack']:.3f}; regret under the true reward "
+              + ", ".join(f"lam {p['lam']:g} {p['regret']:.1f}" for p in last["policies"]))
     pg = summary["pg"]
     print(f"PPO policy: true return {pg['true_return']:.1f}, posterior E "
           f"{pg['episode_expected_return']:.1f}, CVaR {pg['episode_cvar']:.1f}, "
