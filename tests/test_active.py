@@ -240,3 +240,24 @@ def test_the_active_pipeline_settings_refuse_bad_values():
                        ({"active_beta": 0.0}, "active_beta")):
         with pytest.raises(ValueError, match=match):
             _active_config(**bad)
+
+
+def test_the_brex_page_shows_what_the_committed_active_runs_say(monkeypatch):
+    """docs/brex.md's PointBot table is what ``active_pointbot.py --report`` makes of the
+    committed runs, and each run's verdict follows from its own rounds."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.syspath_prepend(str(root / "paper_figures"))
+    import importlib
+
+    script = importlib.import_module("active_pointbot")
+    runs = json.loads((root / "docs/active" / script.RESULTS).read_text())
+    assert len(runs) == len(script.RUNS) * len(script.SEEDS)
+    assert script.report(runs) in (root / "docs/brex.md").read_text()
+    for run in runs:  # "reaches the route" means every later round keeps regret ~0
+        q = script.queries_to_route(run)
+        if q is not None:
+            later = [r for n, r in zip(run["queries"], run["regret"], strict=True) if n >= q]
+            assert all(max(r) < 0.5 for r in later)
+        assert run["queries"][-1] == 40
