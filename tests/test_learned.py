@@ -311,3 +311,25 @@ def test_an_ensemble_is_its_members_side_by_side(toy, tmp_path):
     assert isinstance(load_features(first.save(tmp_path / "one.npz")), LearnedFeatures)
     with pytest.raises(ValueError, match="one observation size"):
         FeatureEnsemble([])
+
+
+def test_the_audit_scores_a_policy_by_every_hypothesis_and_the_map(monkeypatch):
+    """paper_figures/learned_audit.py's scores, by hand: two hypotheses of probability
+    0.75 / 0.25 over k = 2 features."""
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "paper_figures"))
+    import importlib
+
+    audit = importlib.import_module("learned_audit")
+    posterior = RewardPosterior([[1.0, 0.0], [0.0, 1.0]], [0.75, 0.25])
+    policy = np.array([[2.0, 0.0], [4.0, -2.0]])  # mean sums (3, -1)
+    anchor = np.array([[1.0, 1.0]])
+    s = audit.scores(policy, anchor, posterior, np.array([0.6, 0.8]), alpha=0.5)
+    # per hypothesis: (3, -1) against the anchor's (1, 1)
+    assert s["posterior_mean"] == pytest.approx(0.75 * 3 - 0.25 * 1)
+    assert s["above_anchor"] == pytest.approx(0.75)
+    # CVaR_0.5: the worst half of the mass, the hypothesis at -1 (0.25) and 0.25 of the 3
+    assert s["cvar"] == pytest.approx((0.25 * -1 + 0.25 * 3) / 0.5)
+    assert s["map_return"] == pytest.approx(0.6 * 3 + 0.8 * -1)
+    assert s["map_above_anchor"] is (0.6 * 3 - 0.8 > 1.4)
