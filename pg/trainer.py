@@ -388,7 +388,7 @@ def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
           resume: bool = False, epoch_callback=None,
           vector_env_fn: Callable[[int], gym.vector.VectorEnv] | None = None,
           threads: int | None = DEFAULT_THREADS,
-          estimator: Estimator | None = None) -> TrainResult:
+          estimator: Estimator | None = None, warm_start=None) -> TrainResult:
     """Train one BROIL policy: ``train_batch([config], [run_dir], ...)``'s one result.
 
     Parameters
@@ -415,6 +415,8 @@ def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
         Torch threads (``pg.threads``; None: as set).
     estimator : Estimator or None
         The returns and policy objective's plug-in, as ``train_batch``.
+    warm_start : path or None
+        A saved run whose networks this one starts from, as ``train_batch``.
 
     Returns
     -------
@@ -434,7 +436,7 @@ def train(config: Config, run_dir=None, spec: PosteriorSpec | None = None,
     [result] = train_batch([config], None if run_dir is None else [run_dir], spec=spec,
                            env_fn=env_fn, vector_env_fn=vector_env_fn, progress=progress,
                            resume=resume, epoch_callback=callback, threads=threads,
-                           estimator=estimator)
+                           estimator=estimator, warm_start=[warm_start])
     return result
 
 
@@ -443,7 +445,7 @@ def train_batch(configs: list[Config], run_dirs=None, spec: PosteriorSpec | None
                 vector_env_fn: Callable[[int], gym.vector.VectorEnv] | None = None,
                 progress: bool = False, resume: bool = False, epoch_callback=None,
                 threads: int | None = DEFAULT_THREADS,
-                estimator: Estimator | None = None) -> list[TrainResult]:
+                estimator: Estimator | None = None, warm_start=None) -> list[TrainResult]:
     """Train K BROIL agents together, one batched network per layer.
 
     ``configs`` may differ only in alpha, lam and seed (``check_batch``); agent i's run
@@ -483,6 +485,13 @@ def train_batch(configs: list[Config], run_dirs=None, spec: PosteriorSpec | None
     estimator : Estimator or None
         The plug-in that gives the epoch's returns and policy objective (``pg.estimators``;
         default ``Estimator()``, psi from the batch's episodes).
+    warm_start : list of paths or None
+        Per agent, a run directory (or its ``checkpoint.pt`` / ``policy.pt``) whose actor,
+        observation statistics and, from a checkpoint, critic the agent starts from instead
+        of fresh networks (same environment, hidden sizes and k); its optimiser starts
+        afresh. None entries, and agents resumed from their own checkpoint, start as
+        usual. What continues a policy under a changed posterior (``broil.active``'s
+        rounds), which ``resume`` refuses.
 
     Returns
     -------
@@ -498,12 +507,17 @@ def train_batch(configs: list[Config], run_dirs=None, spec: PosteriorSpec | None
         environment does not give, ``vector_env_fn`` with K > 1 or making other than
         ``config.n_envs`` environments, ``tensorboard`` without run directories or the
         package, threads that are not a positive integer or None; and when resuming from a
-        damaged checkpoint or one written for another config or estimator.
+        damaged checkpoint or one written for another config or estimator, or warm-starting
+        from a run whose networks do not fit.
     FloatingPointError
         For non-finite feature sums or losses.
     """
     configs = check_batch(configs)
     run_dirs = check_run_dirs(run_dirs, len(configs))
+    warm_start = [None] * len(configs) if warm_start is None else list(warm_start)
+    if len(warm_start) != len(configs):
+        raise ValueError(f"warm_start must have one entry per config ({len(configs)}), got "
+                         f"{len(warm_start)}")
     check_threads(threads)
     spec = spec or get_posterior(configs[0].posterior)
     estimator = estimator if estimator is not None else Estimator()
@@ -546,7 +560,8 @@ def train_batch(configs: list[Config], run_dirs=None, spec: PosteriorSpec | None
                 held.callback(envs.close)
             trained = _train([configs[i] for i in group], [run_dirs[i] for i in group],
                              spec, envs, progress, [states[i] for i in group],
-                             starts[group[0]], epoch_callback, estimator)
+                             starts[group[0]], epoch_callback, estimator,
+                             [warm_start[i] for i in group])
             for i, result in zip(group, trained, strict=True):
                 results[i] = result
         return results
@@ -568,12 +583,13 @@ def check_features(envs, spec: PosteriorSpec) -> None:
 
 
 def _train(configs, run_dirs, spec, envs, progress, states, start_epoch, epoch_callback,
-           estimator):
+           estimator, warm_start):
     config = configs[0]  # every field but alpha, lam and seed is the same for all agents
     K, k = len(configs), spec.posterior.k
     estimator.start(configs, envs, spec.posterior)
     actors, critics, generators = make_agents(configs, envs, k,
                                               estimator.learned_critic(config))
+    warm_start_agents(warm_start, states, actors, critics)
     histories = restore_agents(states, actors, critics, generators, estimator)
     agents = StackedAgents(actors, None if critics[0] is None else critics)
     pi_opt = StackedAdam(agents.pi_parameters(), lr=config.pi_lr)
@@ -661,6 +677,29 @@ def make_agents(configs: list[Config], envs, k: int, learned_critic: bool):
                            if learned_critic else None)
             generators.append(torch.Generator().set_state(torch.get_rng_state()))
     return actors, critics, generators
+
+
+def warm_start_agents(paths, states, actors, critics) -> None:
+    """Load agent i's actor (and, from a checkpoint, its critic) from ``paths[i]`` (a run
+    directory, its ``checkpoint.pt`` or its ``policy.pt``) where it is given and the agent
+    is not resumed (``states[i]`` None); ``ValueError`` naming the file when it is missing
+    or its networks do not fit the agent's."""
+    for i, path in enumerate(paths):
+        if path is None or states[i] is not None:
+            continue
+        path = Path(path)
+        if path.is_dir():
+            path = next((path / n for n in ("checkpoint.pt", "policy.pt")
+                         if (path / n).exists()), path / "policy.pt")
+        state = runs.load_torch(path, "warm-start run", "train that run first, or give "
+                                "another")
+        try:
+            actors[i].load_state_dict(state["actor"])
+            if critics[i] is not None and "critic" in state:
+                critics[i].load_state_dict(state["critic"])
+        except (KeyError, RuntimeError) as exc:
+            raise ValueError(f"cannot warm-start from {path}: its networks do not fit this "
+                             f"run's (environment, hidden sizes, k): {exc}") from None
 
 
 def restore_agents(states, actors, critics, generators, estimator) -> list[list[dict]]:

@@ -543,3 +543,34 @@ def test_a_posterior_the_environment_cannot_give_is_refused_before_the_run_dir(
         train(Config(**TINY, posterior=name), run_dir=tmp_path / "run", spec=spec,
               progress=False)
     assert not (tmp_path / "run").exists()
+
+
+def test_a_warm_started_run_begins_from_the_saved_networks(tmp_path):
+    """A run warm-started from another begins with its actor and critic: at the first
+    epoch's callback (after one update) it is far nearer the saved actor than a fresh run
+    of the same seed is; a run of other hidden sizes is refused with the file named."""
+    from pg.runs import load_torch
+
+    source = train(Config(**TINY, seed=1), run_dir=tmp_path / "source", progress=False)
+    saved = load_torch(tmp_path / "source" / "checkpoint.pt")
+
+    def first_actor(**kwargs):
+        seen = {}
+
+        def keep(actor, epoch):
+            if epoch == 1:
+                seen["actor"] = {k: v.clone() for k, v in actor.state_dict().items()}
+
+        train(Config(**TINY | {"epochs": 1}, seed=2), progress=False, epoch_callback=keep,
+              **kwargs)
+        return seen["actor"]
+
+    def distance(state):
+        return sum(float((state[k] - saved["actor"][k]).abs().sum()) for k in state)
+
+    warm, cold = first_actor(warm_start=tmp_path / "source"), first_actor()
+    assert distance(warm) < 0.1 * distance(cold)
+    assert source.critic is not None
+    with pytest.raises(ValueError, match="cannot warm-start from .*checkpoint.pt"):
+        train(Config(**TINY | {"hidden": (8,)}, seed=2), progress=False,
+              warm_start=tmp_path / "source")
