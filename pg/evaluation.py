@@ -55,7 +55,7 @@ def _action(actor, dist, deterministic: bool) -> np.ndarray:
 
 def run_episodes(actor, env: gym.Env, episodes: int, seed: int = 12345, gamma: float = 1.0,
                  deterministic: bool = False, record_obs: bool = False,
-                 record_info: tuple[str, ...] = ()) -> list[dict]:
+                 record_info: tuple[str, ...] = (), record_steps: bool = False) -> list[dict]:
     """Play ``episodes`` episodes; episode ``i`` starts from ``env.reset(seed=seed + i)``.
 
     Box actions are clipped to the action space.
@@ -80,6 +80,8 @@ def run_episodes(actor, env: gym.Env, episodes: int, seed: int = 12345, gamma: f
         Keep each episode's observations.
     record_info : tuple of str
         Keys of ``info`` to keep, at the reset and after every step.
+    record_steps : bool
+        Keep each step's features and true reward (what a segment of the episode sums).
 
     Returns
     -------
@@ -87,7 +89,8 @@ def run_episodes(actor, env: gym.Env, episodes: int, seed: int = 12345, gamma: f
         Per episode: ``true_return`` (undiscounted), ``features`` (k,) the undiscounted and
         ``discounted_features`` (k,) the ``gamma``-discounted feature sums, ``length``;
         ``observations`` (T, obs_dim) with ``record_obs``; for each key of
-        ``record_info``, its values (T + 1).
+        ``record_info``, its values (T + 1); with ``record_steps``, ``step_features``
+        (T, k) and ``step_true_rewards`` (T,).
 
     Raises
     ------
@@ -105,6 +108,7 @@ def run_episodes(actor, env: gym.Env, episodes: int, seed: int = 12345, gamma: f
             recorded = {key: [info[key]] for key in record_info}
             features, discounted, discount = 0.0, 0.0, 1.0
             true_return, length, observations, done = 0.0, 0, [], False
+            step_features, step_rewards = [], []
             while not done:
                 dist = actor.distribution(torch.as_tensor(obs, dtype=torch.float32))
                 act = _action(actor, dist, deterministic)
@@ -118,6 +122,9 @@ def run_episodes(actor, env: gym.Env, episodes: int, seed: int = 12345, gamma: f
                 length += 1
                 if record_obs:
                     observations.append(obs)
+                if record_steps:
+                    step_features.append(info["features"])
+                    step_rewards.append(info["true_reward"])
                 for key in record_info:
                     recorded[key].append(info[key])
                 done = terminated or truncated
@@ -125,6 +132,9 @@ def run_episodes(actor, env: gym.Env, episodes: int, seed: int = 12345, gamma: f
                        "discounted_features": np.asarray(discounted), "length": length}
             if record_obs:
                 episode["observations"] = np.asarray(observations)
+            if record_steps:
+                episode["step_features"] = np.asarray(step_features, dtype=float)
+                episode["step_true_rewards"] = np.asarray(step_rewards, dtype=float)
             out.append(episode | {key: np.asarray(v) for key, v in recorded.items()})
     return out
 
@@ -151,7 +161,7 @@ def summarize_episodes(episodes: list[dict], posterior: RewardPosterior, alpha: 
 def run_policy(path, episodes: int = 20, seed: int = 12345, spec: PosteriorSpec | None = None,
                env_fn=None, env_id: str | None = None, deterministic: bool = False,
                record_obs: bool = False, record_info: tuple[str, ...] = (),
-               threads: int | None = DEFAULT_THREADS):
+               threads: int | None = DEFAULT_THREADS, record_steps: bool = False):
     """``run_episodes`` of the policy saved in ``path``, in its own environment with its own
     posterior.
 
@@ -177,6 +187,8 @@ def run_policy(path, episodes: int = 20, seed: int = 12345, spec: PosteriorSpec 
         Keys of ``info`` to keep, as ``run_episodes``.
     threads : int or None
         Torch threads (``pg.threads``; None: as set).
+    record_steps : bool
+        Keep each step's features and true reward, as ``run_episodes``.
 
     Returns
     -------
@@ -198,7 +210,7 @@ def run_policy(path, episodes: int = 20, seed: int = 12345, spec: PosteriorSpec 
         with torch_threads(threads):
             eps = run_episodes(actor, env, episodes, seed=seed, gamma=config.gamma,
                                deterministic=deterministic, record_obs=record_obs,
-                               record_info=record_info)
+                               record_info=record_info, record_steps=record_steps)
     finally:
         env.close()
     return eps, config, spec

@@ -256,6 +256,29 @@ def test_quick_halfcheetah_pipeline_writes_everything_and_reuses_it(tmp_path, ca
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["ran"] == {} and len(summary["reused"]) == 5
 
+    # --active adds the rounds after the BROIL-PPO stage, which it reuses
+    assert main(args + ["--active"]) == 0
+    third = capsys.readouterr().out
+    assert "[pg] reused" in third and "active B-REX: 6 queries" in third
+    rounds = json.loads((tmp_path / "active" / "rounds.json").read_text())
+    assert [r["queries"] for r in rounds] == [0, 3, 6]
+    asked = [q["query"] for r in rounds for q in r["asked"]]
+    assert len(asked) == len(set(asked)) == 6
+    assert all(q["second_label"].startswith("round") for r in rounds for q in r["asked"])
+    assert "## 5. Active B-REX" in (tmp_path / "report.md").read_text()
+    assert main(args + ["--active"]) == 0
+    assert "[active] reused" in capsys.readouterr().out
+
+
+def test_a_segment_sums_its_steps_and_an_episode_its_segments():
+    from broil.app.active_learned import segments
+
+    steps = np.arange(14.0).reshape(7, 2)
+    rewards = np.array([1.0, 2, 3, 4, 5, 6, 7])
+    features, returns = segments(steps, rewards, 3)  # two whole segments; step 7 dropped
+    assert features.tolist() == [[0 + 2 + 4, 1 + 3 + 5], [6 + 8 + 10, 7 + 9 + 11]]
+    assert returns.tolist() == [6.0, 15.0]
+
 
 def test_pipeline_flags_of_the_other_env_are_refused(capsys):
     from broil.app.cli import main
@@ -266,6 +289,12 @@ def test_pipeline_flags_of_the_other_env_are_refused(capsys):
     with pytest.raises(SystemExit):
         main(["pipeline", "--k", "3"])
     assert "--k do(es) not apply to --env PointBot-v0" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["pipeline", "--env", "HalfCheetah-v5", "--active-demos", "3"])
+    assert "--active-demos do(es) not apply" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["pipeline", "--active", "--env", "HalfCheetah-v5", "--encoders", "2"])
+    assert "active needs encoders=1" in capsys.readouterr().err
 
 
 def test_checkpoint_demos_rank_by_training_time_and_join():

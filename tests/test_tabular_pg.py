@@ -168,6 +168,11 @@ def test_roll_outs_are_reproducible_from_the_seed():
         np.testing.assert_array_equal(a["features"], b["features"])
     assert any(not np.array_equal(a["features"], b["features"])
                for a, b in zip(first, other, strict=True))
+    steps = run_episodes(uniform, gym_env, 5, seed=3, record_steps=True)
+    for a, b in zip(first, steps, strict=True):  # the same episodes, their steps kept
+        assert b["step_features"].shape == (a["length"], env.mdp.k)
+        np.testing.assert_allclose(b["step_features"].sum(axis=0), a["features"])
+        assert b["step_true_rewards"].sum() == pytest.approx(a["true_return"])
 
 
 @pytest.mark.slow

@@ -37,6 +37,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from broil.app.active_learned import FIGURE as ACTIVE_FIGURE
+from broil.app.active_learned import OUTPUTS as ACTIVE_OUTPUTS
+from broil.app.active_learned import ROUNDS as ACTIVE_ROUNDS
+from broil.app.active_learned import run_active
 from broil.app.pipeline_settings import LEARNED_STAGE_SETTINGS, LearnedPipelineConfig
 from broil.app.stages import Stages, file_record, timing_text
 from broil.brex import sample_posterior
@@ -78,6 +82,8 @@ def stage_outputs(config: LearnedPipelineConfig) -> dict[str, tuple[str, ...]]:
                      f"map/{LEARNED_ENCODER}", f"map/{LEARNED_POSTERIOR}", "brex.json",
                      "reward_fit.png"),
             "pg": ("pg_summary.json",),
+            **({"active": tuple(f"active/{name}" for name in ACTIVE_OUTPUTS)}
+               if config.active else {}),
             "report": ("summary.json", "report.md", "pg.png")}
 
 
@@ -171,6 +177,8 @@ def run_learned_pipeline(out="results/pipeline-halfcheetah",
         stages.run("brex", _brex_stage, encoder, trajectories)
         spec = learned_spec(stages.out / "learned")
         stages.run("pg", _pg_stage, spec)
+        if config.active:
+            stages.run("active", _active_stage, encoder, trajectories)
         summary = _summary(stages, trajectories, _members(encoder))
         stages.run_always("report", _report_stage, summary)
         log(f"wrote {stages.out / 'report.md'}")
@@ -414,6 +422,19 @@ def _pg_stage(stages: Stages, spec: PosteriorSpec) -> None:
     write_json(out / "pg_summary.json", rows)
 
 
+def _active_stage(stages: Stages, encoder, trajectories: TrajectorySets) -> None:
+    """6. Active B-REX rounds on the BROIL-PPO policies' own segments
+    (``broil.app.active_learned``); a killed run resumes in ``active/`` (kept only if the
+    same settings made it)."""
+    config = stages.config
+    stages.log(f"[active] {config.queries} queries, {config.queries_per_round} a round, by "
+               f"{config.acquisition}; {config.round_epochs} BROIL-PPO epochs a round")
+    stages.keep_run_directory(stages.out / "active", config.stage_settings("active"))
+    train = trajectories.train
+    run_active(stages.out, config, encoder.trajectory_features(train), train.true_returns,
+               train.preferences, log=stages.log)
+
+
 def _summary(stages: Stages, trajectories: TrajectorySets, members: list) -> dict:
     """What ``summary.json`` holds and the report shows, from the stages' saved outputs."""
     out, config = stages.out, stages.config
@@ -432,6 +453,8 @@ def _summary(stages: Stages, trajectories: TrajectorySets, members: list) -> dic
         | {"seconds": float(sum(m.history.get("seconds", 0.0) for m in members))},
         "brex": read_json(out / "brex.json", "B-REX summary"),
         "pg": read_json(out / "pg_summary.json", "BROIL-PPO summary"),
+        **({"active": read_json(out / "active" / ACTIVE_ROUNDS, "active rounds")}
+           if config.active else {}),
         **stages.timing(),
         "stage_seconds": {s: read_json(stages.marker(s), "stage marker").get("seconds")
                           for s in list(LEARNED_STAGE_SETTINGS)[:-1] if stages.marker(s).exists()}}
@@ -468,8 +491,31 @@ def _report(s: dict) -> str:
         "Stage compute times (s): " + ", ".join(
             f"{k} {v:.1f}" for k, v in s["stage_seconds"].items()) + ".", "",
         *_demos_section(c, s["demos"]), *_features_section(c, s["features"]),
-        *_brex_section(c, s["brex"]), *_pg_section(c, s["pg"])]
+        *_brex_section(c, s["brex"]), *_pg_section(c, s["pg"]),
+        *(_active_section(c, s["active"]) if c.get("active") else [])]
     return "\n".join(lines)
+
+
+def _active_section(c: dict, rows: list[dict]) -> list[str]:
+    """The report's lines on the active rounds (``active/rounds.json``)."""
+    lams = [p["lam"] for p in rows[0]["policies"]]
+    return [
+        "## 5. Active B-REX: queries on the policies' own segments", "",
+        f"{rows[-1]['queries']} queries, at most {c['queries_per_round']} a round, chosen by "
+        f"{c['acquisition'].replace('_', ' ')} among pairs of a new {c['segment_steps']}-step "
+        f"segment of the policies' roll-outs ({c['rollouts']} a lam each round) and any "
+        "earlier segment (the anchor's among them); the synthetic oracle prefers the higher "
+        f"true return. Each round continues BROIL-PPO for {c['round_epochs']} epochs "
+        f"under the updated posterior (B-REX confidence {c['active_beta']:g}, "
+        f"{c['active_brex_steps']:,} steps x {c['brex_chains']} chains, warm-started). "
+        "Mass: the posterior probability that the BROIL-PPO stage's lam "
+        f"{min(lams):g} policy beats the anchor.", "",
+        "| queries | mass on the hack | " + " | ".join(f"true return, lam {lam:g}"
+                                                     for lam in lams) + " |",
+        "|---:|---:|" + "---:|" * len(lams),
+        *[f"| {r['queries']} | {r['mass_on_hack']:.3f} | " + " | ".join(
+            f"{p['true_return']:.0f}" for p in r["policies"]) + " |" for r in rows],
+        "", f"![active B-REX](active/{ACTIVE_FIGURE})", ""]
 
 
 def _demos_section(c: dict, d: dict) -> list[str]:

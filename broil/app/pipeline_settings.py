@@ -101,19 +101,11 @@ class PipelineConfig:
                      "queries_per_round", "rollouts", "active_brex_steps"):
             setattr(self, name, check_int(getattr(self, name), name, minimum=1))
         self.active_demos = check_int(self.active_demos, "active_demos", minimum=2)
-        if self.acquisition not in ACQUISITIONS:
-            raise ValueError(f"acquisition must be one of {ACQUISITIONS}, got "
-                             f"{self.acquisition!r}")
         lams = as_finite_array(self.active_lams, "active_lams", ndim=1)
         if lams.size == 0:
             raise ValueError("active_lams must hold at least one lam")
         self.active_lams = tuple(check_lam(v) for v in lams)
-        self.active_beta = check_positive(self.active_beta, "active_beta")
-        if self.oracle_rationality is not None:
-            self.oracle_rationality = check_positive(self.oracle_rationality,
-                                                     "oracle_rationality")
-        if not 0.0 <= float(self.oracle_mistakes) <= 0.5:
-            raise ValueError(f"oracle_mistakes must be in [0, 0.5], got {self.oracle_mistakes}")
+        _check_oracle(self)
         self.seed = check_int(self.seed, "seed", minimum=0)
         if self.n_through + self.n_around < 2:
             raise ValueError("need at least two demonstrations to rank")
@@ -122,6 +114,20 @@ class PipelineConfig:
     def stage_settings(self, stage: str) -> dict:
         """The settings a stage's output depends on (its own and every earlier stage's)."""
         return settings_through(self, POINTBOT_STAGE_SETTINGS, stage)
+
+
+def _check_oracle(config) -> None:
+    """The settings of the active rounds that both pipelines share: acquisition, B-REX's
+    confidence and the synthetic oracle's; ``ValueError`` naming the first bad one."""
+    if config.acquisition not in ACQUISITIONS:
+        raise ValueError(f"acquisition must be one of {ACQUISITIONS}, got "
+                         f"{config.acquisition!r}")
+    config.active_beta = check_positive(config.active_beta, "active_beta")
+    if config.oracle_rationality is not None:
+        config.oracle_rationality = check_positive(config.oracle_rationality,
+                                                   "oracle_rationality")
+    if not 0.0 <= float(config.oracle_mistakes) <= 0.5:
+        raise ValueError(f"oracle_mistakes must be in [0, 0.5], got {config.oracle_mistakes}")
 
 
 # ----------------------------------------------------------------- HalfCheetah, learned features
@@ -133,6 +139,9 @@ LEARNED_STAGE_SETTINGS = {"policies": ("env", "seed", "anchor_epochs", "snapshot
                   "features": ("k", "encoders", "feature_steps"),
                   "brex": ("brex_steps", "brex_chains", "brex_beta", "posterior_size"),
                   "pg": ("alpha", "lams", "pg_epochs", "eval_episodes"),
+                  "active": ("active", "queries", "queries_per_round", "acquisition",
+                             "rollouts", "segment_steps", "round_epochs", "active_beta",
+                             "active_brex_steps", "oracle_rationality", "oracle_mistakes"),
                   "report": ()}
 #: the environments this pipeline knows (its features of running backwards need
 #: ``x_velocity`` and ``reward_ctrl`` in ``info``)
@@ -200,6 +209,30 @@ class LearnedPipelineConfig:
     """evaluation episodes of every trained policy"""
     threads: int = 1
     """torch threads"""
+    active: bool = False
+    """after the BROIL-PPO stage, rounds of queries on the policies' own roll-outs
+    (``broil.app.active_learned``): continue BROIL-PPO, roll out, ask a synthetic oracle
+    about segments, update the posterior"""
+    queries: int = 200
+    """queries the oracle answers in all (active)"""
+    queries_per_round: int = 20
+    """most queries asked per round (active)"""
+    acquisition: str = field(default="information_gain", metadata={"choices": ACQUISITIONS})
+    """how queries are chosen over the posterior (active)"""
+    rollouts: int = 2
+    """roll-outs of each lam's policy per round (active)"""
+    segment_steps: int = 50
+    """steps of a queried segment (active): roll-outs are cut into segments this long"""
+    round_epochs: int = 10
+    """BROIL-PPO epochs per round, each round warm-started from the last (active)"""
+    active_beta: float = 1.0
+    """B-REX's confidence in every preference during the rounds (active)"""
+    active_brex_steps: int = 20_000
+    """MCMC steps per chain each round, warm-started (active)"""
+    oracle_rationality: float | None = None
+    """the synthetic oracle's Boltzmann confidence (active; none: always the better one)"""
+    oracle_mistakes: float = 0.0
+    """probability that the synthetic oracle flips an answer (active)"""
 
     def __post_init__(self):
         if self.env not in LEARNED_ENVS:
@@ -233,6 +266,13 @@ class LearnedPipelineConfig:
         if lams.size == 0:
             raise ValueError("lams must hold at least one lam")
         self.lams = tuple(check_lam(v) for v in lams)
+        for name in ("queries", "queries_per_round", "rollouts", "segment_steps",
+                     "round_epochs", "active_brex_steps"):
+            setattr(self, name, check_int(getattr(self, name), name, minimum=1))
+        _check_oracle(self)
+        if self.active and self.encoders != 1:
+            raise ValueError(f"active needs encoders=1 (its rounds sample one B-REX posterior "
+                             f"over the encoder's last layer), got encoders={self.encoders}")
 
     def stage_settings(self, stage: str) -> dict:
         """The settings a stage's output depends on (its own and every earlier stage's)."""

@@ -27,7 +27,9 @@ QUICK = {
                        "backward_epochs": 2, "steps_per_epoch": 2000, "max_episode_steps": 100,
                        "demo_episodes": 2, "heldout_episodes": 1, "k": 8, "feature_steps": 100,
                        "brex_steps": 5_000, "brex_chains": 2, "posterior_size": 50,
-                       "pg_epochs": 2, "eval_episodes": 2},
+                       "pg_epochs": 2, "eval_episodes": 2, "queries": 6,
+                       "queries_per_round": 3, "round_epochs": 1, "segment_steps": 20,
+                       "active_brex_steps": 2_000},
 }
 #: each pipeline's output folder by default (``-quick`` appended with ``--quick``)
 DEFAULT_OUT = {"PointBot-v0": "results/pipeline", "HalfCheetah-v5": "results/pipeline-halfcheetah"}
@@ -36,9 +38,11 @@ DEFAULT_OUT = {"PointBot-v0": "results/pipeline", "HalfCheetah-v5": "results/pip
 PIPELINE_FIELDS = field_names(PipelineConfig)
 #: ... and of the HalfCheetah one: the fields of ``LearnedPipelineConfig`` but ``env``
 LEARNED_PIPELINE_FIELDS = field_names(LearnedPipelineConfig, exclude=("env",))
-SHARED_FIELDS = [n for n in PIPELINE_FIELDS if n in LEARNED_PIPELINE_FIELDS]
-#: the active PointBot pipeline's flags (``--active`` and the fields after it)
+#: the active rounds' flags (``--active`` and the PointBot fields after it; HalfCheetah's
+#: own ones are among its other flags)
 ACTIVE_FIELDS = PIPELINE_FIELDS[PIPELINE_FIELDS.index("active"):]
+SHARED_FIELDS = [n for n in PIPELINE_FIELDS
+                 if n in LEARNED_PIPELINE_FIELDS and n not in ACTIVE_FIELDS]
 POINTBOT_ONLY_FIELDS = [n for n in PIPELINE_FIELDS
                         if n not in LEARNED_PIPELINE_FIELDS and n not in ACTIVE_FIELDS]
 LEARNED_ONLY_FIELDS = [n for n in LEARNED_PIPELINE_FIELDS if n not in PIPELINE_FIELDS]
@@ -76,7 +80,8 @@ def add_parser(subparsers):
     add_dataclass_flags(parser.add_argument_group("PointBot-v0 only (the default --env)"),
                         PipelineConfig, POINTBOT_ONLY_FIELDS)
     add_dataclass_flags(parser.add_argument_group(
-        "PointBot-v0 with --active: queries on the learner's own routes (broil.active)"),
+        "--active: queries on the learner's own behaviour (broil.active; the defaults "
+        "shown are PointBot-v0's)"),
         PipelineConfig, ACTIVE_FIELDS)
     add_dataclass_flags(parser.add_argument_group("HalfCheetah-v5 only (--env HalfCheetah-v5)"),
                         LearnedPipelineConfig, LEARNED_ONLY_FIELDS)
@@ -107,6 +112,13 @@ def run(args) -> int:
         from broil.app.learned_pipeline import run_learned_pipeline
 
         summary = run_learned_pipeline(out, config, progress=not args.no_progress)
+        if config.active:
+            last = summary["active"][-1]
+            print(f"active B-REX: {last['queries']} queries; posterior mass rating the "
+                  f"demonstrations-only lam 0 policy above the anchor "
+                  f"{last['mass_on_hack']:.3f}; true return "
+                  + ", ".join(f"lam {p['lam']:g} {p['true_return']:.0f}"
+                              for p in last["policies"]))
         for row in summary["pg"]:
             print(f"{row['run']}: true return {row['true_return']:.1f}, posterior E "
                   f"{row['expected_return']:.2f}, CVaR {row['cvar']:.2f}, distance "
