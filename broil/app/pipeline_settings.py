@@ -213,7 +213,7 @@ class LearnedPipelineConfig:
     """after the BROIL-PPO stage, rounds of queries on the policies' own roll-outs
     (``broil.app.active_learned``): continue BROIL-PPO, roll out, ask a synthetic oracle
     about segments, update the posterior"""
-    queries: int = 200
+    queries: int = 500
     """queries the oracle answers in all (active)"""
     queries_per_round: int = 20
     """most queries asked per round (active)"""
