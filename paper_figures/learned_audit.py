@@ -88,13 +88,21 @@ def reward_folders(pipeline: Path, work: Path, posterior: RewardPosterior, map_w
     return folders
 
 
+def pipeline_config(pipeline: Path) -> LearnedPipelineConfig:
+    """The settings the pipeline ran with, from its latest stage marker (the BROIL-PPO
+    stage's, or while that runs the B-REX stage's: enough to train the single rewards)."""
+    marker = next(m for m in (pipeline / "stages" / "pg.json", pipeline / "stages" / "brex.json")
+                  if m.exists())
+    settings = read_json(marker, "pipeline stage marker")["settings"]
+    return LearnedPipelineConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                    for k, v in settings.items()})
+
+
 def audit(pipeline: Path, out: Path, work: Path, train: bool, seeds, draws: int,
           episodes: int, log=print) -> dict:
     """Score the pipeline's policies (and train the single-reward PPO runs with
     ``train``); writes ``OUT/audit.npz`` and ``OUT/audit.json``, returns the record."""
-    config = LearnedPipelineConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                      for k, v in read_json(pipeline / "summary.json",
-                                                            "pipeline summary")["config"].items()})
+    config = pipeline_config(pipeline)
     spec = learned_spec(pipeline / "learned")
     posterior = spec.posterior
     map_w = RewardPosterior.load(pipeline / "map" / LEARNED_POSTERIOR).weights[0]
@@ -104,6 +112,21 @@ def audit(pipeline: Path, out: Path, work: Path, train: bool, seeds, draws: int,
               "mean_norm": float(np.linalg.norm(mean)),
               "cosine_mean_map": float(mean @ map_w / np.linalg.norm(mean)
                                        / np.linalg.norm(map_w))}
+    if train:
+        record["single_rewards"] = []
+        for name, folder in reward_folders(pipeline, work, posterior, map_w, draws).items():
+            for seed in seeds:
+                run_dir = work / "ppo" / f"{name}-s{seed}"
+                ppo = replace(config.ppo(config.pg_epochs, f"learned:{folder}"), seed=seed)
+                _train_ppo(run_dir, ppo, spec=learned_spec(folder), progress=False)
+                row = {"reward": name, "seed": int(seed)}
+                for mode in MODES:
+                    _, true = roll_out(run_dir, spec, episodes, mode == "deterministic")
+                    row[mode] = float(true.mean())
+                log(f"PPO on {name}, seed {seed}: true return {row['stochastic']:.0f} "
+                    f"(stochastic), {row['deterministic']:.0f} (deterministic)")
+                record["single_rewards"].append(row)
+                write_json(out / RECORD, record)  # each finished run kept at once
     features = np.zeros((len(TRAINED), len(MODES), episodes, posterior.k))
     returns = np.zeros((len(TRAINED), len(MODES), episodes))
     for r, (name, run) in enumerate(TRAINED):
@@ -124,21 +147,6 @@ def audit(pipeline: Path, out: Path, work: Path, train: bool, seeds, draws: int,
              posterior_probs=posterior.probs, map_weights=map_w, features=features,
              true_returns=returns, runs=np.array([name for name, _ in TRAINED]),
              modes=np.array(MODES))
-    if train:
-        record["single_rewards"] = []
-        for name, folder in reward_folders(pipeline, work, posterior, map_w, draws).items():
-            for seed in seeds:
-                run_dir = work / "ppo" / f"{name}-s{seed}"
-                ppo = replace(config.ppo(config.pg_epochs, f"learned:{folder}"), seed=seed)
-                _train_ppo(run_dir, ppo, spec=learned_spec(folder), progress=False)
-                row = {"reward": name, "seed": int(seed)}
-                for mode in MODES:
-                    _, true = roll_out(run_dir, spec, episodes, mode == "deterministic")
-                    row[mode] = float(true.mean())
-                log(f"PPO on {name}, seed {seed}: true return {row['stochastic']:.0f} "
-                    f"(stochastic), {row['deterministic']:.0f} (deterministic)")
-                record["single_rewards"].append(row)
-                write_json(out / RECORD, record)  # each finished run kept at once
     write_json(out / RECORD, record)
     return record
 
