@@ -33,6 +33,10 @@ from broil.brex import BrexResult, sample_posterior
 from broil.io import read_json, write_json
 
 ACQUISITIONS = ("random", "disagreement", "information_gain", "volume_removal")
+#: a round scores the candidates over at most this many posterior draws (evenly thinned)
+#: and this many candidate pairs at a time, so its memory stays bounded (draws x pairs
+#: probabilities: 1,000 x 20,000 is 160 MB) however many trajectories the run holds
+ACQUISITION_DRAWS, PAIRS_PER_CHUNK = 1_000, 20_000
 
 
 def preference_probabilities(weights, first, second, beta: float = 1.0) -> np.ndarray:
@@ -250,9 +254,10 @@ class ActiveBrex:
     def round(self, oracle, acquisition: str = "information_gain", batch: int = 10,
               candidates=None, seed: int = 0, beta: float | None = None,
               draws=None) -> list[dict]:
-        """One round: sample the posterior (or take its ``draws`` (n, k) when given),
-        score every candidate pair (``candidates``, pairs of trajectory indices; default
-        every pair not asked yet), choose ``batch`` of them (``choose_queries``), ask
+        """One round: sample the posterior (or take its ``draws`` (n, k) when given; at
+        most ``ACQUISITION_DRAWS`` of them, evenly thinned, score), score every candidate
+        pair (``candidates``, pairs of trajectory indices; default every pair not asked
+        yet), choose ``batch`` of them (``choose_queries``), ask
         ``oracle`` (``answer(first, second)`` with what it is shown of each, or
         ``answer_query(id)``), append the answers and save. Returns the asked queries."""
         draws = self.posterior(seed).samples if draws is None else draws
@@ -265,9 +270,15 @@ class ActiveBrex:
             return []
         first = self.features[[i for i, _ in pairs]]
         second = self.features[[j for _, j in pairs]]
-        probs = preference_probabilities(draws, first, second,
-                                         beta or self.sampler.get("beta", 1.0))
-        scores = acquisition_scores(acquisition, probs, rng=seed + self.rounds)
+        draws = np.asarray(draws)
+        draws = draws[np.linspace(0, len(draws) - 1, min(len(draws), ACQUISITION_DRAWS))
+                      .round().astype(int)]
+        beta = beta or self.sampler.get("beta", 1.0)
+        # each pair's score reads its own column of probabilities only: scored in chunks
+        scores = np.concatenate([acquisition_scores(
+            acquisition, preference_probabilities(draws, first[c:c + PAIRS_PER_CHUNK],
+                                                  second[c:c + PAIRS_PER_CHUNK], beta),
+            rng=[seed + self.rounds, c]) for c in range(0, len(pairs), PAIRS_PER_CHUNK)])
         shown = self.features if self.shown is None else self.shown
         asked = []
         for index in choose_queries(scores, second - first, batch):
