@@ -362,3 +362,29 @@ def test_the_audit_scores_a_policy_by_every_hypothesis_and_the_map(monkeypatch):
     assert s["cvar"] == pytest.approx((0.25 * -1 + 0.25 * 3) / 0.5)
     assert s["map_return"] == pytest.approx(0.6 * 3 + 0.8 * -1)
     assert s["map_above_anchor"] is (0.6 * 3 - 0.8 > 1.4)
+
+
+def test_the_learned_page_shows_the_committed_audit(monkeypatch):
+    """docs/learned.md's audit tables are what ``learned_audit.py --report`` makes of the
+    committed audit.json, and its arrays hold what the record says it scored."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.syspath_prepend(str(root / "paper_figures"))
+    import importlib
+
+    audit = importlib.import_module("learned_audit")
+    record = json.loads((root / "docs/learned/audit/audit.json").read_text())
+    assert audit.report(record) in (root / "docs/learned.md").read_text()
+    with np.load(root / "docs/learned/audit/audit.npz") as arrays:
+        weights, probs = arrays["posterior_weights"], arrays["posterior_probs"]
+        assert weights.shape == (record["hypotheses"], record["k"])
+        mean = probs @ weights
+        assert np.linalg.norm(mean) == pytest.approx(record["mean_norm"])
+        returns = arrays["true_returns"]
+        for r, row in enumerate(record["trained"]):  # the scores come from these roll-outs
+            assert row["stochastic"]["true_return"] == pytest.approx(returns[r, 0].mean())
+            posterior = RewardPosterior(weights, probs)
+            s = audit.scores(arrays["features"][r, 0], arrays["features"][-1, 0], posterior,
+                             arrays["map_weights"], record["alpha"])
+            assert s["above_anchor"] == pytest.approx(row["stochastic"]["above_anchor"])
