@@ -180,6 +180,11 @@ class ActiveBrex:
     shown: np.ndarray | None = None
     labels: list = field(default_factory=list)
 
+    def __post_init__(self):
+        # a state saved before labels were kept names its trajectories by their index
+        self.labels = list(self.labels) + [str(i) for i in range(len(self.labels),
+                                                                 len(self.features))]
+
     def save(self) -> None:
         """Write the state to ``folder/active.json``, atomically."""
         write_json(Path(self.folder) / STATE, {
@@ -259,7 +264,8 @@ class ActiveBrex:
         pair (``candidates``, pairs of trajectory indices; default every pair not asked
         yet), choose ``batch`` of them (``choose_queries``), ask
         ``oracle`` (``answer(first, second)`` with what it is shown of each, or
-        ``answer_query(id)``), append the answers and save. Returns the asked queries."""
+        ``answer_query(id)``), append the answers and save. Returns the asked queries
+        (their id, indices, labels, answer and score)."""
         draws = self.posterior(seed).samples if draws is None else draws
         n = len(self.features)
         pairs = [(i, j) for i in range(n) for j in range(i + 1, n)] if candidates is None \
@@ -289,7 +295,8 @@ class ActiveBrex:
             self.preferences.append((i, j) if answer == 1 else (j, i))
             self.asked.append(qid)
             asked.append({"query": qid, "first": i, "second": j, "answer": answer,
-                          "score": float(scores[index])})
+                          "score": float(scores[index]), "first_label": self.labels[i],
+                          "second_label": self.labels[j]})
             self.save()  # each answer kept at once: a killed run does not ask it again
         self.rounds += 1
         self.save()

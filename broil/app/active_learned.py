@@ -163,9 +163,7 @@ def run_active(out: Path, config, demo_features: np.ndarray, demo_returns: np.nd
         asked = run.round(oracle, config.acquisition,
                           batch=min(config.queries_per_round, remaining),
                           candidates=candidates, seed=config.seed, draws=result.samples)
-        rows.append(row | {"asked": [q | {"first_label": run.labels[q["first"]],
-                                          "second_label": run.labels[q["second"]]}
-                                     for q in asked]})
+        rows.append(row | {"asked": asked})
         write_json(folder / ROUNDS, rows)
         previous = dirs
         if not asked:

@@ -171,9 +171,7 @@ def run_active(folder, config, demo_features, preferences, log=print) -> list[di
         asked = run.round(oracle, config.acquisition,
                           batch=min(config.queries_per_round, remaining),
                           candidates=candidates, seed=config.seed, draws=result.samples)
-        rows.append(row | {"asked": [q | {"first_label": run.labels[q["first"]],
-                                          "second_label": run.labels[q["second"]]}
-                                     for q in asked]})
+        rows.append(row | {"asked": asked})
         write_json(folder / ROUNDS, rows)
         if not asked:
             break  # every pair has been asked
