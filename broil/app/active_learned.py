@@ -61,10 +61,8 @@ def _segments_of(run_dir: Path, spec, episodes: int, length: int, seed: int):
     eps, _, _ = run_policy(run_dir, episodes, seed=seed, spec=spec, record_steps=True,
                            threads=1)
     cut = [segments(e["step_features"], e["step_true_rewards"], length) for e in eps]
-    k = spec.posterior.k
-    features = np.concatenate([c[0] for c in cut]) if cut else np.zeros((0, k))
-    return features, np.concatenate([c[1] for c in cut]), np.array([e["true_return"]
-                                                                     for e in eps])
+    return (np.concatenate([c[0] for c in cut]), np.concatenate([c[1] for c in cut]),
+            np.array([e["true_return"] for e in eps]))
 
 
 def _episode_features(run_dir: Path, spec, episodes: int):
