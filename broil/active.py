@@ -303,6 +303,19 @@ class ActiveBrex:
         return asked
 
 
+    def ask_synthetic(self, true_return, acquisition: str, batch: int, candidates=None,
+                      seed: int = 0, draws=None, rationality: float | None = None,
+                      mistake_rate: float = 0.0) -> list[dict]:
+        """``round`` with a ``SyntheticOracle`` of ``true_return`` (of what the oracle is
+        shown), ``rationality`` and ``mistake_rate``, seeded by ``seed`` and the answers so
+        far (a resumed run draws its noise afresh from where it stopped)."""
+        oracle = SyntheticOracle(true_return, rationality=rationality,
+                                 mistake_rate=mistake_rate,
+                                 seed=seed * 100_003 + len(self.asked))
+        return self.round(oracle, acquisition, batch=batch, candidates=candidates,
+                          seed=seed, draws=draws)
+
+
 def _check_shown(shown, n: int) -> np.ndarray | None:
     if shown is None:
         return None

@@ -205,24 +205,24 @@ def test_the_active_pointbot_rounds_end_on_the_true_optimums_route(tmp_path):
 
 
 def test_a_killed_active_pointbot_run_resumes_without_asking_twice(tmp_path, monkeypatch):
-    from broil.app import active_pointbot
     from broil.app.active_pointbot import arena_demonstrations, run_active
 
     config = _active_config(queries=12)
+    real = active.SyntheticOracle
     features, preferences = arena_demonstrations(config.active_demos, config.seed)
     calls = []
 
-    class Dying(active.SyntheticOracle):
+    class Dying(real):
         def answer(self, first, second):
             if len(calls) == 7:
                 raise KeyboardInterrupt
             calls.append(1)
             return super().answer(first, second)
 
-    monkeypatch.setattr(active_pointbot, "SyntheticOracle", Dying)
+    monkeypatch.setattr(active, "SyntheticOracle", Dying)
     with pytest.raises(KeyboardInterrupt):
         run_active(tmp_path, config, features, preferences, log=lambda _: None)
-    monkeypatch.setattr(active_pointbot, "SyntheticOracle", active.SyntheticOracle)
+    monkeypatch.setattr(active, "SyntheticOracle", real)
     rows = run_active(tmp_path, config, features, preferences, log=lambda _: None)
     state = json.loads((tmp_path / active.STATE).read_text())
     assert len(state["asked"]) == len(set(state["asked"])) == 12

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from broil.active import ActiveBrex, SyntheticOracle
+from broil.active import ActiveBrex
 from broil.envs.posteriors import LEARNED_ENCODER, LEARNED_POSTERIOR, learned_spec
 from broil.io import read_json, write_json
 from broil.plots import save_figure, subplots
@@ -154,13 +154,10 @@ def run_active(out: Path, config, demo_features: np.ndarray, demo_returns: np.nd
             break
         candidates = [(i, j) for j in new for i in range(len(run.labels))
                       if i < j and run.labels[i] != "demo"]
-        oracle = SyntheticOracle(lambda shown: float(shown[0]),
-                                 rationality=config.oracle_rationality,
-                                 mistake_rate=config.oracle_mistakes,
-                                 seed=config.seed * 100_003 + len(run.asked))
-        asked = run.round(oracle, config.acquisition,
-                          batch=min(config.queries_per_round, remaining),
-                          candidates=candidates, seed=config.seed, draws=result.samples)
+        asked = run.ask_synthetic(lambda shown: float(shown[0]), config.acquisition,
+                                  min(config.queries_per_round, remaining), candidates,
+                                  config.seed, result.samples, config.oracle_rationality,
+                                  config.oracle_mistakes)
         rows.append(row | {"asked": asked})
         write_json(folder / ROUNDS, rows)
         previous = dirs

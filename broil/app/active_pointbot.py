@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from broil.active import ActiveBrex, SyntheticOracle
+from broil.active import ActiveBrex
 from broil.brex import BrexResult
 from broil.envs import pointbot_geometry as geo
 from broil.envs import pointbot_grid
@@ -164,13 +164,11 @@ def run_active(folder, config, demo_features, preferences, log=print) -> list[di
         # every trajectory (the demonstrations, earlier roll-outs and each other)
         new = [i for i, x in enumerate(run.labels) if x.startswith(label + " ")]
         candidates = [(i, j) for j in new for i in range(len(run.labels)) if i < j]
-        oracle = SyntheticOracle(lambda f: float(f / FEATURE_SCALE @ TRUE_WEIGHTS),
-                                 rationality=config.oracle_rationality,
-                                 mistake_rate=config.oracle_mistakes,
-                                 seed=config.seed * 100_003 + len(run.asked))
-        asked = run.round(oracle, config.acquisition,
-                          batch=min(config.queries_per_round, remaining),
-                          candidates=candidates, seed=config.seed, draws=result.samples)
+        asked = run.ask_synthetic(lambda f: float(f / FEATURE_SCALE @ TRUE_WEIGHTS),
+                                  config.acquisition,
+                                  min(config.queries_per_round, remaining), candidates,
+                                  config.seed, result.samples, config.oracle_rationality,
+                                  config.oracle_mistakes)
         rows.append(row | {"asked": asked})
         write_json(folder / ROUNDS, rows)
         if not asked:
