@@ -170,7 +170,18 @@ def test_the_active_pipeline_reports_its_rounds_and_resumes(tmp_path):
     run_pipeline(tmp_path, PipelineConfig(**settings), log=logs.append, progress=False)
     assert all(f"[{s}] reused" in logs for s in ("demos", "active", "lp", "pg"))
     logs.clear()
+    before = json.loads((tmp_path / "active" / "rounds.json").read_text())
     run_pipeline(tmp_path, PipelineConfig(**settings | {"queries": 8}), log=logs.append,
                  progress=False)  # more queries: a new posterior, so a new LP and PPO
     assert "[active] reused" not in logs and "[lp] reused" not in logs
-    assert json.loads((tmp_path / "active" / "rounds.json").read_text())[-1]["queries"] == 8
+    after = json.loads((tmp_path / "active" / "rounds.json").read_text())
+    assert after[-1]["queries"] == 8
+    # they continue the rounds already run (a rerun would time its chains anew)
+    assert [r["brex_seconds"] for r in after[:len(before) - 1]] == [
+        r["brex_seconds"] for r in before[:-1]]
+    assert [r["asked"] for r in after[:len(before) - 1]] == [r["asked"] for r in before[:-1]]
+    # fewer queries than were asked: the rounds start again
+    run_pipeline(tmp_path, PipelineConfig(**settings | {"queries": 4}), log=logs.append,
+                 progress=False)
+    again = json.loads((tmp_path / "active" / "rounds.json").read_text())
+    assert again[-1]["queries"] == 4 and again[0]["brex_seconds"] != after[0]["brex_seconds"]

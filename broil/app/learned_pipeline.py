@@ -425,11 +425,12 @@ def _pg_stage(stages: Stages, spec: PosteriorSpec) -> None:
 def _active_stage(stages: Stages, encoder, trajectories: TrajectorySets) -> None:
     """6. Active B-REX rounds on the BROIL-PPO policies' own segments
     (``broil.app.active_learned``); a killed run resumes in ``active/`` (kept only if the
-    same settings made it)."""
+    same settings made it; more --queries continue it)."""
     config = stages.config
     stages.log(f"[active] {config.queries} queries, {config.queries_per_round} a round, by "
                f"{config.acquisition}; {config.round_epochs} BROIL-PPO epochs a round")
-    stages.keep_run_directory(stages.out / "active", config.stage_settings("active"))
+    stages.keep_run_directory(stages.out / "active", config.stage_settings("active"),
+                              extendable=("queries",))
     train = trajectories.train
     run_active(stages.out, config, encoder.trajectory_features(train), train.true_returns,
                train.preferences, log=stages.log)

@@ -270,13 +270,14 @@ def _brex_stage(stages: Stages, demo_features: np.ndarray, prefs: list[tuple]) -
 
 def _active_stage(stages: Stages, demo_features: np.ndarray, prefs: list[tuple]) -> None:
     """2. Active B-REX: rounds of BROIL on the arena, roll-outs and synthetic queries; a
-    killed run resumes in ``active/`` (kept only if the same settings made it)."""
+    killed run resumes in ``active/`` (kept only if the same settings made it; more
+    --queries continue it)."""
     config = stages.config
     stages.log(f"[active] {config.queries} queries, {config.queries_per_round} a round, "
                f"by {config.acquisition}; learner: exact BROIL on the arena at lams "
                + ", ".join(f"{lam:g}" for lam in config.active_lams))
     folder = stages.out / ACTIVE_FOLDER
-    stages.keep_run_directory(folder, config.stage_settings("active"))
+    stages.keep_run_directory(folder, config.stage_settings("active"), extendable=("queries",))
     run_active(folder, config, demo_features, prefs, log=stages.log)
 
 

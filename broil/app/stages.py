@@ -144,19 +144,33 @@ class Stages:
         return {"seconds": time.perf_counter() - self.started, "ran": dict(self.ran),
                 "reused": list(self.reused), "compute_seconds": self.seconds()}
 
-    def keep_run_directory(self, run_dir: Path, settings: dict) -> None:
+    def keep_run_directory(self, run_dir: Path, settings: dict,
+                           extendable: tuple[str, ...] = ()) -> None:
         """Prepare the run directory a stage trains into: keep what it holds (a finished or
         killed run, to reuse or resume) only if it was made with ``settings`` and none of
         this pipeline's outputs in it was found damaged (a damaged policy would be reused,
-        not retrained), else remove it; then record ``settings`` in it."""
+        not retrained), else remove it; then record ``settings`` in it. A setting named
+        in ``extendable`` (a budget, such as the number of queries) may have grown since:
+        the run continues from where it stopped."""
         made_with = run_dir / SETTINGS_RECORD
         settings = as_json(settings)
         prefix = run_dir.relative_to(self.out).as_posix() + "/"
         damaged = any(name.startswith(prefix) for name in self.damaged)
-        if run_dir.exists() and (damaged or not made_with.exists()
-                                 or read_json(made_with, "settings record") != settings):
+        if run_dir.exists() and (damaged or not made_with.exists() or not _continues(
+                read_json(made_with, "settings record"), settings, extendable)):
             shutil.rmtree(run_dir)
         write_json(made_with, settings)
+
+
+def _continues(before, now: dict, extendable) -> bool:
+    """Whether a run made with the settings ``before`` continues into one with ``now``:
+    the same, but for the ``extendable`` budgets, which may only have grown."""
+    if not isinstance(before, dict) or set(before) != set(now):
+        return False
+    return all(before[key] == value or (key in extendable and isinstance(value, int | float)
+                                        and isinstance(before[key], int | float)
+                                        and value > before[key])
+               for key, value in now.items())
 
 
 def timing_text(summary: dict) -> str:
