@@ -27,10 +27,22 @@ the coordinates they read. ``p_end(x, a)`` is the quadrature's probability that 
 successor ends the episode; that mass goes to one absorbing node with zero features
 (the last state, index ``grid.n_nodes``).
 
+The grid may live in linear coordinates ``g = M s`` of the state (``model.coordinates``,
+M (d, d) invertible; the identity by default). The dynamics, the features and the end are
+evaluated in the state's own coordinates, and only the interpolation is done in g. Why:
+interpolation spreads every step's successor, and in the coordinates where a coordinate
+of the dynamics moves by whole grid steps (PointBot's resting position ``x + v / (1 -
+decay)`` moves by exactly ``force / (1 - decay)``) that spread does not accumulate from
+step to step. The state's independent noise becomes correlated in g: the noise of every
+state coordinate that M mixes into several grid coordinates is integrated by a
+``quadrature``-point Gauss-Hermite rule (the successor's mean and variance are kept), the
+rest in closed form as above.
+
 A policy of the chain acts on the continuous state through the same weights: at state s
-it draws a node with probability equal to s's interpolation weight and takes that node's
-action (``ChainPolicy``), which is the chain's own randomisation, so rolling it out on the
-continuous system reproduces the chain's value up to the discretisation error.
+it draws a node with probability equal to the interpolation weight of ``M s`` and takes
+that node's action (``ChainPolicy``), which is the chain's own randomisation, so rolling
+it out on the continuous system reproduces the chain's value up to the discretisation
+error.
 """
 
 from __future__ import annotations
@@ -204,11 +216,13 @@ class Grid:
 @dataclass(frozen=True)
 class Chain:
     """An approximating chain: ``mdp`` (S = grid.n_nodes + 1 states, the last absorbing;
-    A = len(actions)), its ``grid`` and the continuous ``actions`` (A, action_dim)."""
+    A = len(actions)), its ``grid``, the continuous ``actions`` (A, action_dim) and the
+    grid's ``coordinates`` M (d, d) (a node g is the state ``M^-1 g``)."""
 
     mdp: TabularMDP
     grid: Grid
     actions: np.ndarray
+    coordinates: np.ndarray
 
     @property
     def absorbing(self) -> int:
@@ -225,15 +239,20 @@ def build_chain(model, grid: Grid, actions, gamma: float, quadrature: int = 3) -
     -> (n, k)`` and ``ends(states (n, d)) -> (n,)`` 0 or 1 (both at the successor; they
     read only the coordinates ``reward_dims``, over whose noise they are averaged by a
     ``quadrature``-point Gauss-Hermite rule per coordinate), and ``initial_points``
-    (n0, d) with ``initial_weights`` (n0,), a quadrature of the start distribution.
-    Features of step (x, a) are their expectation at the successor. ``ValueError`` when
-    ``actions`` is not a finite 2-D array (and from ``TabularMDP`` when the model's pieces
-    do not fit together).
+    (n0, d) with ``initial_weights`` (n0,), a quadrature of the start distribution,
+    all in the state's coordinates; optionally ``coordinates`` M (d, d), the grid's (the
+    grid's nodes are ``M s``). Features of step (x, a) are their expectation at the
+    successor. ``ValueError`` when ``actions`` is not a finite 2-D array (and from
+    ``TabularMDP`` when the model's pieces do not fit together, and from
+    ``grid_coordinates``).
     """
     actions = as_finite_array(actions, "actions", ndim=2)
     noise = np.broadcast_to(np.asarray(model.noise, float), (grid.ndim,))
     n, n_actions = grid.n_nodes, actions.shape[0]
     dims = tuple(model.reward_dims)
+    to_grid = grid_coordinates(model, grid.ndim)
+    from_grid = np.linalg.inv(to_grid)
+    noise_offsets, noise_weights, residual_noise = _grid_noise(to_grid, noise, quadrature)
     # quadrature over the coordinates the features and the end read
     if np.any(noise[list(dims)] > 0):
         z, w = gauss_hermite(quadrature)
@@ -244,7 +263,7 @@ def build_chain(model, grid: Grid, actions, gamma: float, quadrature: int = 3) -
         offsets, offset_weights = np.zeros((1, len(dims))), np.ones(1)
     chunks, features = [], None
     for start in range(0, n, CHUNK_ROWS):
-        nodes = grid.nodes(np.arange(start, min(n, start + CHUNK_ROWS)))
+        nodes = grid.nodes(np.arange(start, min(n, start + CHUNK_ROWS))) @ from_grid.T
         per_action = []
         for a in range(n_actions):
             mean = model.step_mean(nodes, actions[a])
@@ -257,7 +276,9 @@ def build_chain(model, grid: Grid, actions, gamma: float, quadrature: int = 3) -
             if features is None:
                 features = np.zeros((n + 1, n_actions, phi.shape[1]))
             features[start:start + nodes.shape[0], a] = phi
-            move = grid.interpolation(mean, noise).multiply((1.0 - ends)[:, None])
+            move = sum(weight * grid.interpolation((mean + offset) @ to_grid.T, residual_noise)
+                       for offset, weight in zip(noise_offsets, noise_weights, strict=True))
+            move = sp.csr_matrix(move.multiply((1.0 - ends)[:, None]))
             per_action.append(sp.hstack([move, sp.csr_matrix(ends[:, None])]))
         # rows a * rows + s within the chunk, reordered to s * A + a (TabularMDP's order)
         rows = nodes.shape[0]
@@ -270,10 +291,44 @@ def build_chain(model, grid: Grid, actions, gamma: float, quadrature: int = 3) -
     transitions = sp.vstack(chunks).tocsr()
     initial_points = as_finite_array(model.initial_points, "initial_points", ndim=2)
     initial_weights = np.asarray(model.initial_weights, float)
-    initial = np.append(grid.interpolation(initial_points).T @ initial_weights, 0.0)
+    initial = np.append(grid.interpolation(initial_points @ to_grid.T).T @ initial_weights,
+                        0.0)
     mdp = TabularMDP(transitions, initial / initial.sum(), gamma, features,
                      n_actions=n_actions)
-    return Chain(mdp=mdp, grid=grid, actions=actions)
+    return Chain(mdp=mdp, grid=grid, actions=actions, coordinates=to_grid)
+
+
+def grid_coordinates(model, ndim: int) -> np.ndarray:
+    """The model's ``coordinates`` M (d, d), the grid's coordinates ``g = M s`` of a state
+    s (the identity when the model has none); ``ValueError`` unless M is a finite,
+    invertible (d, d) matrix."""
+    matrix = getattr(model, "coordinates", None)
+    if matrix is None:
+        return np.eye(ndim)
+    matrix = as_finite_array(matrix, "coordinates", ndim=2)
+    if matrix.shape != (ndim, ndim) or abs(np.linalg.det(matrix)) < 1e-12:
+        raise ValueError(f"coordinates must be an invertible ({ndim}, {ndim}) matrix, got "
+                         f"shape {matrix.shape}")
+    return matrix
+
+
+def _grid_noise(to_grid: np.ndarray, noise: np.ndarray, quadrature: int):
+    """The state's independent noise (d,) seen in grid coordinates: quadrature atoms
+    (offsets (q^m, d) in the state's coordinates, weights (q^m,)) over the m noises that
+    ``to_grid`` mixes into more than one grid coordinate, and the residual standard
+    deviation (d,) of each grid coordinate, independent, from the noises it alone reads."""
+    mixed = [j for j in range(noise.size)
+             if noise[j] > 0 and np.count_nonzero(to_grid[:, j]) > 1]
+    residual = np.sqrt(np.square(np.delete(to_grid, mixed, axis=1))
+                       @ np.square(np.delete(noise, mixed)))
+    if not mixed:
+        return np.zeros((1, noise.size)), np.ones(1), residual
+    z, w = gauss_hermite(quadrature)
+    points = np.meshgrid(*([z] * len(mixed)), indexing="ij")
+    offsets = np.zeros((z.size ** len(mixed), noise.size))
+    offsets[:, mixed] = np.stack([p.ravel() for p in points], axis=-1) * noise[mixed]
+    weights = np.prod(np.meshgrid(*([w] * len(mixed)), indexing="ij"), axis=0).ravel()
+    return offsets, weights, residual
 
 
 @dataclass(frozen=True)
@@ -283,14 +338,16 @@ class ChainPolicy:
     ``tables`` (C, n_nodes) are the deterministic policies' action indices, ``mixture``
     (C,) their probabilities: an episode draws one policy at its start (the mixture's
     feature expectations are the mixture of theirs, which is all BROIL's objective reads),
-    and each step draws a node with the state's interpolation weights and takes that
-    policy's action there, ``actions[table[node]]`` (action_dim,).
+    and each step draws a node with the interpolation weights of the state (of ``M s`` when
+    the grid has ``coordinates`` M) and takes that policy's action there,
+    ``actions[table[node]]`` (action_dim,).
     """
 
     grid: Grid
     actions: np.ndarray  # (A, action_dim)
     tables: np.ndarray  # (C, n_nodes) action indices
     mixture: np.ndarray  # (C,)
+    coordinates: np.ndarray | None = None  # (d, d): the grid's coordinates M s; None: s
 
     def start(self, episodes: int, rng: np.random.Generator) -> np.ndarray:
         """The policy each of ``episodes`` episodes follows, (episodes,) indices into
@@ -300,5 +357,8 @@ class ChainPolicy:
     def act(self, states, which: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Actions (n, action_dim) for continuous ``states`` (n, d) under the policies
         ``which`` (n,)."""
+        states = np.asarray(states, float)
+        if self.coordinates is not None:
+            states = states @ np.asarray(self.coordinates).T
         nodes = self.grid.sample_nodes(states, rng)
         return self.actions[self.tables[which, nodes]]

@@ -95,8 +95,10 @@ class Reference:
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         policy = self.policy
+        coordinates = np.eye(policy.grid.ndim) if policy.coordinates is None \
+            else policy.coordinates
         save_npz(folder / POLICY, tables=policy.tables, mixture=policy.mixture,
-                 actions=policy.actions,
+                 actions=policy.actions, coordinates=coordinates,
                  **{f"axis{j}": axis for j, axis in enumerate(policy.grid.axes)})
         return write_json(folder / RECORD, self.record() | (extra or {}))
 
@@ -114,12 +116,12 @@ class Reference:
         ndim = len(get_model(record["env"]).state_names)
         with reading(folder / POLICY, "the reference policy",
                      fix="rerun broil reference to write it"):
-            arrays = read_npz(folder / POLICY, ["tables", "mixture", "actions"]
+            arrays = read_npz(folder / POLICY, ["tables", "mixture", "actions", "coordinates"]
                               + [f"axis{j}" for j in range(ndim)])
         grid = Grid(tuple(arrays[f"axis{j}"] for j in range(ndim)))
         policy = ChainPolicy(grid=grid, actions=arrays["actions"],
                              tables=arrays["tables"].astype(np.int64),
-                             mixture=arrays["mixture"])
+                             mixture=arrays["mixture"], coordinates=arrays["coordinates"])
         return cls(**{k: record[k] for k in needed}, policy=policy)
 
     def check(self, episodes: int = 2000, seed: int = 0, observe=None) -> dict:
@@ -186,7 +188,7 @@ def solve_references(env: str, alpha: float, lams, resolution: int, gamma: float
         tables, mixture = solver.mixture()
         policy = ChainPolicy(grid=chain.grid, actions=chain.actions,
                              tables=tables[:, : chain.grid.n_nodes].astype(np.int64),
-                             mixture=mixture)
+                             mixture=mixture, coordinates=chain.coordinates)
         out.append(Reference(
             env=env, posterior=spec.name, alpha=float(alpha), lam=lam, gamma=float(gamma),
             resolution=int(resolution), levels=levels, states=int(mdp.n_states),

@@ -36,6 +36,10 @@ TASKS = {
     "pointbot-two-obstacles": dict(env="PointBotTwoObstacles-v0", lams=POINTBOT_LAMS,
                                    runs=[(1, 3), (2, 3), (3, 3), (4, 3)]),
 }
+#: how fine a resolution is, for the extrapolation (error C fineness^-p): CartPole's
+#: nodes grow with r; each PointBot level halves a spacing
+FINENESS = {"cartpole": lambda r: r, "pointbot": lambda r: 2.0 ** (r - 1),
+            "pointbot-two-obstacles": lambda r: 2.0 ** (r - 1)}
 ALPHA, GAMMA = 0.95, 0.99
 #: a resolution whose solve of one lam took longer than this is the last one refined
 SOLVE_LIMIT = 600.0
@@ -151,7 +155,7 @@ def report(task: str) -> str:
         values = objectives[lam]
         change = abs(values[-1] - values[-2]) / span * 100 if len(values) > 1 else math.nan
         if len(values) >= 3:
-            limit, err, _ = extrapolate(resolutions, values)
+            limit, err, _ = extrapolate([FINENESS[task](r) for r in resolutions], values)
             lim = f"{limit:.1f} +- {err:.1f}"
         else:
             lim = "-"

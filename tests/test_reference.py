@@ -217,7 +217,7 @@ def test_seed_interval_by_hand():
 
 def test_references_save_load_and_refuse_damaged_files(tmp_path):
     (reference,) = solve_references("PointBot-v0", 0.95, [0.5], resolution=1)
-    assert reference.states == 15 * 10 * 5 * 5 + 1 and reference.actions == 9
+    assert reference.states == 31 * 5 * 22 * 5 + 1 and reference.actions == 9
     reference.save(tmp_path / "ref")
     again = Reference.load(tmp_path / "ref")
     assert again.record() == json.loads((tmp_path / "ref" / "reference.json").read_text())
@@ -390,3 +390,110 @@ def test_the_claims_helpers_by_hand(monkeypatch):
     assert [gaps._leaves(p) for p in (straight, overshoot, backwards)] == [False, True, True]
     assert gaps._ordered([3.0, 2.0, 2.005, 1.0], tie=0.01)
     assert not gaps._ordered([3.0, 2.0, 2.5], tie=0.01)
+
+
+def test_a_chain_in_resting_position_coordinates_keeps_the_successors_mean_and_noise():
+    """PointBot's grid is over (x + 5 vx, vx, y + 5 vy, vy): the chain's expected successor,
+    mapped back to the state's coordinates, is the dynamics' mean, and its variance is at
+    least the noise's (0.05^2 per state coordinate, seen through the coordinates) and at
+    most that plus h^2 / 4 of interpolation spread per grid coordinate."""
+    model = get_model("PointBot-v0")
+    chain = model.chain(1)
+    M = chain.coordinates
+    np.testing.assert_allclose(M @ np.array([1.0, 2.0, 3.0, 4.0]), [11.0, 2.0, 23.0, 4.0])
+    grid, A, T = chain.grid, chain.mdp.n_actions, chain.mdp.transition_matrix
+    nodes = grid.nodes() @ np.linalg.inv(M).T  # every node as a state
+    rng = np.random.default_rng(0)
+    # nodes far from the goal whose successors stay inside the box under every action
+    inner = [s for s in rng.permutation(grid.n_nodes)
+             if np.hypot(nodes[s, 0], nodes[s, 2]) > 15
+             and np.all(np.abs(nodes[s, [1, 3]]) <= 2.5)
+             and np.all((grid.nodes([s])[0, [0, 2]] > grid.lower[[0, 2]] + 10)
+                        & (grid.nodes([s])[0, [0, 2]] < grid.upper[[0, 2]] - 10))][:40]
+    assert len(inner) == 40
+    spacing = np.array([5.0, 2.5, 5.0, 2.5])
+    covariance = M @ np.diag(model.noise ** 2) @ M.T
+    for s in inner:
+        for a in range(A):
+            row = T[s * A + a].toarray()[0, :grid.n_nodes]
+            assert row.sum() == pytest.approx(1.0, abs=1e-12)
+            successor = model.step_mean(nodes[s][None], chain.actions[a])[0]
+            mean = row @ grid.nodes()
+            np.testing.assert_allclose(mean, M @ successor, atol=1e-6)
+            variance = row @ grid.nodes() ** 2 - mean ** 2
+            assert np.all(variance >= np.diag(covariance) - 1e-6)
+            assert np.all(variance <= np.diag(covariance) + spacing ** 2 / 4 + 1e-6)
+    # the policy reads a continuous state through the same coordinates
+    (reference,) = solve_references("PointBot-v0", 0.95, [1.0], resolution=1)
+    assert reference.policy.coordinates is not None
+    state = nodes[inner[0]]
+    node_action = reference.policy.tables[0, inner[0]]
+    acted = reference.policy.act(state[None], np.zeros(1, dtype=int), rng)
+    np.testing.assert_allclose(acted[0], chain.actions[node_action])
+
+
+def test_richardson_extrapolation_recovers_a_known_limit_and_order(monkeypatch):
+    """Values L + C f^-p on finenesses f = 1, 2, 4 (each level halving the spacing) give
+    back L and p; a sequence that does not converge monotonically falls back to p = 1."""
+    import importlib
+
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.syspath_prepend(str(root / "paper_figures"))
+    convergence = importlib.import_module("reference_convergence")
+    fineness = [convergence.FINENESS["pointbot"](r) for r in (1, 2, 3)]
+    assert fineness == [1.0, 2.0, 4.0]
+    for order in (0.8, 1.0, 2.0, 2.7):
+        values = [-1400.0 - 90.0 * f ** -order for f in fineness]
+        limit, error, p = convergence.extrapolate(fineness, values)
+        assert p == pytest.approx(order, abs=1e-6)
+        assert limit == pytest.approx(-1400.0, abs=1e-6)
+        assert error == pytest.approx(1.25 * abs(limit - values[-1]))
+    limit, _, p = convergence.extrapolate([1, 2, 3], [-10.0, -8.0, -9.0])
+    # p = 1 with r 2 -> 3: the step (f3 - f2) / (3 / 2 - 1) = -2 beyond f3
+    assert p == 1.0 and limit == pytest.approx(-11.0)
+
+
+def test_grid_coordinates_must_be_an_invertible_square_matrix():
+    model = Drift()
+    grid = Grid.regular(model.lower, model.upper, [9])
+    for bad in (np.zeros((1, 1)), np.eye(2), np.array([[np.nan]])):
+        model.coordinates = bad
+        with pytest.raises(ValueError, match="coordinates"):
+            build_chain(model, grid, np.zeros((1, 1)), 0.9)
+
+
+class Drift2(Drift):
+    """Two independent ``Drift`` coordinates (x1, x2) with the grid over (x1 + x2 / 2, x2):
+    the second coordinate's noise is mixed into the first grid coordinate."""
+
+    state_names, reward_dims = ("x1", "x2"), (0, 1)
+    coordinates = np.array([[1.0, 0.5], [0.0, 1.0]])
+
+    def __init__(self, c=0.9, sigma=0.2, x0=1.3):
+        super().__init__(c, sigma, x0)
+        self.noise = np.array([sigma, sigma])
+        self.lower, self.upper = np.array([-4.5, -3.0]), np.array([4.5, 3.0])
+        self.initial_points = np.array([[x0, -0.4]])  # in the state's coordinates
+
+    def features(self, states):
+        return np.column_stack([states[:, 0] ** 2, states[:, 1]])
+
+    def sample_initial(self, n, rng):
+        return np.tile([self.x0, -0.4], (n, 1))
+
+
+def test_a_chain_in_mixed_coordinates_converges_to_the_closed_form():
+    """The grid over (x1 + x2 / 2, x2): the value of -x1'^2 converges to its closed form (the
+    mixed noise by quadrature, the rest in closed form), at about second order."""
+    model, gamma = Drift2(), 0.9
+    exact = drift_value(model.c, model.noise[0], model.x0, gamma)
+    errors = []
+    for nodes in (19, 37, 73):
+        grid = Grid.regular(model.lower, model.upper, [2 * nodes - 1, nodes])
+        chain = build_chain(model, grid, np.zeros((1, 2)), gamma)
+        values = chain.mdp.evaluate(np.zeros(chain.mdp.n_states, dtype=int),
+                                    chain.mdp.reward([1.0, 0.0]))
+        errors.append(abs(chain.mdp.initial @ values - exact))
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert errors[-1] < 5e-3 * exact, errors
+    assert np.all(orders > 1.5), (errors, orders)

@@ -35,10 +35,13 @@ class ContinuousModel:
     """What every continuous model provides; see the module docstring.
 
     ``state_names`` (d,), ``noise`` (d,), ``reward_dims`` (the coordinates ``features``
-    and ``ends`` read), ``lower`` / ``upper`` (d,) the chain's box, ``posterior`` the
-    name of the posterior its figures use, ``initial_points`` (n0, d) and
-    ``initial_weights`` (n0,).
+    and ``ends`` read), ``coordinates`` None or M (d, d), the grid's linear coordinates
+    ``M s`` of a state s (``broil.chain``), ``lower`` / ``upper`` (d,) the chain's box
+    in those coordinates, ``posterior`` the name of the posterior its figures use,
+    ``initial_points`` (n0, d) and ``initial_weights`` (n0,).
     """
+
+    coordinates = None
 
     name: str
     posterior: str
@@ -138,11 +141,23 @@ def _check_resolution(resolution) -> int:
 class PointBotModel(ContinuousModel):
     """``PointBot-v0``: state (x, vx, y, vy), force (fx, fy) in [-1, 1]^2, Gaussian noise
     0.05 on every coordinate (``pointbot_geometry.step_dynamics``); the episode ends within
-    ``GOAL_RADIUS`` of the goal. The chain's box is the arena x in [-120, 20], y in
-    [-20, 70] (the figures' extent; a successor beyond is projected back, as by a wall)
-    and speeds in [-5, 5] (the most ``|v'| = 0.8 |v| + 1`` reaches; noise beyond is
-    clipped). Resolution r: nodes every 10 / r in position and 2.5 / r in speed. Actions:
-    ``levels`` evenly spaced forces per axis (default 3: -1, 0, 1), their product."""
+    ``GOAL_RADIUS`` of the goal.
+
+    The chain's grid is over (zx, vx, zy, vy), where ``z = x + v / (1 - decay)`` (5 v) is
+    the resting position, where the point would stop with no more force: ``z' = z + 5 f``
+    moves by whole grid steps, so interpolation spreads only the speed, which decays, and
+    the spread does not accumulate along a path (a grid over (x, v) spreads the position
+    by up to h^2 / 4 every step; at 609,502 states its chain was still 35 below its own
+    policy's value). The box: resting positions zx in [-120, 30], zy in [-35, 70] (every
+    arena position at rest; the goal approached at full speed) and speeds in [-5, 5] (the
+    most ``|v'| = 0.8 |v| + 1`` reaches); a successor beyond is projected onto it, as by
+    a wall in resting position. Resolution r: level 1 spaces resting positions 5 apart
+    (one unit force's step) and speeds 2.5; each level halves one spacing, the speed's up
+    to level 4 (a speed's interpolation moves the position by 5 times as much: the
+    obstacle's edge needs it), then the resting position's and the speed's in turn
+    (``spacings``).
+    Actions: ``levels`` evenly spaced forces per axis (default 3: -1, 0, 1), their
+    product."""
 
     name: str = "PointBot-v0"
     obstacles: tuple = (geo.OBSTACLE,)
@@ -152,16 +167,38 @@ class PointBotModel(ContinuousModel):
     discrete_actions: bool = False
     noise: np.ndarray = field(default_factory=lambda: np.full(4, geo.STATE_NOISE))
     speed_limit: float = geo.MAX_FORCE / (1.0 - geo.VELOCITY_DECAY)
+    resting_box: tuple = (-120.0, 30.0, -35.0, 70.0)
+
+    @property
+    def coordinates(self):
+        """M (4, 4): the grid's coordinates (zx, vx, zy, vy) = M (x, vx, y, vy)."""
+        rest = 1.0 / (1.0 - geo.VELOCITY_DECAY)
+        return np.array([[1.0, rest, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, rest], [0, 0, 0, 1.0]])
 
     @property
     def lower(self):
-        """The box's lower corner (4,): the arena's and -5 in speed."""
-        return np.array([geo.ARENA[0], -self.speed_limit, geo.ARENA[2], -self.speed_limit])
+        """The grid box's lower corner (4,), in the grid's coordinates."""
+        return np.array([self.resting_box[0], -self.speed_limit, self.resting_box[2],
+                         -self.speed_limit])
 
     @property
     def upper(self):
-        """The box's upper corner (4,)."""
-        return np.array([geo.ARENA[1], self.speed_limit, geo.ARENA[3], self.speed_limit])
+        """The grid box's upper corner (4,), in the grid's coordinates."""
+        return np.array([self.resting_box[1], self.speed_limit, self.resting_box[3],
+                         self.speed_limit])
+
+    @staticmethod
+    def spacings(resolution: int) -> tuple[float, float]:
+        """(resting position, speed) spacing of ``resolution``: (5, 2.5) at level 1, each
+        level halving one of them (the speed's at levels 2-4, then the resting
+        position's and the speed's in turn)."""
+        position, speed = 5.0, 2.5
+        for level in range(2, _check_resolution(resolution) + 1):
+            if level <= 4 or level % 2 == 0:
+                speed /= 2
+            else:
+                position /= 2
+        return position, speed
 
     def step_mean(self, states, action):
         return geo.step_dynamics(states, np.broadcast_to(action, states.shape[:-1] + (2,)))
@@ -174,9 +211,9 @@ class PointBotModel(ContinuousModel):
         return (distance <= geo.GOAL_RADIUS).astype(float)
 
     def grid(self, resolution):
-        r = _check_resolution(resolution)
+        position, speed = self.spacings(resolution)
         span = self.upper - self.lower
-        spacing = np.array([10.0, 2.5, 10.0, 2.5]) / r
+        spacing = np.array([position, speed, position, speed])
         return Grid.regular(self.lower, self.upper, np.round(span / spacing).astype(int) + 1)
 
     def actions(self, levels=None):
