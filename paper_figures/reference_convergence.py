@@ -234,7 +234,8 @@ def plot(tasks, path) -> Path:
         ax.set_xscale("log")
         ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel("states of the chain")
-        ax.set_ylabel("BROIL objective")
+        if task == tasks[0]:  # one label for the row: the panels' own ticks need the room
+            ax.set_ylabel("BROIL objective")
         ax.set_title(f"{data['env']}, alpha {data['alpha']:g}", fontsize=10)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6, ncol=2)

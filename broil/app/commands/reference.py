@@ -24,8 +24,9 @@ def add_parser(subparsers):
                     "generation), roll its policy out on the continuous system, and save "
                     "reference.json, policy.npz and a picture. The reference is the "
                     "discounted problem (--gamma) without an episode limit. One lam on 2 "
-                    "cores: PointBot resolution 1-4 has 3.8k / 45k / 203k / 609k states "
-                    "and takes about 1 s / 10 s / 70 s / 8 min; CartPole resolution 1-5 "
+                    "cores: PointBot resolution 1-4 has 17k / 55k / 197k / 743k states "
+                    "and takes about 3 s / 15 s / 30 s / 2.5 min (plus 4 s to 3.3 min to "
+                    "build the chain); CartPole resolution 1-5 "
                     "6.6k to 391k states, 1 s to 3 min (docs/references.md).")
     parser.add_argument("--env", required=True, choices=sorted(CONTINUOUS_ENVS))
     parser.add_argument("--alpha", type=alpha_arg, default=0.95,
