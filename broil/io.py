@@ -119,11 +119,12 @@ def read_json(path, what: str, fix: str = "delete it and rerun what wrote it"):
         return json.loads(Path(path).read_text())
 
 
-def read_npz(path, keys) -> dict[str, np.ndarray]:
-    """The arrays ``keys`` of the ``.npz`` archive ``path``, read in full so that a damaged
-    member fails here. ``np.load`` keeps ``allow_pickle=False``: object arrays are refused,
-    never unpickled. Call it inside ``reading``, which names the file in the error.
-    ``ValueError`` when the file is a single ``.npy`` array or lacks one of ``keys``."""
+def read_npz(path, keys, optional=()) -> dict[str, np.ndarray]:
+    """The arrays ``keys`` of the ``.npz`` archive ``path``, and those of ``optional`` that
+    it holds, read in full so that a damaged member fails here. ``np.load`` keeps
+    ``allow_pickle=False``: object arrays are refused, never unpickled. Call it inside
+    ``reading``, which names the file in the error. ``ValueError`` when the file is a
+    single ``.npy`` array or lacks one of ``keys``."""
     data = np.load(path)
     if isinstance(data, np.ndarray):
         raise ValueError("it holds a single .npy array, not an .npz archive")
@@ -131,7 +132,7 @@ def read_npz(path, keys) -> dict[str, np.ndarray]:
         missing = [key for key in keys if key not in data.files]
         if missing:
             raise ValueError(f"it has no array named {', '.join(missing)}")
-        return {key: data[key] for key in keys}
+        return {key: data[key] for key in [*keys, *(k for k in optional if k in data.files)]}
 
 
 def _umask() -> int:

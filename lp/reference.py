@@ -116,12 +116,13 @@ class Reference:
         ndim = len(get_model(record["env"]).state_names)
         with reading(folder / POLICY, "the reference policy",
                      fix="rerun broil reference to write it"):
-            arrays = read_npz(folder / POLICY, ["tables", "mixture", "actions", "coordinates"]
-                              + [f"axis{j}" for j in range(ndim)])
+            # a policy saved before grids had coordinates is on the state's own
+            arrays = read_npz(folder / POLICY, ["tables", "mixture", "actions"]
+                              + [f"axis{j}" for j in range(ndim)], optional=["coordinates"])
         grid = Grid(tuple(arrays[f"axis{j}"] for j in range(ndim)))
         policy = ChainPolicy(grid=grid, actions=arrays["actions"],
                              tables=arrays["tables"].astype(np.int64),
-                             mixture=arrays["mixture"], coordinates=arrays["coordinates"])
+                             mixture=arrays["mixture"], coordinates=arrays.get("coordinates"))
         return cls(**{k: record[k] for k in needed}, policy=policy)
 
     def check(self, episodes: int = 2000, seed: int = 0, observe=None) -> dict:

@@ -222,6 +222,12 @@ def test_references_save_load_and_refuse_damaged_files(tmp_path):
     again = Reference.load(tmp_path / "ref")
     assert again.record() == json.loads((tmp_path / "ref" / "reference.json").read_text())
     np.testing.assert_array_equal(again.policy.tables, reference.policy.tables)
+    np.testing.assert_array_equal(again.policy.coordinates, reference.policy.coordinates)
+    # a policy saved before grids had coordinates reads as one on the state's own
+    with np.load(tmp_path / "ref" / "policy.npz") as saved:
+        older = {k: saved[k] for k in saved.files if k != "coordinates"}
+    np.savez(tmp_path / "ref" / "policy.npz", **older)
+    assert Reference.load(tmp_path / "ref").policy.coordinates is None
     (tmp_path / "bad").mkdir()
     (tmp_path / "bad" / "reference.json").write_text('{"env": "PointBot-v0"}')
     with pytest.raises(ValueError, match="not a reference record"):
