@@ -147,16 +147,15 @@ class PointBotModel(ContinuousModel):
     the resting position, where the point would stop with no more force: ``z' = z + 5 f``
     moves by whole grid steps, so interpolation spreads only the speed, which decays, and
     the spread does not accumulate along a path (a grid over (x, v) spreads the position
-    by up to h^2 / 4 every step; at 609,502 states its chain was still 35 below its own
-    policy's value). The box: resting positions zx in [-120, 30], zy in [-35, 70] (every
-    arena position at rest; the goal approached at full speed) and speeds in [-5, 5] (the
-    most ``|v'| = 0.8 |v| + 1`` reaches); a successor beyond is projected onto it, as by
-    a wall in resting position. Resolution r: level 1 spaces resting positions 5 apart
-    (one unit force's step) and speeds 2.5; each level halves one spacing, the speed's up
-    to level 4 (a speed's interpolation moves the position by 5 times as much: the
-    obstacle's edge needs it), then the resting position's and the speed's in turn
-    (``spacings``).
-    Actions: ``levels`` evenly spaced forces per axis (default 3: -1, 0, 1), their
+    by up to h^2 / 4 every step, and that adds up; docs/references.md). The box: resting
+    positions zx in [-120, 30], zy in [-35, 70] (every arena position at rest; the goal
+    approached at full speed) and speeds in [-5, 5] (the most ``|v'| = 0.8 |v| + 1``
+    reaches); a successor beyond is projected onto it, as by a wall in resting position.
+    Resolution r: level 1 spaces resting positions 5 apart (one unit force's step) and
+    speeds 2.5; each level halves one spacing, the speed's up to level 4 (a speed's
+    interpolation moves the position by 5 times as much: the obstacle's edge needs it),
+    then the resting position's and the speed's in turn (``spacings``). Actions:
+    ``levels`` evenly spaced forces per axis (default 3: -1, 0, 1), their
     product."""
 
     name: str = "PointBot-v0"
