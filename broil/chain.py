@@ -213,6 +213,253 @@ class Grid:
         return index
 
 
+@dataclass(frozen=True, eq=False)
+class FiberGrid:
+    """A grid refined locally: a tensor ``base`` grid over the coordinates ``base_dims``,
+    and at each base node b its own tensor grid over the other coordinates (in order),
+    ``fibers[fiber_of[b]]``. The nodes are the pairs (base node b, node of b's fiber),
+    numbered base node by base node (``offsets``). Interpolation is the base's
+    multilinear weights times, at each base node, the weights on that node's fiber: the
+    weights are non-negative, sum to 1 and reproduce linear functions (each factor does),
+    so a chain on it keeps the mean successor and adds at most ``h^2 / 4`` of spread per
+    coordinate, with h the local spacing. Every fiber spans the same box (what is outside
+    is projected onto it).
+
+    Why: a tensor grid can refine a coordinate only everywhere. Here the speeds can be
+    refined only at the resting positions a route visits, and only over the speeds it
+    has there (``refine``; Munos and Moore's refinement where the policy goes)."""
+
+    base: Grid
+    base_dims: tuple[int, ...]
+    fibers: tuple[Grid, ...]
+    fiber_of: np.ndarray  # (base.n_nodes,) indices into fibers
+
+    def __post_init__(self):
+        fibers = tuple(self.fibers)
+        if not fibers or any(not isinstance(f, Grid) for f in fibers):
+            raise ValueError("fibers must be a non-empty sequence of Grids")
+        base_dims = tuple(int(j) for j in self.base_dims)
+        ndim = self.base.ndim + fibers[0].ndim
+        if len(base_dims) != self.base.ndim or sorted(set(base_dims)) != sorted(base_dims) \
+                or not all(0 <= j < ndim for j in base_dims):
+            raise ValueError(f"base_dims must name {self.base.ndim} distinct coordinates of "
+                             f"0..{ndim - 1}, got {base_dims}")
+        for f in fibers:
+            if f.ndim != fibers[0].ndim or not (np.allclose(f.lower, fibers[0].lower)
+                                                and np.allclose(f.upper, fibers[0].upper)):
+                raise ValueError("every fiber must span the same box")
+        fiber_of = np.asarray(self.fiber_of)
+        if fiber_of.shape != (self.base.n_nodes,) or fiber_of.min() < 0 \
+                or fiber_of.max() >= len(fibers) or not np.issubdtype(fiber_of.dtype,
+                                                                         np.integer):
+            raise ValueError(f"fiber_of must hold one fiber index in 0..{len(fibers) - 1} "
+                             f"per base node ({self.base.n_nodes})")
+        sizes = np.array([f.n_nodes for f in fibers])[fiber_of]
+        object.__setattr__(self, "fibers", fibers)
+        object.__setattr__(self, "base_dims", base_dims)
+        object.__setattr__(self, "fiber_of", fiber_of.astype(np.int64))
+        object.__setattr__(self, "fiber_dims",
+                           tuple(j for j in range(ndim) if j not in base_dims))
+        object.__setattr__(self, "offsets", np.concatenate([[0], np.cumsum(sizes)]))
+
+    @classmethod
+    def from_grid(cls, grid: Grid, base_dims) -> FiberGrid:
+        """The tensor ``grid`` as a fiber grid over its coordinates ``base_dims`` (the same
+        nodes, numbered base node by base node)."""
+        base_dims = tuple(int(j) for j in base_dims)
+        rest = [j for j in range(grid.ndim) if j not in base_dims]
+        return cls(Grid(tuple(grid.axes[j] for j in base_dims)), base_dims,
+                   (Grid(tuple(grid.axes[j] for j in rest)),),
+                   np.zeros(int(np.prod([grid.axes[j].size for j in base_dims])), np.int64))
+
+    @property
+    def ndim(self) -> int:
+        """The state's dimension d."""
+        return self.base.ndim + self.fibers[0].ndim
+
+    @property
+    def n_nodes(self) -> int:
+        """The number of nodes (every base node's fiber's)."""
+        return int(self.offsets[-1])
+
+    @property
+    def lower(self) -> np.ndarray:
+        """The box's lower corner (d,)."""
+        out = np.empty(self.ndim)
+        out[list(self.base_dims)], out[list(self.fiber_dims)] = self.base.lower, \
+            self.fibers[0].lower
+        return out
+
+    @property
+    def upper(self) -> np.ndarray:
+        """The box's upper corner (d,)."""
+        out = np.empty(self.ndim)
+        out[list(self.base_dims)], out[list(self.fiber_dims)] = self.base.upper, \
+            self.fibers[0].upper
+        return out
+
+    def split(self, index=None) -> tuple[np.ndarray, np.ndarray]:
+        """The base node (n,) and the node within its fiber (n,) of the nodes ``index``
+        (default: all)."""
+        index = np.arange(self.n_nodes) if index is None else np.asarray(index)
+        base = np.searchsorted(self.offsets, index, side="right") - 1
+        return base, index - self.offsets[base]
+
+    def nodes(self, index=None) -> np.ndarray:
+        """Coordinates (n, d) of the nodes ``index`` (n,) (default: all, in order)."""
+        base, local = self.split(index)
+        out = np.empty((base.size, self.ndim))
+        out[:, list(self.base_dims)] = self.base.nodes(base)
+        fiber = self.fiber_of[base]
+        for k in np.unique(fiber):
+            rows = fiber == k
+            out[np.ix_(rows, self.fiber_dims)] = self.fibers[k].nodes(local[rows])
+        return out
+
+    def interpolation(self, points, noise=None) -> sp.csr_matrix:
+        """The interpolation matrix (n, n_nodes) of ``points`` (n, d), as
+        ``Grid.interpolation`` (in expectation over independent Gaussian ``noise`` (d,)):
+        the base's weights times the weights on each base node's fiber."""
+        points = as_finite_array(points, "points", ndim=2)
+        if points.shape[1] != self.ndim:
+            raise ValueError(f"points must have shape (n, {self.ndim}), got {points.shape}")
+        noise = np.zeros(self.ndim) if noise is None else np.broadcast_to(
+            np.asarray(noise, float), (self.ndim,))
+        base_dims, fiber_dims = list(self.base_dims), list(self.fiber_dims)
+        pairs = self.base.interpolation(points[:, base_dims], noise[base_dims]).tocoo()
+        fiber = self.fiber_of[pairs.col]
+        rows, cols, values = [], [], []
+        for k in np.unique(fiber):
+            pick = np.flatnonzero(fiber == k)
+            # one fiber interpolation per point, shared by the point's base neighbours
+            points_k, where = np.unique(pairs.row[pick], return_inverse=True)
+            on_fiber = self.fibers[k].interpolation(points[np.ix_(points_k, fiber_dims)],
+                                                    noise[fiber_dims])[where]
+            per_row = np.diff(on_fiber.indptr)
+            rows.append(np.repeat(pairs.row[pick], per_row))
+            cols.append(on_fiber.indices + np.repeat(self.offsets[pairs.col[pick]], per_row))
+            values.append(on_fiber.data * np.repeat(pairs.data[pick], per_row))
+        return sp.csr_matrix((np.concatenate(values), (np.concatenate(rows),
+                                                       np.concatenate(cols))),
+                             shape=(points.shape[0], self.n_nodes))
+
+    def sample_nodes(self, points, rng: np.random.Generator) -> np.ndarray:
+        """One node index (n,) per point (n, d), drawn with its interpolation weights (a
+        base node by the base's, then a node of that base node's fiber by the fiber's)."""
+        points = np.asarray(points, float)
+        base = self.base.sample_nodes(points[:, list(self.base_dims)], rng)
+        out = self.offsets[base].copy()
+        fiber = self.fiber_of[base]
+        for k in np.unique(fiber):
+            rows = np.flatnonzero(fiber == k)
+            out[rows] += self.fibers[k].sample_nodes(
+                points[np.ix_(rows, self.fiber_dims)], rng)
+        return out
+
+    def refine(self, occupancy, threshold: float, margin: int = 2) -> FiberGrid:
+        """This grid with finer fibers where ``occupancy`` (n_nodes,) is: at every base
+        node whose fiber, or a base neighbour's (the 3^b block around it), holds a node
+        of occupancy above ``threshold``, each fiber axis's spacing is halved over the
+        span of such nodes' coordinates widened by ``margin`` of its spacings on each
+        side. Other base nodes keep their fiber. ``ValueError`` when the occupancy does
+        not fit the grid or ``threshold`` is not positive."""
+        occupancy = as_finite_array(occupancy, "occupancy", ndim=1)
+        if occupancy.size != self.n_nodes:
+            raise ValueError(f"occupancy must have one entry per node ({self.n_nodes}), got "
+                             f"{occupancy.size}")
+        if not threshold > 0:
+            raise ValueError(f"threshold must be positive, got {threshold}")
+        visited = np.flatnonzero(occupancy > threshold)
+        base, _ = self.split(visited)
+        coords = self.nodes(visited)[:, list(self.fiber_dims)]
+        n_fiber_dims = len(self.fiber_dims)
+        low = np.full((self.base.n_nodes, n_fiber_dims), np.inf)
+        high = np.full((self.base.n_nodes, n_fiber_dims), -np.inf)
+        np.minimum.at(low, base, coords)
+        np.maximum.at(high, base, coords)
+        # spread each visited base node's span to its base neighbours
+        shape = tuple(a.size for a in self.base.axes)
+        grid_low, grid_high = low.reshape(shape + (-1,)), high.reshape(shape + (-1,))
+        spread_low, spread_high = grid_low.copy(), grid_high.copy()
+        for axis in range(len(shape)):
+            for shift in (-1, 1):
+                spread_low = np.minimum(spread_low, _shifted(grid_low, shift, axis, np.inf))
+                spread_high = np.maximum(spread_high, _shifted(grid_high, shift, axis,
+                                                               -np.inf))
+            grid_low, grid_high = spread_low.copy(), spread_high.copy()
+        low, high = spread_low.reshape(low.shape), spread_high.reshape(high.shape)
+        fibers, index, fiber_of = list(self.fibers), {}, self.fiber_of.copy()
+        for b in np.flatnonzero(np.isfinite(low[:, 0])):
+            old = self.fibers[self.fiber_of[b]]
+            axes = tuple(_halve(axis, low[b, j], high[b, j], margin)
+                         for j, axis in enumerate(old.axes))
+            key = tuple(a.tobytes() for a in axes)
+            if key not in index:
+                index[key] = len(fibers)
+                fibers.append(Grid(axes))
+            fiber_of[b] = index[key]
+        used, fiber_of = np.unique(fiber_of, return_inverse=True)
+        return FiberGrid(self.base, self.base_dims, tuple(fibers[k] for k in used),
+                         fiber_of.astype(np.int64))
+
+
+def _shifted(values: np.ndarray, shift: int, axis: int, fill: float) -> np.ndarray:
+    """``values`` moved by ``shift`` along ``axis``, ``fill`` where nothing moved in."""
+    out = np.roll(values, shift, axis=axis)
+    edge = [slice(None)] * values.ndim
+    edge[axis] = slice(0, shift) if shift > 0 else slice(shift, None)
+    out[tuple(edge)] = fill
+    return out
+
+
+def _halve(axis: np.ndarray, low: float, high: float, margin: int) -> np.ndarray:
+    """``axis`` with a midpoint in every interval that meets [low, high] widened by
+    ``margin`` intervals on each side."""
+    first = max(int(np.searchsorted(axis, low, side="right")) - 1 - margin, 0)
+    last = min(int(np.searchsorted(axis, high, side="left")) + margin, axis.size - 1)
+    midpoints = 0.5 * (axis[first:last] + axis[first + 1:last + 1])
+    return np.sort(np.concatenate([axis, midpoints]))
+
+
+def grid_arrays(grid) -> dict:
+    """A ``Grid`` or ``FiberGrid`` as named arrays (to save; ``grid_from_arrays`` reads
+    them back)."""
+    if isinstance(grid, Grid):
+        return {f"axis{j}": axis for j, axis in enumerate(grid.axes)}
+    fiber_axes = [axis for fiber in grid.fibers for axis in fiber.axes]
+    return {**{f"axis{j}": axis for j, axis in enumerate(grid.base.axes)},
+            "base_dims": np.array(grid.base_dims), "fiber_of": grid.fiber_of,
+            "fiber_axes": np.concatenate(fiber_axes),
+            "fiber_axis_sizes": np.array([a.size for a in fiber_axes]).reshape(
+                len(grid.fibers), -1)}
+
+
+#: the arrays ``grid_arrays`` writes for a FiberGrid beyond the base's axes
+FIBER_ARRAYS = ("base_dims", "fiber_of", "fiber_axes", "fiber_axis_sizes")
+
+
+def grid_from_arrays(arrays: dict, ndim: int):
+    """The grid ``grid_arrays`` wrote (``ndim`` the state's dimension): a ``FiberGrid``
+    when the fiber arrays are there, else a ``Grid``; ``ValueError`` (from the grids)
+    when they do not fit together."""
+    fibered = "fiber_of" in arrays
+    base_dims = tuple(int(j) for j in arrays["base_dims"]) if "base_dims" in arrays else ()
+    needed = [f"axis{j}" for j in range(len(base_dims) if fibered else ndim)]
+    missing = [k for k in needed + (list(FIBER_ARRAYS) if fibered else []) if k not in arrays]
+    if missing:
+        raise ValueError(f"the grid has no array named {', '.join(missing)}")
+    if not fibered:
+        return Grid(tuple(arrays[k] for k in needed))
+    sizes = np.asarray(arrays["fiber_axis_sizes"], np.int64)
+    if sizes.ndim != 2 or sizes.sum() != np.asarray(arrays["fiber_axes"]).size:
+        raise ValueError("fiber_axis_sizes does not fit fiber_axes")
+    axes = np.split(np.asarray(arrays["fiber_axes"], float), np.cumsum(sizes.ravel())[:-1])
+    fibers = tuple(Grid(tuple(axes[i * sizes.shape[1]:(i + 1) * sizes.shape[1]]))
+                   for i in range(sizes.shape[0]))
+    base = Grid(tuple(arrays[k] for k in needed))
+    return FiberGrid(base, base_dims, fibers, np.asarray(arrays["fiber_of"], np.int64))
+
+
 @dataclass(frozen=True)
 class Chain:
     """An approximating chain: ``mdp`` (S = grid.n_nodes + 1 states, the last absorbing;

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from broil.chain import ChainPolicy, Grid
+from broil.chain import FIBER_ARRAYS, ChainPolicy, grid_arrays, grid_from_arrays
 from broil.envs.continuous import get_model
 from broil.envs.posteriors import get_posterior
 from broil.evaluation import monte_carlo_summary
@@ -82,11 +82,15 @@ class Reference:
     policy: ChainPolicy = field(repr=False)
     """The optimal policy on the chain (a mixture of deterministic tables), to deploy on the
     continuous task."""
+    occupancy: np.ndarray | None = field(default=None, repr=False)
+    """(n_nodes,): the policy's discounted occupancy of the grid's nodes, when asked for
+    (``solve_references``; not saved)."""
 
     def record(self) -> dict:
         """The JSON record (every field but ``policy``)."""
         out = asdict(self)
         out.pop("policy")
+        out.pop("occupancy")
         return out
 
     def save(self, folder, extra: dict | None = None) -> Path:
@@ -99,7 +103,7 @@ class Reference:
             else policy.coordinates
         save_npz(folder / POLICY, tables=policy.tables, mixture=policy.mixture,
                  actions=policy.actions, coordinates=coordinates,
-                 **{f"axis{j}": axis for j, axis in enumerate(policy.grid.axes)})
+                 **grid_arrays(policy.grid))
         return write_json(folder / RECORD, self.record() | (extra or {}))
 
     @classmethod
@@ -109,17 +113,19 @@ class Reference:
         folder = Path(folder)
         record = read_json(folder / RECORD, "the reference record",
                            fix="rerun broil reference to write it")
-        needed = [k for k in cls.__dataclass_fields__ if k != "policy"]
+        needed = [k for k in cls.__dataclass_fields__ if k not in ("policy", "occupancy")]
         if not isinstance(record, dict) or any(k not in record for k in needed):
             raise ValueError(f"{folder / RECORD} is not a reference record (it needs "
                              f"{', '.join(needed)})")
         ndim = len(get_model(record["env"]).state_names)
         with reading(folder / POLICY, "the reference policy",
                      fix="rerun broil reference to write it"):
-            # a policy saved before grids had coordinates is on the state's own
-            arrays = read_npz(folder / POLICY, ["tables", "mixture", "actions"]
-                              + [f"axis{j}" for j in range(ndim)], optional=["coordinates"])
-        grid = Grid(tuple(arrays[f"axis{j}"] for j in range(ndim)))
+            # a policy saved before grids had coordinates is on the state's own; a
+            # locally refined grid has its base's axes and the fibers' arrays
+            arrays = read_npz(folder / POLICY, ["tables", "mixture", "actions", "axis0"],
+                              optional=["coordinates", *FIBER_ARRAYS,
+                                        *(f"axis{j}" for j in range(1, ndim))])
+            grid = grid_from_arrays(arrays, ndim)
         policy = ChainPolicy(grid=grid, actions=arrays["actions"],
                              tables=arrays["tables"].astype(np.int64),
                              mixture=arrays["mixture"], coordinates=arrays.get("coordinates"))
@@ -159,21 +165,25 @@ def policy_actor(policy: ChainPolicy):
 
 def solve_references(env: str, alpha: float, lams, resolution: int, gamma: float = 0.99,
                      levels: int | None = None, posterior: str | None = None,
-                     tol: float = 1e-6, progress=None) -> list[Reference]:
+                     tol: float = 1e-6, progress=None, grid=None,
+                     occupancy: bool = False) -> list[Reference]:
     """The exact references of ``env`` (a ``broil.envs.continuous`` model) at ``alpha``
     and every lam of ``lams``, on the chain of ``resolution`` (and ``levels`` forces per
     axis for PointBot), under ``posterior`` (default: the model's, the figures').
 
     One chain is built and one column generation solves the lams in order, each warm from
     the previous one's columns. ``progress(text)`` is called after the build and after
-    each lam. ``ValueError`` for an unknown env or posterior, a bad resolution or levels,
-    and as ``BroilColumnGeneration``.
+    each lam. ``grid`` replaces the resolution's grid (a locally refined one,
+    ``broil.chain.FiberGrid``; ``resolution`` then only labels it). With ``occupancy``
+    each reference's ``occupancy`` is its policy's discounted occupancy of the grid's
+    nodes (n_nodes,), what ``FiberGrid.refine`` reads. ``ValueError`` for an unknown env
+    or posterior, a bad resolution or levels, and as ``BroilColumnGeneration``.
     """
     model = get_model(env)
     spec = get_posterior(posterior or model.posterior)
     lams = [float(lam) for lam in np.atleast_1d(lams)]
     start = time.perf_counter()
-    chain = model.chain(resolution, gamma=gamma, levels=levels)
+    chain = model.chain(resolution, gamma=gamma, levels=levels, grid=grid)
     build_seconds = time.perf_counter() - start
     mdp = chain.mdp
     if progress:
@@ -199,6 +209,10 @@ def solve_references(env: str, alpha: float, lams, resolution: int, gamma: float
             certified_gap=float(solution.certified_gap), iterations=int(solution.iterations),
             columns=int(solution.columns), solve_seconds=float(solution.solve_time),
             build_seconds=build_seconds, policy=policy))
+        if occupancy:
+            out[-1].occupancy = sum(
+                weight * mdp.deterministic_state_occupancy(table)[: chain.grid.n_nodes]
+                for table, weight in zip(tables, mixture, strict=True))
         if progress:
             progress(f"  lam {lam:g}: objective {solution.objective:.6g} (E "
                      f"{solution.expected_return:.6g}, CVaR {solution.cvar:.6g}), "

@@ -12,7 +12,15 @@ import torch
 from broil import RewardPosterior
 from broil.app.cli import main
 from broil.app.commands.reference import gap_summary
-from broil.chain import ChainPolicy, Grid, build_chain, gauss_hermite
+from broil.chain import (
+    ChainPolicy,
+    FiberGrid,
+    Grid,
+    build_chain,
+    gauss_hermite,
+    grid_arrays,
+    grid_from_arrays,
+)
 from broil.envs.continuous import ContinuousModel, get_model
 from broil.envs.pointbot import PointBotEnv
 from broil.evaluation import monte_carlo_summary
@@ -503,3 +511,90 @@ def test_a_chain_in_mixed_coordinates_converges_to_the_closed_form():
     orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
     assert errors[-1] < 5e-3 * exact, errors
     assert np.all(orders > 1.5), (errors, orders)
+
+
+def test_a_fiber_grid_of_one_fiber_is_the_tensor_grid_renumbered():
+    rng = np.random.default_rng(0)
+    grid = Grid((np.linspace(-2, 2, 5), np.array([-1.0, -0.2, 0.5, 1.0]),
+                 np.linspace(0, 3, 4), np.linspace(-1, 1, 3)))
+    fibers = FiberGrid.from_grid(grid, (0, 2))
+    assert fibers.n_nodes == grid.n_nodes and fibers.fiber_dims == (1, 3)
+    # the tensor grid's index of every fiber-grid node, found by its coordinates
+    order = np.array([np.flatnonzero(np.all(grid.nodes() == node, axis=1))[0]
+                      for node in fibers.nodes()])
+    points = rng.uniform(grid.lower, grid.upper, (200, 4))
+    noise = np.array([0.1, 0.05, 0.2, 0.1])
+    np.testing.assert_allclose(fibers.interpolation(points, noise).toarray(),
+                               grid.interpolation(points, noise).toarray()[:, order],
+                               atol=1e-14)
+
+
+def test_refined_fibers_keep_the_mean_and_refine_only_where_the_occupancy_is(tmp_path):
+    rng = np.random.default_rng(1)
+    grid = FiberGrid.from_grid(Grid.regular([0, 0, 0], [4, 1, 2], [5, 5, 9]), (0,))
+    occupancy = np.zeros(grid.n_nodes)
+    occupancy[grid.offsets[2] + 12] = 1.0  # base node 2 (x0 = 2), fiber node (1, 3)
+    refined = grid.refine(occupancy, threshold=0.5, margin=1)
+    # base nodes 1-3 (node 2 and its neighbours) have the finer fiber: the intervals
+    # within one spacing of the visited coordinates (x1 = 0.25, x2 = 0.75) halved
+    fine = refined.fibers[refined.fiber_of[2]]
+    np.testing.assert_allclose(fine.axes[0], [0, 0.125, 0.25, 0.375, 0.5, 0.75, 1.0])
+    np.testing.assert_allclose(fine.axes[1], [0, 0.25, 0.5, 0.625, 0.75, 0.875, 1.0, 1.25,
+                                              1.5, 1.75, 2.0])
+    assert list(refined.fiber_of) == [0, 1, 1, 1, 0]
+    assert refined.n_nodes == 2 * 45 + 3 * 7 * 11
+    points = rng.uniform([0.5, 0.2, 0.3], [3.5, 0.8, 1.7], (400, 3))
+    noise = np.array([0.05, 0.02, 0.05])
+    weights = refined.interpolation(points, noise)
+    assert weights.data.min() >= 0
+    np.testing.assert_allclose(np.asarray(weights.sum(axis=1)).ravel(), 1.0, atol=1e-12)
+    np.testing.assert_allclose(weights @ refined.nodes(), points, atol=1e-6)
+    # nodes drawn with the weights; the grid saved and read back is the same grid
+    point = np.array([[1.7, 0.4, 0.8]])
+    drawn = refined.sample_nodes(np.repeat(point, 40_000, axis=0), np.random.default_rng(2))
+    np.testing.assert_allclose(np.bincount(drawn, minlength=refined.n_nodes) / drawn.size,
+                               refined.interpolation(point).toarray()[0], atol=0.01)
+    again = grid_from_arrays(grid_arrays(refined), 3)
+    np.testing.assert_array_equal(again.interpolation(points).toarray(),
+                                  refined.interpolation(points).toarray())
+    with pytest.raises(ValueError, match="fiber_axes"):
+        grid_from_arrays({k: v for k, v in grid_arrays(refined).items()
+                          if k != "fiber_axes"}, 3)
+    with pytest.raises(ValueError, match="occupancy"):
+        refined.refine(np.ones(3), threshold=0.5)
+
+
+class DriftPair(Drift2):
+    """``Drift2`` on its own coordinates, the reward reading the second one: -x2'^2."""
+
+    coordinates = None
+
+    def features(self, states):
+        return np.column_stack([states[:, 1] ** 2, states[:, 0]])
+
+
+def test_refining_where_the_chain_goes_matches_refining_everywhere():
+    """Fibers over x2, refined twice where the chain's occupancy is, reach the value of the
+    uniformly refined grid (both against the closed form) with fewer nodes."""
+    model, gamma = DriftPair(x0=-0.4), 0.9
+    model.initial_points = np.array([[1.3, -0.4]])
+    exact = drift_value(model.c, model.noise[1], -0.4, gamma)
+
+    def error(grid):
+        chain = build_chain(model, grid, np.zeros((1, 2)), gamma)
+        values = chain.mdp.evaluate(np.zeros(chain.mdp.n_states, dtype=int),
+                                    chain.mdp.reward([1.0, 0.0]))
+        return abs(chain.mdp.initial @ values - exact), chain
+
+    coarse = FiberGrid.from_grid(Grid.regular(model.lower, model.upper, [19, 13]), (0,))
+    errors, grid = [], coarse
+    for _ in range(2):
+        e, chain = error(grid)
+        errors.append(e)
+        occupancy = chain.mdp.state_occupancy(np.eye(1)[np.zeros(chain.mdp.n_states, int)])
+        grid = grid.refine(occupancy[: grid.n_nodes], threshold=1e-4)
+    local, _ = error(grid)
+    uniform, _ = error(Grid.regular(model.lower, model.upper, [19, 49]))
+    assert grid.n_nodes < 19 * 49
+    assert local < 1.05 * uniform + 1e-3 * exact, (local, uniform)
+    assert local < errors[0] / 8, (errors, local)

@@ -76,11 +76,12 @@ class ContinuousModel:
         raise NotImplementedError
 
     def chain(self, resolution: int, gamma: float = 0.99, levels: int | None = None,
-              quadrature: int = 3) -> Chain:
-        """The approximating chain at ``resolution`` (``broil.chain.build_chain``)."""
+              quadrature: int = 3, grid=None) -> Chain:
+        """The approximating chain at ``resolution`` (``broil.chain.build_chain``), or on
+        ``grid`` (a ``Grid`` or a locally refined ``FiberGrid``) when given."""
         resolution = _check_resolution(resolution)
-        return build_chain(self, self.grid(resolution), self.actions(levels), gamma,
-                           quadrature)
+        grid = self.grid(resolution) if grid is None else grid
+        return build_chain(self, grid, self.actions(levels), gamma, quadrature)
 
     # ------------------------------------------------------------- for Monte Carlo
     def sample_initial(self, n: int, rng: np.random.Generator) -> np.ndarray:
