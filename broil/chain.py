@@ -48,12 +48,14 @@ error.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.special import ndtr
 
 from broil._validation import as_finite_array
+from broil.io import atomic_write, reading
 from broil.mdp import TabularMDP
 
 #: rows of the chain built at once (bounds the memory of the (rows, W^d) products)
@@ -458,6 +460,30 @@ def grid_from_arrays(arrays: dict, ndim: int):
                    for i in range(sizes.shape[0]))
     base = Grid(tuple(arrays[k] for k in needed))
     return FiberGrid(base, base_dims, fibers, np.asarray(arrays["fiber_of"], np.int64))
+
+
+def save_grids(path, grids: dict) -> Path:
+    """An archive of grids, {resolution (int): Grid or FiberGrid} (``grid_arrays``, each
+    under ``r<resolution>/``), compressed and written atomically."""
+    arrays = {f"r{int(r)}/{k}": v for r, grid in grids.items()
+              for k, v in grid_arrays(grid).items()}
+    return atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays), ".npz")
+
+
+def read_grids(path, ndim: int = 4) -> dict:
+    """The archive ``save_grids`` wrote, {resolution: grid} (``ndim`` the state's
+    dimension); ``ValueError`` naming the file when it is missing or damaged."""
+    with reading(path, "the grids archive", fix="rerun paper_figures/reference_convergence.py "
+                 "to write it"), np.load(path) as archive:
+        if isinstance(archive, np.ndarray):
+            raise ValueError("it holds a single .npy array, not an .npz archive")
+        out = {}
+        for name in archive.files:
+            head, _, key = name.partition("/")
+            if not (head[:1] == "r" and head[1:].isdigit() and key):
+                raise ValueError(f"it holds an array {name!r}, not r<resolution>/<name>")
+            out.setdefault(int(head[1:]), {})[key] = archive[name]
+        return {r: grid_from_arrays(arrays, ndim) for r, arrays in sorted(out.items())}
 
 
 @dataclass(frozen=True)

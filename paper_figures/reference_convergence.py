@@ -8,6 +8,12 @@ extrapolated limit.
 
 One compact file per task, ``docs/references/TASK.json``; a (resolution, levels) already
 in it is not solved again, so a killed run resumes where it stopped.
+
+PointBot's levels beyond its uniform ones are refined locally (``broil.chain.FiberGrid``):
+level r is level r - 1's grid with the speeds halved at the resting positions, and over
+the speeds, where level r - 1's optima (every lam of the table) go, from the uniform
+level 3 on. Their grids are committed in ``docs/references/TASK-grids.npz`` (each one is
+built from the solve before it, which a rerun then need not repeat).
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from broil.chain import read_grids, save_grids
 from broil.envs import pointbot_geometry as geo
 from broil.io import read_json, write_json
 from lp.reference import solve_references
@@ -32,7 +39,8 @@ TASKS = {
     "cartpole": dict(env="CartPole-v1", lams=CARTPOLE_LAMS, runs=[(r, None) for r in
                                                                   (1, 2, 3, 4, 5)]),
     "pointbot": dict(env="PointBot-v0", lams=POINTBOT_LAMS,
-                     runs=[(1, 3), (2, 3), (3, 3), (1, 5), (2, 5), (1, 9), (4, 3)]),
+                     runs=[(1, 3), (2, 3), (3, 3), (1, 5), (2, 5), (1, 9), (4, 3)],
+                     local=dict(start=3, levels=3, threshold=1e-4)),
     "pointbot-two-obstacles": dict(env="PointBotTwoObstacles-v0", lams=POINTBOT_LAMS,
                                    runs=[(1, 3), (2, 3), (3, 3), (4, 3)]),
 }
@@ -43,6 +51,8 @@ FINENESS = {"cartpole": lambda r: r, "pointbot": lambda r: 2.0 ** (r - 1),
 ALPHA, GAMMA = 0.95, 0.99
 #: a resolution whose solve of one lam took longer than this is the last one refined
 SOLVE_LIMIT = 600.0
+#: PointBot's grid coordinates (zx, vx, zy, vy): the fibers are the speeds
+BASE_DIMS = (0, 2)
 
 
 def monte_carlo(reference, episodes: int, seed: int = 0) -> dict:
@@ -92,10 +102,77 @@ def run(task: str, max_resolution: int, episodes: int) -> None:
             print(f"    lam {ref.lam:g}: Monte Carlo {row['mc_objective']:.2f} +- "
                   f"{row['mc_half_width']:.2f}", flush=True)
             data["rows"].append(row)
-        data["rows"].sort(key=lambda r: (r["levels"] or 0, r["resolution"], r["lam"]))
+        data["rows"].sort(key=row_order)
         write_json(path, data)
         print(f"{task} resolution {resolution} levels {levels}: "
               f"{time.perf_counter() - start:.0f} s in all; wrote {path}", flush=True)
+    if "local" in spec:
+        run_local(task, spec, data, path, max_resolution, episodes)
+
+
+def grids_path(task: str) -> Path:
+    return OUT / f"{task}-grids.npz"
+
+
+def local_grids(task: str) -> dict:
+    """The committed locally refined grids of ``task``, {resolution: FiberGrid}."""
+    path = grids_path(task)
+    return read_grids(path) if path.exists() else {}
+
+
+def run_local(task: str, spec: dict, data: dict, path: Path, max_resolution: int,
+              episodes: int) -> None:
+    """The locally refined levels start + 1 .. ``max_resolution`` (module docstring): each
+    level's rows, and from its solve's occupancy the next level's grid."""
+    from broil.chain import FiberGrid
+    from broil.envs.continuous import get_model
+
+    local = spec["local"]
+    start, threshold = local["start"], local["threshold"]
+    grids = local_grids(task)
+    for resolution in range(start, max_resolution + 1):
+        rows_done = resolution == start or any(
+            r.get("refined") and r["resolution"] == resolution for r in data["rows"])
+        next_done = resolution == max_resolution or resolution + 1 in grids
+        if rows_done and next_done:
+            continue
+        grid = FiberGrid.from_grid(get_model(spec["env"]).grid(start), BASE_DIMS) \
+            if resolution == start else grids[resolution]
+        slow = [r for r in data["rows"] if r.get("refined") and r["resolution"] < resolution
+                and r["solve_seconds"] > SOLVE_LIMIT]
+        if slow:
+            print(f"{task}: local resolution {resolution} skipped (resolution "
+                  f"{slow[0]['resolution']} took {slow[0]['solve_seconds']:.0f} s a lam)")
+            return
+        begin = time.perf_counter()
+        print(f"{task}: local resolution {resolution}, {grid.n_nodes:,} nodes "
+              f"({np.count_nonzero(grid.fiber_of != np.bincount(grid.fiber_of).argmax()):,} "
+              f"of {grid.base.n_nodes:,} base nodes refined)", flush=True)
+        refs = solve_references(spec["env"], ALPHA, spec["lams"], resolution, GAMMA,
+                                local.get("levels"),
+                                progress=lambda text: print(text, flush=True), grid=grid,
+                                occupancy=not next_done)
+        if not next_done:
+            occupancy = np.max([ref.occupancy for ref in refs], axis=0)
+            grids[resolution + 1] = grid.refine(occupancy, threshold)
+            save_grids(grids_path(task), grids)
+            print(f"  resolution {resolution + 1}'s grid: {grids[resolution + 1].n_nodes:,} "
+                  f"nodes; wrote {grids_path(task)}", flush=True)
+        if not rows_done:
+            for ref in refs:
+                row = ref.record() | monte_carlo(ref, episodes) | {"refined": True}
+                row.pop("returns")
+                print(f"    lam {ref.lam:g}: Monte Carlo {row['mc_objective']:.2f} +- "
+                      f"{row['mc_half_width']:.2f}", flush=True)
+                data["rows"].append(row)
+            data["rows"].sort(key=row_order)
+            write_json(path, data)
+        print(f"{task} local resolution {resolution}: {time.perf_counter() - begin:.0f} s in "
+              f"all; wrote {path}", flush=True)
+
+
+def row_order(row: dict) -> tuple:
+    return (row["levels"] or 0, bool(row.get("refined")), row["resolution"], row["lam"])
 
 
 def arena_rows(task: str, lams) -> list[dict]:
@@ -134,6 +211,17 @@ def extrapolate(resolutions, values) -> tuple[float, float, float]:
     return limit, 1.25 * abs(limit - f3), p
 
 
+def refinement_path(rows) -> tuple[list, list]:
+    """The rows of the main action set along the refinement (the uniform resolutions, then
+    the local ones beyond them), and the local rows at a uniform resolution (the check
+    that refining locally reaches what refining everywhere does)."""
+    main_levels = min(r["levels"] or 0 for r in rows)
+    rows = [r for r in rows if (r["levels"] or 0) == main_levels]
+    top = max(r["resolution"] for r in rows if not r.get("refined"))
+    return ([r for r in rows if not r.get("refined") or r["resolution"] > top],
+            [r for r in rows if r.get("refined") and r["resolution"] <= top])
+
+
 def report(task: str) -> str:
     data = read_json(OUT / f"{task}.json", "the convergence table")
     rows = data["rows"]
@@ -141,14 +229,16 @@ def report(task: str) -> str:
              ""]
     levels_used = sorted({r["levels"] or 0 for r in rows})
     main_levels = min(levels_used)
-    main = [r for r in rows if (r["levels"] or 0) == main_levels]
+    main, local_check = refinement_path(rows)
     resolutions = sorted({r["resolution"] for r in main})
+    refined = {r["resolution"] for r in main if r.get("refined")}
     objectives = {lam: [next(r["objective"] for r in main if r["resolution"] == res
                              and r["lam"] == lam) for res in resolutions]
                   for lam in data["lams"]}
     finest_values = [v[-1] for v in objectives.values()]
     span = max(finest_values) - min(finest_values)
-    head = ("| lam | " + " | ".join(f"r = {res}" for res in resolutions)
+    head = ("| lam | " + " | ".join(f"r = {res}" + (" (local)" if res in refined else "")
+                                    for res in resolutions)
             + " | last change (% of range) | limit +- error | Monte Carlo at finest |")
     lines += [head, "|" + "---|" * (len(resolutions) + 4)]
     for lam in data["lams"]:
@@ -182,6 +272,20 @@ def report(task: str) -> str:
                                                      for k in keys)
                          + f" | {row['mc_time_in_obstacle']:.2f} | "
                            f"{arena['time_in_obstacle']:.2f} |")
+    if local_check:
+        res = local_check[0]["resolution"]
+        uniform = [r for r in main if r["resolution"] == res]
+        lines += ["", f"Resolution {res} refined locally ({local_check[0]['states']:,} states) "
+                  f"against uniformly ({uniform[0]['states']:,} states): objective, and its "
+                  "policy's Monte Carlo objective:", "",
+                  "| lam | uniform | local | Monte Carlo, uniform | Monte Carlo, local |",
+                  "|---|---|---|---|---|"]
+        for lam in data["lams"]:
+            u = next(r for r in uniform if r["lam"] == lam)
+            c = next(r for r in local_check if r["lam"] == lam)
+            lines.append(f"| {lam:g} | {u['objective']:.1f} | {c['objective']:.1f} | "
+                         f"{u['mc_objective']:.1f} +- {u['mc_half_width']:.1f} | "
+                         f"{c['mc_objective']:.1f} +- {c['mc_half_width']:.1f} |")
     others = sorted({(r["resolution"], r["levels"]) for r in rows
                      if (r["levels"] or 0) != main_levels})
     if others:
@@ -200,10 +304,12 @@ def report(task: str) -> str:
               "(seconds, all lams, warm-started):", ""]
     lines += ["| resolution | levels | states | actions | build s | solve s (all lams) |",
               "|---|---|---|---|---|---|"]
-    for (res, lev) in sorted({(r["resolution"], r["levels"] or 0) for r in rows},
-                             key=lambda t: (t[1], t[0])):
-        group = [r for r in rows if r["resolution"] == res and (r["levels"] or 0) == lev]
-        lines.append(f"| {res} | {lev or '-'} | {group[0]['states']:,} | "
+    for (lev, local, res) in sorted({(r["levels"] or 0, bool(r.get("refined")),
+                                      r["resolution"]) for r in rows}):
+        group = [r for r in rows if r["resolution"] == res and (r["levels"] or 0) == lev
+                 and bool(r.get("refined")) == local]
+        lines.append(f"| {res}{' (local)' if local else ''} | {lev or '-'} | "
+                     f"{group[0]['states']:,} | "
                      f"{group[0]['actions']} | {group[0]['build_seconds']:.1f} | "
                      f"{sum(r['solve_seconds'] for r in group):.0f} |")
     return "\n".join(lines)
@@ -220,8 +326,7 @@ def plot(tasks, path) -> Path:
     fig, axes = subplots(1, len(tasks), figsize=(5 * len(tasks), 4))
     for ax, task in zip(np.atleast_1d(axes), tasks, strict=True):
         data = read_json(OUT / f"{task}.json", "the convergence table")
-        main = [r for r in data["rows"] if (r["levels"] or 0) == min(
-            (x["levels"] or 0) for x in data["rows"])]
+        main, _ = refinement_path(data["rows"])
         lams = data["lams"] if len(data["lams"]) <= 5 else [0.0, 0.2, 0.4, 0.6, 1.0]
         for i, lam in enumerate(lams):
             group = sorted((r for r in main if r["lam"] == lam), key=lambda r: r["states"])

@@ -20,6 +20,8 @@ from broil.chain import (
     gauss_hermite,
     grid_arrays,
     grid_from_arrays,
+    read_grids,
+    save_grids,
 )
 from broil.envs.continuous import ContinuousModel, get_model
 from broil.envs.pointbot import PointBotEnv
@@ -598,3 +600,61 @@ def test_refining_where_the_chain_goes_matches_refining_everywhere():
     assert grid.n_nodes < 19 * 49
     assert local < 1.05 * uniform + 1e-3 * exact, (local, uniform)
     assert local < errors[0] / 8, (errors, local)
+
+
+def test_reference_command_solves_a_locally_refined_grid(tmp_path, capsys):
+    model = get_model("CartPole-v1")
+    coarse = FiberGrid.from_grid(model.grid(1), (2, 3))
+    occupancy = np.zeros(coarse.n_nodes)
+    occupancy[coarse.offsets[coarse.base.n_nodes // 2] + 4] = 1.0  # the upright pole
+    refined = coarse.refine(occupancy, threshold=0.5)
+    assert refined.n_nodes > coarse.n_nodes
+    save_grids(tmp_path / "grids.npz", {2: refined})
+    out = tmp_path / "ref"
+    assert main(["reference", "--env", "CartPole-v1", "--lam", "1", "--resolution", "2",
+                 "--grids", str(tmp_path / "grids.npz"), "--episodes", "50",
+                 "--out", str(out)]) == 0
+    record = json.loads((out / "reference.json").read_text())
+    assert record["states"] == refined.n_nodes + 1
+    loaded = Reference.load(out).policy.grid
+    assert isinstance(loaded, FiberGrid) and loaded.n_nodes == refined.n_nodes
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main(["reference", "--env", "CartPole-v1", "--lam", "1", "--resolution", "3",
+              "--grids", str(tmp_path / "grids.npz"), "--out", str(out)])
+    assert "--resolution 3 is not in --grids" in capsys.readouterr().err
+    (tmp_path / "bad.npz").write_bytes(b"not an archive")
+    with pytest.raises(SystemExit):
+        main(["reference", "--env", "CartPole-v1", "--lam", "1", "--grids",
+              str(tmp_path / "bad.npz"), "--out", str(out)])
+    assert "bad.npz" in capsys.readouterr().err
+
+
+def test_the_convergence_script_refines_locally_and_resumes(tmp_path, monkeypatch, capsys):
+    """A task with one uniform level and one local one: the local grid is built from the
+    uniform level's optimum, committed, solved and reported; a rerun solves nothing."""
+    import importlib
+
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.syspath_prepend(str(root / "paper_figures"))
+    convergence = importlib.import_module("reference_convergence")
+    monkeypatch.setattr(convergence, "OUT", tmp_path)
+    monkeypatch.setattr(convergence, "BASE_DIMS", (2, 3))
+    monkeypatch.setitem(convergence.TASKS, "tiny", dict(
+        env="CartPole-v1", lams=(0.5, 1.0), runs=[(1, None)],
+        local=dict(start=1, levels=None, threshold=1e-3)))
+    monkeypatch.setitem(convergence.FINENESS, "tiny", lambda r: r)
+    convergence.run("tiny", max_resolution=3, episodes=50)
+    data = json.loads((tmp_path / "tiny.json").read_text())
+    local = [r for r in data["rows"] if r.get("refined")]
+    assert sorted({r["resolution"] for r in local}) == [2, 3]
+    grids = read_grids(tmp_path / "tiny-grids.npz")
+    assert sorted(grids) == [2, 3] and grids[3].n_nodes > grids[2].n_nodes
+    uniform = FiberGrid.from_grid(get_model("CartPole-v1").grid(1), (2, 3))
+    assert uniform.n_nodes < grids[2].n_nodes < get_model("CartPole-v1").grid(2).n_nodes * 4
+    assert {r["states"] for r in local if r["resolution"] == 2} == {grids[2].n_nodes + 1}
+    report = convergence.report("tiny")
+    assert "r = 2 (local)" in report and "r = 3 (local)" in report
+    capsys.readouterr()
+    convergence.run("tiny", max_resolution=3, episodes=50)
+    assert "solving" not in capsys.readouterr().out

@@ -36,6 +36,11 @@ def add_parser(subparsers):
                              "each into OUT/lam-LAM")
     parser.add_argument("--resolution", type=int, default=2,
                         help="grid refinement level, 1 the coarsest (default %(default)s)")
+    parser.add_argument("--grids", type=Path, default=None, metavar="FILE",
+                        help="an archive of locally refined grids, whose level --resolution "
+                             "is solved instead of the uniform grid (PointBot's beyond "
+                             "resolution 4: docs/references/pointbot-grids.npz, refined "
+                             "where Figure 9's optima go; default: none, the uniform grid)")
     parser.add_argument("--levels", type=int, default=None,
                         help="PointBot: forces per axis, their product the action set "
                              "(default 3: -1, 0, 1)")
@@ -56,10 +61,21 @@ def run(args) -> int:
     """``broil reference``: solve, check by Monte Carlo, save and plot. Returns 0."""
     from lp.reference import solve_references
 
-    out = args.out or Path("results/reference") / f"{args.env}-r{args.resolution}"
+    out = args.out or Path("results/reference") / (
+        f"{args.env}-r{args.resolution}" + ("-local" if args.grids else ""))
+    grid = None
+    if args.grids is not None:
+        from broil.chain import read_grids
+        from broil.envs.continuous import get_model
+
+        grids = read_grids(args.grids, len(get_model(args.env).state_names))
+        if args.resolution not in grids:
+            raise ValueError(f"--resolution {args.resolution} is not in --grids {args.grids} "
+                             f"(it holds resolutions {', '.join(map(str, grids))})")
+        grid = grids[args.resolution]
     references = solve_references(args.env, args.alpha, args.lam, args.resolution,
                                   gamma=args.gamma, levels=args.levels,
-                                  posterior=args.posterior,
+                                  posterior=args.posterior, grid=grid,
                                   progress=lambda text: print(text, flush=True))
     rows = []
     for reference in references:
