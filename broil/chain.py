@@ -38,6 +38,19 @@ state coordinate that M mixes into several grid coordinates is integrated by a
 ``quadrature``-point Gauss-Hermite rule (the successor's mean and variance are kept), the
 rest in closed form as above.
 
+With ``noise_moments`` (``build_chain``; ``ContinuousModel.noise_moments``) the noise is
+taken another way, Kushner and Dupuis's moment matching: each grid coordinate's noise
+alone (its standard deviation from every state noise that M mixes into it, their
+correlation dropped), with weights that keep the successor's mean and match the noise's
+variance wherever the grid allows it (``_moment_windows``). Why: the expected hat weights
+of a noise much narrower than the spacing h spread the successor by about ``0.8 h
+sigma`` a step, first order in h, and along a coordinate that does not decay (PointBot's
+resting position) that spread accumulates; matched moments add none where the mean falls
+on a node. The price is the mixed noises' correlation: PointBot's position ``z - 5 v``
+is spread by the speed's noise once more (about 25 sigma_v^2 at a step), which decays
+with the speed. Measured on PointBot it is not the better chain where the speeds are
+fine (docs/references.md), so no task uses it by default.
+
 A policy of the chain acts on the continuous state through the same weights: at state s
 it draws a node with probability equal to the interpolation weight of ``M s`` and takes
 that node's action (``ChainPolicy``), which is the chain's own randomisation, so rolling
@@ -137,11 +150,15 @@ class Grid:
         coords = np.unravel_index(index, self.shape)
         return np.stack([a[c] for a, c in zip(self.axes, coords, strict=True)], axis=-1)
 
-    def _axis_windows(self, j: int, values: np.ndarray, noise: float):
+    def _axis_windows(self, j: int, values: np.ndarray, noise: float, moments: bool = False):
         """1-D interpolation of coordinate j: (first node (n,), weights (n, W)) such that
         value v's weight on node first + w is ``weights[:, w]``: the hat weights of v, or
-        with ``noise`` > 0 their expectation over v + noise * Z, in closed form."""
+        with ``noise`` > 0 their expectation over v + noise * Z, in closed form; or, with
+        ``moments`` and a ``noise`` within the axis' smallest spacing, weights with v's
+        mean and, where the grid allows it, exactly its variance (``_moment_windows``)."""
         axis = self.axes[j]
+        if moments and 0 < noise <= np.diff(axis).min() and axis.size >= 4:
+            return _moment_windows(axis, values, noise)
         if noise == 0:
             v = np.clip(values, axis[0], axis[-1])
             left = np.clip(np.searchsorted(axis, v, side="right") - 1, 0, axis.size - 2)
@@ -175,11 +192,13 @@ class Grid:
         weights /= weights.sum(axis=1, keepdims=True)
         return first, weights
 
-    def interpolation(self, points, noise=None) -> sp.csr_matrix:
+    def interpolation(self, points, noise=None, moments: bool = False) -> sp.csr_matrix:
         """The interpolation matrix (n, n_nodes) of ``points`` (n, d): row i holds the
         multilinear weights of ``points[i] + noise * Z`` on the nodes, their expectation
         over Z ~ N(0, I) (``noise`` (d,) standard deviations, default none), computed in
-        closed form per coordinate. Points outside the box are projected onto it. Rows are
+        closed form per coordinate; with ``moments``, a coordinate whose noise is within
+        its spacing gets weights that match the noise's mean and variance instead
+        (``_moment_windows``). Points outside the box are projected onto it. Rows are
         non-negative and sum to 1. ``ValueError`` unless ``points`` is a finite (n, d)
         array."""
         points = as_finite_array(points, "points", ndim=2)
@@ -192,7 +211,7 @@ class Grid:
         weight = np.ones((n, 1))
         stride = 1
         for j in reversed(range(self.ndim)):  # C order: the last coordinate varies fastest
-            first, w = self._axis_windows(j, points[:, j], float(noise[j]))
+            first, w = self._axis_windows(j, points[:, j], float(noise[j]), moments)
             node = first[:, None] + np.arange(w.shape[1])[None, :]  # (n, W)
             index = (node[:, :, None] * stride + index[:, None, :]).reshape(n, -1)
             weight = (w[:, :, None] * weight[:, None, :]).reshape(n, -1)
@@ -318,17 +337,19 @@ class FiberGrid:
             out[np.ix_(rows, self.fiber_dims)] = self.fibers[k].nodes(local[rows])
         return out
 
-    def interpolation(self, points, noise=None) -> sp.csr_matrix:
+    def interpolation(self, points, noise=None, moments: bool = False) -> sp.csr_matrix:
         """The interpolation matrix (n, n_nodes) of ``points`` (n, d), as
-        ``Grid.interpolation`` (in expectation over independent Gaussian ``noise`` (d,)):
-        the base's weights times the weights on each base node's fiber."""
+        ``Grid.interpolation`` (in expectation over independent Gaussian ``noise`` (d,),
+        or matching its moments): the base's weights times the weights on each base
+        node's fiber."""
         points = as_finite_array(points, "points", ndim=2)
         if points.shape[1] != self.ndim:
             raise ValueError(f"points must have shape (n, {self.ndim}), got {points.shape}")
         noise = np.zeros(self.ndim) if noise is None else np.broadcast_to(
             np.asarray(noise, float), (self.ndim,))
         base_dims, fiber_dims = list(self.base_dims), list(self.fiber_dims)
-        pairs = self.base.interpolation(points[:, base_dims], noise[base_dims]).tocoo()
+        pairs = self.base.interpolation(points[:, base_dims], noise[base_dims],
+                                        moments).tocoo()
         fiber = self.fiber_of[pairs.col]
         rows, cols, values = [], [], []
         for k in np.unique(fiber):
@@ -336,7 +357,7 @@ class FiberGrid:
             # one fiber interpolation per point, shared by the point's base neighbours
             points_k, where = np.unique(pairs.row[pick], return_inverse=True)
             on_fiber = self.fibers[k].interpolation(points[np.ix_(points_k, fiber_dims)],
-                                                    noise[fiber_dims])[where]
+                                                    noise[fiber_dims], moments)[where]
             per_row = np.diff(on_fiber.indptr)
             rows.append(np.repeat(pairs.row[pick], per_row))
             cols.append(on_fiber.indices + np.repeat(self.offsets[pairs.col[pick]], per_row))
@@ -403,6 +424,33 @@ class FiberGrid:
         used, fiber_of = np.unique(fiber_of, return_inverse=True)
         return FiberGrid(self.base, self.base_dims, tuple(fibers[k] for k in used),
                          fiber_of.astype(np.int64))
+
+
+def _moment_windows(axis: np.ndarray, values: np.ndarray, noise: float):
+    """Weights on 4 nodes of ``axis`` (first node (n,), weights (n, 4)) for v + noise Z
+    that keep v's mean and match its variance ``noise^2`` where the grid allows it:
+    (1 - 2 eps) hat(v) + eps (hat(v - h) + hat(v + h)), h the spacing at v, whose
+    variance is d (1 - d) h^2 + 2 eps h^2 (d: v's fraction of its cell), with eps >= 0 the
+    variance left to match. Kushner and Dupuis's locally consistent chain: the noise's
+    first two moments, and no more spread than the grid forces (the hat weights of v
+    alone, when ``noise^2`` < d (1 - d) h^2). The expected hat weights instead spread a
+    noise much narrower than h by about 0.8 h noise, first order in h. Beyond the box
+    the weights are projected onto its end nodes."""
+    v = np.clip(values, axis[0], axis[-1])
+    left = np.clip(np.searchsorted(axis, v, side="right") - 1, 0, axis.size - 2)
+    h = axis[left + 1] - axis[left]
+    d = (v - axis[left]) / h
+    eps = np.clip((noise * noise - d * (1.0 - d) * h * h) / (2.0 * h * h), 0.0, 0.5)
+    # nodes left - 1 .. left + 2; the weights of hat(v - h), hat(v), hat(v + h) on them
+    # (a spacing that changes at v's neighbours changes only the variance, not the mean)
+    targets = left[:, None] + np.arange(-1, 3)[None, :]
+    weights = np.column_stack([eps * (1 - d), eps * d + (1 - 2 * eps) * (1 - d),
+                               (1 - 2 * eps) * d + eps * (1 - d), eps * d])
+    first = np.clip(left - 1, 0, axis.size - 4)
+    slot = np.clip(targets, 0, axis.size - 1) - first[:, None]
+    out = np.zeros_like(weights)
+    np.add.at(out, (np.repeat(np.arange(v.size), 4), slot.ravel()), weights.ravel())
+    return first, out
 
 
 def _shifted(values: np.ndarray, shift: int, axis: int, fill: float) -> np.ndarray:
@@ -503,9 +551,11 @@ class Chain:
         return self.grid.n_nodes
 
 
-def build_chain(model, grid: Grid, actions, gamma: float, quadrature: int = 3) -> Chain:
+def build_chain(model, grid: Grid, actions, gamma: float, quadrature: int = 3,
+                noise_moments: bool = False) -> Chain:
     """The approximating chain of ``model`` on ``grid`` for the finite ``actions``
-    (A, action_dim), discount ``gamma``.
+    (A, action_dim), discount ``gamma``; with ``noise_moments`` each grid coordinate's
+    noise is taken alone with its moments matched (the module docstring).
 
     ``model`` provides ``step_mean(states (n, d), action (action_dim,)) -> (n, d)`` (the
     noise-free successor), ``noise`` (d,) (standard deviations), ``features(states (n, d))
@@ -525,7 +575,12 @@ def build_chain(model, grid: Grid, actions, gamma: float, quadrature: int = 3) -
     dims = tuple(model.reward_dims)
     to_grid = grid_coordinates(model, grid.ndim)
     from_grid = np.linalg.inv(to_grid)
-    noise_offsets, noise_weights, residual_noise = _grid_noise(to_grid, noise, quadrature)
+    if noise_moments:  # each grid coordinate's noise alone, its moments matched
+        noise_offsets, noise_weights = np.zeros((1, noise.size)), np.ones(1)
+        residual_noise = np.sqrt(np.square(to_grid) @ np.square(noise))
+    else:
+        noise_offsets, noise_weights, residual_noise = _grid_noise(to_grid, noise,
+                                                                   quadrature)
     # quadrature over the coordinates the features and the end read
     if np.any(noise[list(dims)] > 0):
         z, w = gauss_hermite(quadrature)
@@ -549,7 +604,8 @@ def build_chain(model, grid: Grid, actions, gamma: float, quadrature: int = 3) -
             if features is None:
                 features = np.zeros((n + 1, n_actions, phi.shape[1]))
             features[start:start + nodes.shape[0], a] = phi
-            move = sum(weight * grid.interpolation((mean + offset) @ to_grid.T, residual_noise)
+            move = sum(weight * grid.interpolation((mean + offset) @ to_grid.T, residual_noise,
+                                                   noise_moments)
                        for offset, weight in zip(noise_offsets, noise_weights, strict=True))
             move = sp.csr_matrix(move.multiply((1.0 - ends)[:, None]))
             per_action.append(sp.hstack([move, sp.csr_matrix(ends[:, None])]))

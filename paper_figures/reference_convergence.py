@@ -79,6 +79,10 @@ def run(task: str, max_resolution: int, episodes: int) -> None:
     data = read_json(path, "the convergence table") if path.exists() else {
         "task": task, "env": spec["env"], "alpha": ALPHA, "gamma": GAMMA,
         "lams": list(spec["lams"]), "rows": []}
+    # rows of a chain built another way (the noise integrated exactly, or its moments
+    # matched: ``ContinuousModel.noise_moments``) are not this chain's: solved again
+    scheme = noise_scheme(spec["env"])
+    data["rows"] = [r for r in data["rows"] if r.get("noise", "exact") == scheme]
     if task.startswith("pointbot") and "arena" not in data:
         data["arena"] = arena_rows(task, spec["lams"])
         write_json(path, data)
@@ -97,7 +101,7 @@ def run(task: str, max_resolution: int, episodes: int) -> None:
         refs = solve_references(spec["env"], ALPHA, spec["lams"], resolution, GAMMA, levels,
                                 progress=lambda text: print(text, flush=True))
         for ref in refs:
-            row = ref.record() | monte_carlo(ref, episodes)
+            row = ref.record() | monte_carlo(ref, episodes) | {"noise": scheme}
             row.pop("returns")
             print(f"    lam {ref.lam:g}: Monte Carlo {row['mc_objective']:.2f} +- "
                   f"{row['mc_half_width']:.2f}", flush=True)
@@ -108,6 +112,13 @@ def run(task: str, max_resolution: int, episodes: int) -> None:
               f"{time.perf_counter() - start:.0f} s in all; wrote {path}", flush=True)
     if "local" in spec:
         run_local(task, spec, data, path, max_resolution, episodes)
+
+
+def noise_scheme(env: str) -> str:
+    """How the chain of ``env`` takes the noise: "moments" (matched) or "exact"."""
+    from broil.envs.continuous import get_model
+
+    return "moments" if get_model(env).noise_moments else "exact"
 
 
 def grids_path(task: str) -> Path:
@@ -129,6 +140,7 @@ def run_local(task: str, spec: dict, data: dict, path: Path, max_resolution: int
 
     local = spec["local"]
     start, threshold = local["start"], local["threshold"]
+    scheme = noise_scheme(spec["env"])
     grids = local_grids(task)
     for resolution in range(start, max_resolution + 1):
         rows_done = resolution == start or any(
@@ -160,7 +172,8 @@ def run_local(task: str, spec: dict, data: dict, path: Path, max_resolution: int
                   f"nodes; wrote {grids_path(task)}", flush=True)
         if not rows_done:
             for ref in refs:
-                row = ref.record() | monte_carlo(ref, episodes) | {"refined": True}
+                row = ref.record() | monte_carlo(ref, episodes) | {"refined": True,
+                                                                    "noise": scheme}
                 row.pop("returns")
                 print(f"    lam {ref.lam:g}: Monte Carlo {row['mc_objective']:.2f} +- "
                       f"{row['mc_half_width']:.2f}", flush=True)

@@ -126,6 +126,48 @@ def test_chain_value_converges_to_the_closed_form_at_second_order():
     assert np.all(orders > 1.7) and np.all(orders < 2.3), (errors, orders)
 
 
+def test_moment_matched_weights_by_hand():
+    """Nodes 5 apart. On a node, a noise of 0.255 puts 0.255^2 / (2 * 25) on each
+    neighbour; at 21 (a fifth of the cell) a noise of 3 needs eps = (9 - 0.2 * 0.8 * 25) /
+    50 = 0.1 beyond the hat weights (0.8, 0.2): weights 0.08, 0.66, 0.24, 0.02 on nodes 15,
+    20, 25, 30 (mean 21, variance 450 - 441 = 9); at the cell's middle a noise of 1 is
+    narrower than the hat weights' spread (6.25): the hat weights alone."""
+    grid = Grid((np.linspace(0.0, 50.0, 11),))
+
+    def weights(v, noise):
+        return grid.interpolation(np.array([[v]]), np.array([noise]), moments=True).toarray()[0]
+
+    q = 0.255 ** 2 / 50
+    np.testing.assert_allclose(weights(20.0, 0.255)[3:6], [q, 1 - 2 * q, q], atol=1e-12)
+    np.testing.assert_allclose(weights(21.0, 3.0)[3:7], [0.08, 0.66, 0.24, 0.02], atol=1e-12)
+    np.testing.assert_allclose(weights(22.5, 1.0)[4:6], [0.5, 0.5], atol=1e-12)
+    # a noise wider than the spacing: the exact expectation, as without moments
+    np.testing.assert_allclose(weights(21.0, 6.0), grid.interpolation(
+        np.array([[21.0]]), np.array([6.0])).toarray()[0], atol=1e-12)
+
+
+def test_matched_moments_keep_a_random_walks_variance_where_exact_weights_spread_it():
+    """x' = x + 0.2 z on nodes 1 apart: after 20 steps from a node the system's variance
+    is 20 * 0.04 = 0.8. The chain with matched moments has exactly that; the expected hat
+    weights of a noise much narrower than the spacing spread it by about 0.8 h sigma a
+    step, so their chain's variance is about 4 times too large (what PointBot's resting
+    positions accumulate, docs/references.md)."""
+    model = Drift(c=1.0, sigma=0.2, x0=0.0, bound=20.0)
+    x = np.linspace(-20.0, 20.0, 41)
+    variances = {}
+    for moments in (False, True):
+        chain = build_chain(model, Grid((x,)), np.zeros((1, 1)), 0.99, noise_moments=moments)
+        step = chain.mdp.transition_matrix[:41, :41].toarray()
+        p = np.zeros(41)
+        p[20] = 1.0
+        for _ in range(20):
+            p = p @ step
+        assert p @ x == pytest.approx(0.0, abs=1e-12)
+        variances[moments] = p @ x ** 2
+    assert variances[True] == pytest.approx(0.8, abs=1e-9)
+    assert variances[False] > 3 * 0.8
+
+
 def test_chain_rows_are_distributions_and_the_episode_end_goes_to_the_absorbing_state():
     chain = get_model("PointBot-v0").chain(1)
     T = chain.mdp.transition_matrix

@@ -42,6 +42,9 @@ class ContinuousModel:
     """
 
     coordinates = None
+    #: the chain matches each grid coordinate's noise's mean and variance
+    #: (``build_chain(noise_moments=True)``) instead of integrating it exactly
+    noise_moments = False
 
     name: str
     posterior: str
@@ -81,7 +84,8 @@ class ContinuousModel:
         ``grid`` (a ``Grid`` or a locally refined ``FiberGrid``) when given."""
         resolution = _check_resolution(resolution)
         grid = self.grid(resolution) if grid is None else grid
-        return build_chain(self, grid, self.actions(levels), gamma, quadrature)
+        return build_chain(self, grid, self.actions(levels), gamma, quadrature,
+                           noise_moments=self.noise_moments)
 
     # ------------------------------------------------------------- for Monte Carlo
     def sample_initial(self, n: int, rng: np.random.Generator) -> np.ndarray:
