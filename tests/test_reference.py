@@ -674,7 +674,8 @@ def test_reference_command_solves_a_locally_refined_grid(tmp_path, capsys):
 
 def test_the_convergence_script_refines_locally_and_resumes(tmp_path, monkeypatch, capsys):
     """A task with one uniform level and one local one: the local grid is built from the
-    uniform level's optimum, committed, solved and reported; a rerun solves nothing."""
+    uniform level's optimum, committed, solved and reported; a rerun solves nothing, and
+    one whose chains take the noise another way solves its rows again."""
     import importlib
 
     root = Path(__file__).resolve().parents[1]
@@ -700,3 +701,10 @@ def test_the_convergence_script_refines_locally_and_resumes(tmp_path, monkeypatc
     capsys.readouterr()
     convergence.run("tiny", max_resolution=3, episodes=50)
     assert "solving" not in capsys.readouterr().out
+    # rows of a chain built another way are not this chain's: solved again, and tagged
+    assert {r["noise"] for r in data["rows"]} == {"exact"}
+    monkeypatch.setattr(ContinuousModel, "noise_moments", True)
+    convergence.run("tiny", max_resolution=1, episodes=50)
+    assert "solving" in capsys.readouterr().out
+    rows = json.loads((tmp_path / "tiny.json").read_text())["rows"]
+    assert rows and {r["noise"] for r in rows} == {"moments"}
