@@ -341,7 +341,7 @@ class FiberGrid:
         """The interpolation matrix (n, n_nodes) of ``points`` (n, d), as
         ``Grid.interpolation`` (in expectation over independent Gaussian ``noise`` (d,),
         or matching its moments): the base's weights times the weights on each base
-        node's fiber."""
+        node's fiber. ``ValueError`` unless ``points`` is a finite (n, d) array."""
         points = as_finite_array(points, "points", ndim=2)
         if points.shape[1] != self.ndim:
             raise ValueError(f"points must have shape (n, {self.ndim}), got {points.shape}")

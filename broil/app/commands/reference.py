@@ -58,7 +58,8 @@ def add_parser(subparsers):
 
 
 def run(args) -> int:
-    """``broil reference``: solve, check by Monte Carlo, save and plot. Returns 0."""
+    """``broil reference``: solve, check by Monte Carlo, save and plot. Returns 0.
+    ``ValueError`` when ``--grids`` holds no grid of ``--resolution``."""
     from lp.reference import solve_references
 
     out = args.out or Path("results/reference") / (
