@@ -100,14 +100,7 @@ def run(task: str, max_resolution: int, episodes: int) -> None:
         start = time.perf_counter()
         refs = solve_references(spec["env"], ALPHA, spec["lams"], resolution, GAMMA, levels,
                                 progress=lambda text: print(text, flush=True))
-        for ref in refs:
-            row = ref.record() | monte_carlo(ref, episodes) | {"noise": scheme}
-            row.pop("returns")
-            print(f"    lam {ref.lam:g}: Monte Carlo {row['mc_objective']:.2f} +- "
-                  f"{row['mc_half_width']:.2f}", flush=True)
-            data["rows"].append(row)
-        data["rows"].sort(key=row_order)
-        write_json(path, data)
+        save_rows(refs, episodes, data, path, {"noise": scheme})
         print(f"{task} resolution {resolution} levels {levels}: "
               f"{time.perf_counter() - start:.0f} s in all; wrote {path}", flush=True)
     if "local" in spec:
@@ -171,17 +164,22 @@ def run_local(task: str, spec: dict, data: dict, path: Path, max_resolution: int
             print(f"  resolution {resolution + 1}'s grid: {grids[resolution + 1].n_nodes:,} "
                   f"nodes; wrote {grids_path(task)}", flush=True)
         if not rows_done:
-            for ref in refs:
-                row = ref.record() | monte_carlo(ref, episodes) | {"refined": True,
-                                                                    "noise": scheme}
-                row.pop("returns")
-                print(f"    lam {ref.lam:g}: Monte Carlo {row['mc_objective']:.2f} +- "
-                      f"{row['mc_half_width']:.2f}", flush=True)
-                data["rows"].append(row)
-            data["rows"].sort(key=row_order)
-            write_json(path, data)
+            save_rows(refs, episodes, data, path, {"refined": True, "noise": scheme})
         print(f"{task} local resolution {resolution}: {time.perf_counter() - begin:.0f} s in "
               f"all; wrote {path}", flush=True)
+
+
+def save_rows(refs, episodes: int, data: dict, path: Path, tags: dict) -> None:
+    """Each reference's record, its policy's Monte Carlo check and ``tags`` as a row of
+    ``data``, written to ``path``."""
+    for ref in refs:
+        row = ref.record() | monte_carlo(ref, episodes) | tags
+        row.pop("returns")
+        print(f"    lam {ref.lam:g}: Monte Carlo {row['mc_objective']:.2f} +- "
+              f"{row['mc_half_width']:.2f}", flush=True)
+        data["rows"].append(row)
+    data["rows"].sort(key=row_order)
+    write_json(path, data)
 
 
 def row_order(row: dict) -> tuple:
