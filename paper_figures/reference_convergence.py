@@ -42,7 +42,8 @@ TASKS = {
                      runs=[(1, 3), (2, 3), (3, 3), (1, 5), (2, 5), (1, 9), (4, 3)],
                      local=dict(start=3, levels=3, threshold=1e-4)),
     "pointbot-two-obstacles": dict(env="PointBotTwoObstacles-v0", lams=POINTBOT_LAMS,
-                                   runs=[(1, 3), (2, 3), (3, 3), (4, 3)]),
+                                   runs=[(1, 3), (2, 3), (3, 3), (4, 3)],
+                                   local=dict(start=3, levels=3, threshold=1e-4)),
 }
 #: how fine a resolution is, for the extrapolation (error C fineness^-p): CartPole's
 #: nodes grow with r; each PointBot level halves a spacing
