@@ -60,6 +60,7 @@ error.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -233,6 +234,14 @@ class Grid:
             index = index * axis.size + left + (rng.random(v.size) < frac)
         return index
 
+    def spacing(self) -> np.ndarray:
+        """(n_nodes, d): each node's wider gap to its two neighbours along each
+        coordinate (the one gap at an end of an axis)."""
+        gaps = [np.maximum(np.diff(a, prepend=a[0]), np.diff(a, append=a[-1]))
+                for a in self.axes]
+        coords = np.unravel_index(np.arange(self.n_nodes), self.shape)
+        return np.stack([g[c] for g, c in zip(gaps, coords, strict=True)], axis=-1)
+
 
 @dataclass(frozen=True, eq=False)
 class FiberGrid:
@@ -248,9 +257,12 @@ class FiberGrid:
 
     Why: a tensor grid can refine a coordinate only everywhere. Here the speeds can be
     refined only at the resting positions a route visits, and only over the speeds it
-    has there (``refine``; Munos and Moore's refinement where the policy goes)."""
+    has there (``refine``; Munos and Moore's refinement where the policy goes). The base
+    may itself be a fiber grid, one axis whose nodes each carry their own axis of the
+    second base coordinate (``refine_base``): then the resting positions too are
+    refined only where a route meets what their interpolation smooths over."""
 
-    base: Grid
+    base: Grid | FiberGrid
     base_dims: tuple[int, ...]
     fibers: tuple[Grid, ...]
     fiber_of: np.ndarray  # (base.n_nodes,) indices into fibers
@@ -400,17 +412,13 @@ class FiberGrid:
         high = np.full((self.base.n_nodes, n_fiber_dims), -np.inf)
         np.minimum.at(low, base, coords)
         np.maximum.at(high, base, coords)
-        # spread each visited base node's span to its base neighbours
-        shape = tuple(a.size for a in self.base.axes)
-        grid_low, grid_high = low.reshape(shape + (-1,)), high.reshape(shape + (-1,))
-        spread_low, spread_high = grid_low.copy(), grid_high.copy()
-        for axis in range(len(shape)):
-            for shift in (-1, 1):
-                spread_low = np.minimum(spread_low, _shifted(grid_low, shift, axis, np.inf))
-                spread_high = np.maximum(spread_high, _shifted(grid_high, shift, axis,
-                                                               -np.inf))
-            grid_low, grid_high = spread_low.copy(), spread_high.copy()
-        low, high = spread_low.reshape(low.shape), spread_high.reshape(high.shape)
+        # spread each visited base node's span to its base neighbours, one coordinate
+        # after the other (on a tensor base, the 3^b block around it)
+        for rows, cols in _neighbour_pairs(self.base):
+            spread_low, spread_high = low.copy(), high.copy()
+            np.minimum.at(spread_low, rows, low[cols])
+            np.maximum.at(spread_high, rows, high[cols])
+            low, high = spread_low, spread_high
         fibers, index, fiber_of = list(self.fibers), {}, self.fiber_of.copy()
         for b in np.flatnonzero(np.isfinite(low[:, 0])):
             old = self.fibers[self.fiber_of[b]]
@@ -424,6 +432,111 @@ class FiberGrid:
         used, fiber_of = np.unique(fiber_of, return_inverse=True)
         return FiberGrid(self.base, self.base_dims, tuple(fibers[k] for k in used),
                          fiber_of.astype(np.int64))
+
+
+    def spacing(self) -> np.ndarray:
+        """(n_nodes, d): each node's wider gap to its neighbours along each coordinate
+        (its base node's along the base coordinates, its fiber's along the others)."""
+        base, local = self.split()
+        out = np.empty((self.n_nodes, self.ndim))
+        out[:, list(self.base_dims)] = self.base.spacing()[base]
+        fiber = self.fiber_of[base]
+        for k in np.unique(fiber):
+            rows = fiber == k
+            out[np.ix_(rows, self.fiber_dims)] = self.fibers[k].spacing()[local[rows]]
+        return out
+
+    def refine_base(self, marked, margin: int = 1) -> FiberGrid:
+        """This grid with its base refined around the base nodes ``marked`` (indices):
+        Munos and Moore's refinement where the policy meets what the interpolation
+        smooths over. The base (2 coordinates; a tensor grid is taken as one fiber per
+        node of its first axis) becomes a fiber grid over its first coordinate: that axis
+        has its intervals within ``margin`` of a marked node's coordinate halved, and
+        each of its nodes a fiber over the second coordinate with the intervals within
+        ``margin`` of the marked nodes of its own and the neighbouring old columns
+        halved (a new column takes the union of its two neighbours'). A base node that
+        was one keeps its fiber; a new one takes the union of the fibers of the old base
+        nodes that interpolate it. ``ValueError`` for a base of another dimension or a
+        marked index that is not a base node."""
+        marked = np.unique(np.asarray(marked, np.int64))
+        if self.base.ndim != 2:
+            raise ValueError(f"refine_base needs a 2-coordinate base, got {self.base.ndim}")
+        if marked.size and (marked.min() < 0 or marked.max() >= self.base.n_nodes):
+            raise ValueError(f"marked must index base nodes 0..{self.base.n_nodes - 1}")
+        nested = self.base if isinstance(self.base, FiberGrid) \
+            else FiberGrid.from_grid(self.base, (0,))
+        if nested.base.ndim != 1 or nested.fibers[0].ndim != 1:
+            raise ValueError("refine_base needs a base of one axis and fibers of one")
+        outer = nested.base.axes[0]
+        column, _ = nested.split()
+        marked_xy = nested.nodes(marked)  # (m, 2)
+        new_outer = _halve_at(outer, marked_xy[:, 0], margin)
+        refined = []  # each old column's fiber axis, halved near the marked nodes
+        for i in range(outer.size):
+            near = np.abs(column[marked] - i) <= 1
+            refined.append(_halve_at(nested.fibers[nested.fiber_of[i]].axes[0],
+                                     marked_xy[near, 1], margin))
+        inner = []
+        for x in new_outer:
+            i = int(np.searchsorted(outer, x))
+            inner.append(refined[i] if i < outer.size and outer[i] == x
+                         else np.union1d(refined[i - 1], refined[i]))
+        keys = {}
+        for axis in inner:
+            keys.setdefault(axis.tobytes(), len(keys))
+        new_base = FiberGrid(Grid((new_outer,)), (0,),
+                             tuple(Grid((np.frombuffer(k),)) for k in keys),
+                             np.array([keys[a.tobytes()] for a in inner], np.int64))
+        # each new base node's fiber: its own if it was a node, else the union of those
+        # of the old base nodes that interpolate it
+        # (the new base numbers its nodes column by column, as a tensor base does)
+        weights = self.base.interpolation(new_base.nodes()).tocsr()
+        fibers, index, fiber_of = [], {}, np.empty(new_base.n_nodes, np.int64)
+        for b in range(new_base.n_nodes):
+            old = weights.indices[weights.indptr[b]:weights.indptr[b + 1]]
+            here = [self.fibers[self.fiber_of[o]] for o in old]
+            axes = tuple(functools.reduce(np.union1d, per_axis)
+                         for per_axis in zip(*(f.axes for f in here), strict=True))
+            key = tuple(a.tobytes() for a in axes)
+            if key not in index:
+                index[key] = len(fibers)
+                fibers.append(Grid(tuple(axes)))
+            fiber_of[b] = index[key]
+        return FiberGrid(new_base, self.base_dims, tuple(fibers), fiber_of)
+
+
+def jump_nodes(model, grid: FiberGrid, occupancy, threshold: float, features) -> np.ndarray:
+    """The base nodes (indices) where a route meets a jump that the base's interpolation
+    smooths over: those holding a node of ``occupancy`` (n_nodes,) above ``threshold``
+    whose ``features`` (indices into ``model.features``) or end (``model.ends``) differ
+    from those one base spacing away along a base coordinate (what ``refine_base``
+    refines around). ``ValueError`` when the occupancy does not fit the grid or
+    ``threshold`` is not positive."""
+    occupancy = as_finite_array(occupancy, "occupancy", ndim=1)
+    if occupancy.size != grid.n_nodes:
+        raise ValueError(f"occupancy must have one entry per node ({grid.n_nodes}), got "
+                         f"{occupancy.size}")
+    if not threshold > 0:
+        raise ValueError(f"threshold must be positive, got {threshold}")
+    visited = np.flatnonzero(occupancy > threshold)
+    base, _ = grid.split(visited)
+    points = grid.nodes(visited)
+    spacing = grid.spacing()[visited]
+    from_grid = np.linalg.inv(grid_coordinates(model, grid.ndim))
+    features = list(features)
+
+    def marks(at):  # the jumping features and the end at grid coordinates ``at``
+        states = at @ from_grid.T
+        return np.column_stack([model.features(states)[:, features], model.ends(states)])
+
+    here = marks(points)
+    jumps = np.zeros(visited.size, bool)
+    for j in grid.base_dims:
+        for sign in (-1.0, 1.0):
+            shifted = points.copy()
+            shifted[:, j] += sign * spacing[:, j]
+            jumps |= np.any(np.abs(marks(shifted) - here) > 1e-9, axis=1)
+    return np.unique(base[jumps])
 
 
 def _moment_windows(axis: np.ndarray, values: np.ndarray, noise: float):
@@ -453,13 +566,41 @@ def _moment_windows(axis: np.ndarray, values: np.ndarray, noise: float):
     return first, out
 
 
-def _shifted(values: np.ndarray, shift: int, axis: int, fill: float) -> np.ndarray:
-    """``values`` moved by ``shift`` along ``axis``, ``fill`` where nothing moved in."""
-    out = np.roll(values, shift, axis=axis)
-    edge = [slice(None)] * values.ndim
-    edge[axis] = slice(0, shift) if shift > 0 else slice(shift, None)
-    out[tuple(edge)] = fill
+def _neighbour_pairs(grid) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per coordinate j of ``grid`` (a ``Grid`` or ``FiberGrid``), the pairs (rows,
+    cols) of nodes next to each other along j: the nodes that interpolate a point a
+    hair beyond each node, on either side (on a tensor grid, the node before and after;
+    on a fiber grid, across to the neighbouring base node's fiber, the fiber nodes that
+    bracket the node's coordinates)."""
+    nodes = grid.nodes()
+    hair = 1e-6 * grid.spacing().min(axis=0)
+    out = []
+    for j in range(grid.ndim):
+        pairs = []
+        for sign in (-1.0, 1.0):
+            shifted = nodes.copy()
+            shifted[:, j] += sign * hair[j]
+            weights = grid.interpolation(np.clip(shifted, grid.lower, grid.upper)).tocoo()
+            pairs.append((weights.row, weights.col))
+        out.append(tuple(np.concatenate(p) for p in zip(*pairs, strict=True)))
     return out
+
+
+def _halve_at(axis: np.ndarray, coords: np.ndarray, margin: int) -> np.ndarray:
+    """``axis`` with a midpoint in every interval within ``margin`` intervals of one of
+    ``coords`` (an interval holding a coordinate, or the two beside a node, and
+    ``margin`` - 1 more on each side)."""
+    coords = np.asarray(coords, float)
+    if coords.size == 0:
+        return axis
+    first = np.maximum(np.searchsorted(axis, coords, side="left") - margin, 0)
+    last = np.minimum(np.searchsorted(axis, coords, side="right") - 1 + margin,
+                      axis.size - 1)
+    halve = np.zeros(axis.size, int)  # +1 where a run of halved intervals starts, -1 past
+    np.add.at(halve, first, 1)
+    np.add.at(halve, last, -1)
+    intervals = np.flatnonzero(np.cumsum(halve)[:-1] > 0)
+    return np.sort(np.concatenate([axis, 0.5 * (axis[intervals] + axis[intervals + 1])]))
 
 
 def _halve(axis: np.ndarray, low: float, high: float, margin: int) -> np.ndarray:
@@ -477,7 +618,11 @@ def grid_arrays(grid) -> dict:
     if isinstance(grid, Grid):
         return {f"axis{j}": axis for j, axis in enumerate(grid.axes)}
     fiber_axes = [axis for fiber in grid.fibers for axis in fiber.axes]
-    return {**{f"axis{j}": axis for j, axis in enumerate(grid.base.axes)},
+    # a base that is itself refined (``FiberGrid.refine_base``) under "base."
+    base = {f"{NESTED}{k}": v for k, v in grid_arrays(grid.base).items()} \
+        if isinstance(grid.base, FiberGrid) else {f"axis{j}": axis for j, axis in
+                                                  enumerate(grid.base.axes)}
+    return {**base,
             "base_dims": np.array(grid.base_dims), "fiber_of": grid.fiber_of,
             "fiber_axes": np.concatenate(fiber_axes),
             "fiber_axis_sizes": np.array([a.size for a in fiber_axes]).reshape(
@@ -486,6 +631,10 @@ def grid_arrays(grid) -> dict:
 
 #: the arrays ``grid_arrays`` writes for a FiberGrid beyond the base's axes
 FIBER_ARRAYS = ("base_dims", "fiber_of", "fiber_axes", "fiber_axis_sizes")
+#: the prefix of a refined base's arrays
+NESTED = "base."
+#: every array a grid of a 2-coordinate base may have beyond ``axis0``
+GRID_ARRAYS = (*FIBER_ARRAYS, *(f"{NESTED}{k}" for k in ("axis0", *FIBER_ARRAYS)))
 
 
 def grid_from_arrays(arrays: dict, ndim: int):
@@ -494,7 +643,9 @@ def grid_from_arrays(arrays: dict, ndim: int):
     when they do not fit together."""
     fibered = "fiber_of" in arrays
     base_dims = tuple(int(j) for j in arrays["base_dims"]) if "base_dims" in arrays else ()
-    needed = [f"axis{j}" for j in range(len(base_dims) if fibered else ndim)]
+    nested = {k[len(NESTED):]: v for k, v in arrays.items() if k.startswith(NESTED)}
+    needed = [] if nested else [f"axis{j}" for j in range(len(base_dims) if fibered
+                                                          else ndim)]
     missing = [k for k in needed + (list(FIBER_ARRAYS) if fibered else []) if k not in arrays]
     if missing:
         raise ValueError(f"the grid has no array named {', '.join(missing)}")
@@ -506,7 +657,8 @@ def grid_from_arrays(arrays: dict, ndim: int):
     axes = np.split(np.asarray(arrays["fiber_axes"], float), np.cumsum(sizes.ravel())[:-1])
     fibers = tuple(Grid(tuple(axes[i * sizes.shape[1]:(i + 1) * sizes.shape[1]]))
                    for i in range(sizes.shape[0]))
-    base = Grid(tuple(arrays[k] for k in needed))
+    base = grid_from_arrays(nested, len(base_dims)) if nested \
+        else Grid(tuple(arrays[k] for k in needed))
     return FiberGrid(base, base_dims, fibers, np.asarray(arrays["fiber_of"], np.int64))
 
 

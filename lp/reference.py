@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from broil.chain import FIBER_ARRAYS, ChainPolicy, grid_arrays, grid_from_arrays
+from broil.chain import GRID_ARRAYS, ChainPolicy, grid_arrays, grid_from_arrays
 from broil.envs.continuous import get_model
 from broil.envs.posteriors import get_posterior
 from broil.evaluation import monte_carlo_summary
@@ -121,10 +121,11 @@ class Reference:
         with reading(folder / POLICY, "the reference policy",
                      fix="rerun broil reference to write it"):
             # a policy saved before grids had coordinates is on the state's own; a
-            # locally refined grid has its base's axes and the fibers' arrays
-            arrays = read_npz(folder / POLICY, ["tables", "mixture", "actions", "axis0"],
-                              optional=["coordinates", *FIBER_ARRAYS,
-                                        *(f"axis{j}" for j in range(1, ndim))])
+            # locally refined grid has its base's axes (or a refined base's arrays) and
+            # the fibers'
+            arrays = read_npz(folder / POLICY, ["tables", "mixture", "actions"],
+                              optional=["coordinates", *GRID_ARRAYS,
+                                        *(f"axis{j}" for j in range(ndim))])
             grid = grid_from_arrays(arrays, ndim)
         policy = ChainPolicy(grid=grid, actions=arrays["actions"],
                              tables=arrays["tables"].astype(np.int64),

@@ -12,7 +12,10 @@ in it is not solved again, so a killed run resumes where it stopped.
 PointBot's levels beyond its uniform ones are refined locally (``broil.chain.FiberGrid``):
 level r is level r - 1's grid with the speeds halved at the resting positions, and over
 the speeds, where level r - 1's optima (every lam of the table) go, from the uniform
-level 3 on. Their grids are committed in ``docs/references/TASK-grids.npz`` (each one is
+level 3 on; or, at a task's ``base_levels``, with the resting positions halved around
+the base nodes where those optima meet a jump of the features or the end
+(``FiberGrid.refine_base``, ``jump_nodes``: the cells that the interpolation smooths
+over). Their grids are committed in ``docs/references/TASK-grids.npz`` (each one is
 built from the solve before it, which a rerun then need not repeat).
 """
 
@@ -26,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from broil.chain import read_grids, save_grids
+from broil.chain import jump_nodes, read_grids, save_grids
 from broil.envs import pointbot_geometry as geo
 from broil.io import read_json, write_json
 from lp.reference import solve_references
@@ -129,21 +132,20 @@ def run_local(task: str, spec: dict, data: dict, path: Path, max_resolution: int
               episodes: int) -> None:
     """The locally refined levels start + 1 .. ``max_resolution`` (module docstring): each
     level's rows, and from its solve's occupancy the next level's grid."""
-    from broil.chain import FiberGrid
     from broil.envs.continuous import get_model
 
     local = spec["local"]
     start, threshold = local["start"], local["threshold"]
     scheme = noise_scheme(spec["env"])
-    grids = local_grids(task)
+    model = get_model(spec["env"])
+    grids = drop_stale_levels(task, spec, data, path, local_grids(task))
     for resolution in range(start, max_resolution + 1):
         rows_done = resolution == start or any(
             r.get("refined") and r["resolution"] == resolution for r in data["rows"])
         next_done = resolution == max_resolution or resolution + 1 in grids
         if rows_done and next_done:
             continue
-        grid = FiberGrid.from_grid(get_model(spec["env"]).grid(start), BASE_DIMS) \
-            if resolution == start else grids[resolution]
+        grid = start_grid(spec) if resolution == start else grids[resolution]
         slow = [r for r in data["rows"] if r.get("refined") and r["resolution"] < resolution
                 and r["solve_seconds"] > SOLVE_LIMIT]
         if slow:
@@ -160,14 +162,55 @@ def run_local(task: str, spec: dict, data: dict, path: Path, max_resolution: int
                                 occupancy=not next_done)
         if not next_done:
             occupancy = np.max([ref.occupancy for ref in refs], axis=0)
-            grids[resolution + 1] = grid.refine(occupancy, threshold)
+            if resolution + 1 in local.get("base_levels", ()):
+                marked = jump_nodes(model, grid, occupancy, threshold,
+                                    local["jump_features"])
+                grids[resolution + 1] = grid.refine_base(marked)
+                print(f"  the resting positions refined around {marked.size:,} of "
+                      f"{grid.base.n_nodes:,} base nodes", flush=True)
+            else:
+                grids[resolution + 1] = grid.refine(occupancy, threshold)
             save_grids(grids_path(task), grids)
             print(f"  resolution {resolution + 1}'s grid: {grids[resolution + 1].n_nodes:,} "
                   f"nodes; wrote {grids_path(task)}", flush=True)
         if not rows_done:
-            save_rows(refs, episodes, data, path, {"refined": True, "noise": scheme})
+            save_rows(refs, episodes, data, path, {"refined": True, "noise": scheme,
+                                                   "refines": refines(spec, resolution)})
         print(f"{task} local resolution {resolution}: {time.perf_counter() - begin:.0f} s in "
               f"all; wrote {path}", flush=True)
+
+
+def refines(spec: dict, level: int) -> str:
+    """What local ``level`` halves: "base" (the resting positions, around the jumps the
+    routes meet: ``broil.chain.jump_nodes``) or "fibers" (the speeds where they go)."""
+    return "base" if level in spec["local"].get("base_levels", ()) else "fibers"
+
+
+def start_grid(spec: dict):
+    from broil.chain import FiberGrid
+    from broil.envs.continuous import get_model
+
+    return FiberGrid.from_grid(get_model(spec["env"]).grid(spec["local"]["start"]),
+                               BASE_DIMS)
+
+
+def drop_stale_levels(task: str, spec: dict, data: dict, path: Path, grids: dict) -> dict:
+    """``grids`` without the local levels (and their rows) that refine another thing
+    than ``spec`` now says (``refines``), from the first such level on."""
+    previous = start_grid(spec)
+    for level in sorted(grids):
+        refined_base = grids[level].base.n_nodes > previous.base.n_nodes
+        if refined_base != (refines(spec, level) == "base"):
+            print(f"{task}: local levels from {level} refine another thing now: solved "
+                  "again", flush=True)
+            grids = {r: g for r, g in grids.items() if r < level}
+            data["rows"] = [r for r in data["rows"] if not (r.get("refined")
+                                                            and r["resolution"] >= level)]
+            save_grids(grids_path(task), grids)
+            write_json(path, data)
+            break
+        previous = grids[level]
+    return grids
 
 
 def save_rows(refs, episodes: int, data: dict, path: Path, tags: dict) -> None:

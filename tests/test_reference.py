@@ -685,7 +685,8 @@ def test_the_convergence_script_refines_locally_and_resumes(tmp_path, monkeypatc
     monkeypatch.setattr(convergence, "BASE_DIMS", (2, 3))
     monkeypatch.setitem(convergence.TASKS, "tiny", dict(
         env="CartPole-v1", lams=(0.5, 1.0), runs=[(1, None)],
-        local=dict(start=1, levels=None, threshold=1e-3)))
+        local=dict(start=1, levels=None, threshold=1e-3, base_levels=(3,),
+                   jump_features=())))
     monkeypatch.setitem(convergence.FINENESS, "tiny", lambda r: r)
     convergence.run("tiny", max_resolution=3, episodes=50)
     data = json.loads((tmp_path / "tiny.json").read_text())
@@ -693,6 +694,12 @@ def test_the_convergence_script_refines_locally_and_resumes(tmp_path, monkeypatc
     assert sorted({r["resolution"] for r in local}) == [2, 3]
     grids = read_grids(tmp_path / "tiny-grids.npz")
     assert sorted(grids) == [2, 3] and grids[3].n_nodes > grids[2].n_nodes
+    # level 2 halves the fibers, level 3 the base (around where the pole falls)
+    assert grids[2].base.n_nodes == get_model("CartPole-v1").grid(1).shape[2] * \
+        get_model("CartPole-v1").grid(1).shape[3]
+    assert isinstance(grids[3].base, FiberGrid)
+    assert grids[3].base.n_nodes > grids[2].base.n_nodes
+    assert {r["resolution"]: r["refines"] for r in local} == {2: "fibers", 3: "base"}
     uniform = FiberGrid.from_grid(get_model("CartPole-v1").grid(1), (2, 3))
     assert uniform.n_nodes < grids[2].n_nodes < get_model("CartPole-v1").grid(2).n_nodes * 4
     assert {r["states"] for r in local if r["resolution"] == 2} == {grids[2].n_nodes + 1}
