@@ -207,3 +207,24 @@ def test_the_convergence_script_drops_levels_that_refine_another_thing(tmp_path,
     spec["local"]["base_levels"] = ()
     assert sorted(convergence.drop_stale_levels("tiny", spec, data, path, dict(grids))) \
         == [2, 3]
+
+
+def test_broil_reference_solves_saves_and_loads_a_refined_base(tmp_path):
+    from broil.app.cli import main
+    from broil.chain import save_grids
+    from broil.envs.continuous import get_model
+    from lp.reference import Reference
+
+    coarse = FiberGrid.from_grid(get_model("CartPole-v1").grid(1), (2, 3))
+    refined = coarse.refine_base([coarse.base.n_nodes // 2])  # the upright pole
+    assert refined.n_nodes > coarse.n_nodes
+    save_grids(tmp_path / "grids.npz", {2: refined})
+    out = tmp_path / "ref"
+    assert main(["reference", "--env", "CartPole-v1", "--lam", "1", "--resolution", "2",
+                 "--grids", str(tmp_path / "grids.npz"), "--episodes", "50",
+                 "--out", str(out)]) == 0
+    loaded = Reference.load(out).policy.grid
+    assert isinstance(loaded.base, FiberGrid) and loaded.n_nodes == refined.n_nodes
+    points = np.random.default_rng(3).uniform(refined.lower, refined.upper, (50, 4))
+    np.testing.assert_array_equal(loaded.interpolation(points).toarray(),
+                                  refined.interpolation(points).toarray())
