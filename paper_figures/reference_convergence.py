@@ -5,6 +5,8 @@ extrapolated limit.
 
     python paper_figures/reference_convergence.py --task pointbot [--max-resolution 4]
     python paper_figures/reference_convergence.py --report      # the tables, as markdown
+    python paper_figures/reference_convergence.py --task pointbot --base-levels 5 \
+        --out results/pointbot-base5     # level 5 refining the resting positions instead
 
 One compact file per task, ``docs/references/TASK.json``; a (resolution, levels) already
 in it is not solved again, so a killed run resumes where it stopped.
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -57,6 +60,8 @@ ALPHA, GAMMA = 0.95, 0.99
 SOLVE_LIMIT = 600.0
 #: PointBot's grid coordinates (zx, vx, zy, vy): the fibers are the speeds
 BASE_DIMS = (0, 2)
+#: the features whose jumps ``--base-levels`` refines around: PointBot's "inside"
+JUMP_FEATURES = (1,)
 
 
 def monte_carlo(reference, episodes: int, seed: int = 0) -> dict:
@@ -77,8 +82,9 @@ def monte_carlo(reference, episodes: int, seed: int = 0) -> dict:
     return out
 
 
-def run(task: str, max_resolution: int, episodes: int) -> None:
-    spec = TASKS[task]
+def run(task: str, max_resolution: int, episodes: int, spec: dict | None = None) -> None:
+    """Solve and score ``task``'s missing rows (``spec``: default ``TASKS[task]``)."""
+    spec = spec or TASKS[task]
     path = OUT / f"{task}.json"
     data = read_json(path, "the convergence table") if path.exists() else {
         "task": task, "env": spec["env"], "alpha": ALPHA, "gamma": GAMMA,
@@ -403,14 +409,46 @@ def plot(tasks, path) -> Path:
 
 
 def main(argv=None):
+    global OUT  # --out moves every table and grid of this run
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--task", choices=sorted(TASKS) + ["all"], default="all")
-    parser.add_argument("--max-resolution", type=int, default=5)
+    parser.add_argument("--task", choices=sorted(TASKS) + ["all"], default="all",
+                        help="which task (default all)")
+    parser.add_argument("--max-resolution", type=int, default=5,
+                        help="the finest resolution solved (default 5)")
     parser.add_argument("--episodes", type=int, default=2000,
-                        help="Monte Carlo episodes per reference policy")
+                        help="Monte Carlo episodes per reference policy (default 2000)")
     parser.add_argument("--report", action="store_true", help="print the tables and stop")
+    parser.add_argument("--base-levels", default=None, metavar="LEVELS",
+                        help="comma-separated local levels that refine the resting "
+                             "positions around the jumps of the obstacle feature instead "
+                             "of the speeds (default: the task's own, none); needs --out")
+    parser.add_argument("--out", type=Path, default=None,
+                        help=f"folder of the tables and grids (default {OUT}); a task's "
+                             "missing there start from the committed ones")
     args = parser.parse_args(argv)
     tasks = sorted(TASKS) if args.task == "all" else [args.task]
+    specs = {task: TASKS[task] for task in tasks}
+    if args.base_levels is not None:
+        if args.out is None:
+            parser.error("--base-levels needs --out (the committed tables refine the speeds)")
+        try:
+            levels = tuple(int(x) for x in args.base_levels.split(",") if x.strip())
+        except ValueError:
+            parser.error(f"--base-levels must be comma-separated integers, got "
+                         f"{args.base_levels!r}")
+        plain = [task for task in tasks if "local" not in TASKS[task]]
+        if plain:
+            parser.error(f"--base-levels: {', '.join(plain)} has no local levels")
+        specs = {task: spec | {"local": spec["local"] | {"base_levels": levels,
+                                                         "jump_features": JUMP_FEATURES}}
+                 for task, spec in specs.items()}
+    if args.out is not None:
+        committed, OUT = OUT, args.out
+        OUT.mkdir(parents=True, exist_ok=True)
+        for task in tasks:
+            for name in (f"{task}.json", f"{task}-grids.npz"):
+                if not (OUT / name).exists() and (committed / name).exists():
+                    shutil.copy2(committed / name, OUT / name)
     if args.report:
         done = [task for task in tasks if (OUT / f"{task}.json").exists()]
         for task in done:
@@ -418,7 +456,7 @@ def main(argv=None):
         print(f"wrote {plot(done, OUT / 'convergence.png')}")
         return
     for task in tasks:
-        run(task, args.max_resolution, args.episodes)
+        run(task, args.max_resolution, args.episodes, specs[task])
 
 
 if __name__ == "__main__":

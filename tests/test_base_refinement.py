@@ -2,6 +2,8 @@
 (``FiberGrid.refine_base``, ``jump_nodes``): the grid by hand, against the tensor grid it
 becomes when every node is marked, and a chain on it against a closed form."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.stats import norm
@@ -228,3 +230,42 @@ def test_broil_reference_solves_saves_and_loads_a_refined_base(tmp_path):
     points = np.random.default_rng(3).uniform(refined.lower, refined.upper, (50, 4))
     np.testing.assert_array_equal(loaded.interpolation(points).toarray(),
                                   refined.interpolation(points).toarray())
+
+
+def test_the_convergence_script_refines_the_resting_positions_on_request(tmp_path, monkeypatch,
+                                                                          capsys):
+    """--base-levels 5 --out DIR runs PointBot with level 5 refining the resting positions,
+    in DIR, from copies of the committed table and grids; the committed task is untouched;
+    bad requests are refused naming the flag."""
+    import importlib
+    import shutil as _shutil
+
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.syspath_prepend(str(root / "paper_figures"))
+    convergence = importlib.import_module("reference_convergence")
+    committed = root / "docs" / "references"
+    monkeypatch.setattr(convergence, "OUT", committed)  # main moves it: restored after
+    seen = []
+    monkeypatch.setattr(convergence, "run", lambda task, r, e, spec: seen.append(
+        (task, spec, convergence.OUT)))
+    out = tmp_path / "base5"
+    convergence.main(["--task", "pointbot", "--base-levels", "5", "--out", str(out)])
+    [(task, spec, where)] = seen
+    assert task == "pointbot" and where == out
+    assert spec["local"]["base_levels"] == (5,) and spec["local"]["jump_features"] == (1,)
+    assert "base_levels" not in convergence.TASKS["pointbot"]["local"]
+    for name in ("pointbot.json", "pointbot-grids.npz"):
+        assert (out / name).read_bytes() == (committed / name).read_bytes()
+    # a folder that has the task already keeps its own files
+    (out / "pointbot.json").write_text("{}")
+    _shutil.copy2(committed / "pointbot-grids.npz", out / "pointbot-grids.npz")
+    convergence.main(["--task", "pointbot", "--base-levels", "5", "--out", str(out)])
+    assert (out / "pointbot.json").read_text() == "{}"
+    for argv, message in ((["--task", "pointbot", "--base-levels", "5"], "needs --out"),
+                          (["--task", "cartpole", "--base-levels", "5", "--out", str(out)],
+                           "cartpole has no local levels"),
+                          (["--task", "pointbot", "--base-levels", "5,x", "--out", str(out)],
+                           "comma-separated integers")):
+        with pytest.raises(SystemExit):
+            convergence.main(argv)
+        assert message in capsys.readouterr().err
