@@ -398,13 +398,7 @@ class FiberGrid:
         span of such nodes' coordinates widened by ``margin`` of its spacings on each
         side. Other base nodes keep their fiber. ``ValueError`` when the occupancy does
         not fit the grid or ``threshold`` is not positive."""
-        occupancy = as_finite_array(occupancy, "occupancy", ndim=1)
-        if occupancy.size != self.n_nodes:
-            raise ValueError(f"occupancy must have one entry per node ({self.n_nodes}), got "
-                             f"{occupancy.size}")
-        if not threshold > 0:
-            raise ValueError(f"threshold must be positive, got {threshold}")
-        visited = np.flatnonzero(occupancy > threshold)
+        visited = visited_nodes(self, occupancy, threshold)
         base, _ = self.split(visited)
         coords = self.nodes(visited)[:, list(self.fiber_dims)]
         n_fiber_dims = len(self.fiber_dims)
@@ -505,12 +499,9 @@ class FiberGrid:
         return FiberGrid(new_base, self.base_dims, tuple(fibers), fiber_of)
 
 
-def jump_nodes(model, grid: FiberGrid, occupancy, threshold: float, features) -> np.ndarray:
-    """The base nodes (indices) where a route meets a jump that the base's interpolation
-    smooths over: those holding a node of ``occupancy`` (n_nodes,) above ``threshold``
-    whose ``features`` (indices into ``model.features``) or end (``model.ends``) differ
-    from those one base spacing away along a base coordinate (what ``refine_base``
-    refines around). ``ValueError`` when the occupancy does not fit the grid or
+def visited_nodes(grid, occupancy, threshold: float) -> np.ndarray:
+    """The indices of ``grid``'s nodes whose ``occupancy`` (n_nodes,) is above
+    ``threshold``; ``ValueError`` when the occupancy does not fit the grid or
     ``threshold`` is not positive."""
     occupancy = as_finite_array(occupancy, "occupancy", ndim=1)
     if occupancy.size != grid.n_nodes:
@@ -518,7 +509,17 @@ def jump_nodes(model, grid: FiberGrid, occupancy, threshold: float, features) ->
                          f"{occupancy.size}")
     if not threshold > 0:
         raise ValueError(f"threshold must be positive, got {threshold}")
-    visited = np.flatnonzero(occupancy > threshold)
+    return np.flatnonzero(occupancy > threshold)
+
+
+def jump_nodes(model, grid: FiberGrid, occupancy, threshold: float, features) -> np.ndarray:
+    """The base nodes (indices) where a route meets a jump that the base's interpolation
+    smooths over: those holding a node of ``occupancy`` (n_nodes,) above ``threshold``
+    whose ``features`` (indices into ``model.features``) or end (``model.ends``) differ
+    from those one base spacing away along a base coordinate (what ``refine_base``
+    refines around). ``ValueError`` when the occupancy does not fit the grid or
+    ``threshold`` is not positive."""
+    visited = visited_nodes(grid, occupancy, threshold)
     base, _ = grid.split(visited)
     points = grid.nodes(visited)
     spacing = grid.spacing()[visited]
