@@ -168,7 +168,7 @@ def run_local(task: str, spec: dict, data: dict, path: Path, max_resolution: int
                                 occupancy=not next_done)
         if not next_done:
             occupancy = np.max([ref.occupancy for ref in refs], axis=0)
-            if resolution + 1 in local.get("base_levels", ()):
+            if refines(spec, resolution + 1) == "base":
                 marked = jump_nodes(model, grid, occupancy, threshold,
                                     local["jump_features"])
                 grids[resolution + 1] = grid.refine_base(marked)
