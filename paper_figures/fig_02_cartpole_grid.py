@@ -2,7 +2,10 @@
 alpha and lam (CVaR is a lower bound of the expected return; higher alpha and lower lam
 are safer).
 
-    python paper_figures/fig_02_cartpole_grid.py [--quick]
+    python paper_figures/fig_02_cartpole_grid.py [--quick] [--seeds 0,1,2]
+
+With several seeds each point is the mean over seeds with its 95% t-interval as an error
+bar; the rows per (alpha, lam, seed) are saved beside the figure as JSON.
 """
 
 from __future__ import annotations
@@ -12,39 +15,58 @@ from pathlib import Path
 
 from cartpole_runs import train_all
 
+from broil.evaluation import seed_interval
 from broil.io import write_json
 from broil.plots import save_figure, subplots
 from pg import evaluate
 
 ALPHAS, LAMS = (0.5, 0.9, 0.95, 0.99), (0.0, 0.5, 0.9, 1.0)
 QUICK_ALPHAS, QUICK_LAMS = (0.5, 0.95), (0.0, 1.0)
+MEASURES = ("episode_expected_return", "episode_cvar", "true_return")
+
+
+def seed_means(rows, alpha: float, lam: float) -> dict:
+    """``seed_interval`` of each measure over the rows of one (alpha, lam)."""
+    mine = [r for r in rows if r["alpha"] == alpha and r["lam"] == lam]
+    return {key: seed_interval([r[key] for r in mine]) for key in MEASURES}
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="a 2 x 2 grid of short runs")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--episodes", type=int, default=20)
-    parser.add_argument("--out", type=Path, default=Path("results/figures"))
+    parser.add_argument("--seeds", default="0", help="training seeds (default 0)")
+    parser.add_argument("--episodes", type=int, default=20,
+                        help="evaluation episodes per run (default 20)")
+    parser.add_argument("--out", type=Path, default=Path("results/figures"),
+                        help="where the figure and its rows go (default results/figures)")
     args = parser.parse_args(argv)
+    seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
+    if not seeds:
+        parser.error("--seeds: give at least one training seed")
     alphas, lams = (QUICK_ALPHAS, QUICK_LAMS) if args.quick else (ALPHAS, LAMS)
-    jobs = [(a, lam, args.seed, args.quick) for a in alphas for lam in lams]
+    jobs = [(a, lam, seed, args.quick) for a in alphas for lam in lams for seed in seeds]
     dirs = train_all(jobs)
     rows = []
-    for (alpha, lam, *_), path in zip(jobs, dirs, strict=True):
+    for (alpha, lam, seed, _), path in zip(jobs, dirs, strict=True):
         ev = evaluate(path, episodes=args.episodes)
-        rows.append({"alpha": alpha, "lam": lam, "true_return": ev["true_return"]}
-                    | {key: ev[key] for key in ("episode_expected_return", "episode_cvar")})
-        print(f"alpha={alpha:g} lam={lam:g}: E {ev['episode_expected_return']:.1f}, "
-              f"CVaR {ev['episode_cvar']:.1f}, true return {ev['true_return']:.1f}")
+        rows.append({"alpha": alpha, "lam": lam, "seed": seed}
+                    | {key: ev[key] for key in MEASURES})
+    for alpha in alphas:
+        for lam in lams:
+            m = seed_means(rows, alpha, lam)
+            print(f"alpha={alpha:g} lam={lam:g}: E {m['episode_expected_return']['mean']:.1f}, "
+                  f"CVaR {m['episode_cvar']['mean']:.1f}, true return "
+                  f"{m['true_return']['mean']:.1f} (mean over seeds {args.seeds})")
     fig, axes = subplots(1, 2, figsize=(11, 4), sharey=True)
     for i, alpha in enumerate(alphas):
-        sel = [r for r in rows if r["alpha"] == alpha]
         style = dict(color=f"C{i}", ls=("-", "--", ":", "-.")[i % 4], ms=9 - 2 * (i % 4),
-                     label=f"alpha = {alpha:g}")  # lines that coincide stay visible
-        axes[0].plot([r["lam"] for r in sel], [r["episode_expected_return"] for r in sel],
-                     marker="o", **style)
-        axes[1].plot([r["lam"] for r in sel], [r["episode_cvar"] for r in sel], marker="s", **style)
+                     capsize=3, label=f"alpha = {alpha:g}")  # lines that coincide stay visible
+        for ax, key, marker in ((axes[0], "episode_expected_return", "o"),
+                                (axes[1], "episode_cvar", "s")):
+            points = [seed_means(rows, alpha, lam)[key] for lam in lams]
+            shifted = [lam + 0.012 * (i - 1.5) for lam in lams]  # error bars apart
+            ax.errorbar(shifted, [p["mean"] for p in points], marker=marker, **style,
+                        yerr=None if len(seeds) == 1 else [p["ci95"] for p in points])
     axes[0].set_title("posterior expected return")
     axes[1].set_title("CVaR_alpha of the return")
     for ax in axes:
@@ -52,10 +74,12 @@ def main(argv=None):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     axes[0].set_ylabel("undiscounted return (evaluation episodes)")
-    fig.suptitle("Figure 2: BROIL-PPO on CartPole")
-    suffix = "_quick" if args.quick else ""
+    spread = "" if len(seeds) == 1 else f", mean and 95% interval over seeds {args.seeds}"
+    fig.suptitle(f"Figure 2: BROIL-PPO on CartPole{spread}")
+    suffix = ("" if seeds == [0] else "_s" + "-".join(map(str, seeds))) + (
+        "_quick" if args.quick else "")
     path = save_figure(fig, args.out / f"fig02_cartpole_grid{suffix}.png")
-    write_json(args.out / f"fig02_cartpole_grid{suffix}.json", rows)
+    write_json(path.with_suffix(".json"), rows)
     print(f"wrote {path}")
 
 
