@@ -43,7 +43,8 @@ from broil._validation import (
 )
 
 __all__ = ["var", "cvar", "erm", "erm_weights", "broil_objective", "broil_weights",
-           "broil_mixture", "summary", "tail_weights", "project_to_envelope", "RISKS"]
+           "broil_mixture", "summary", "tail_weights", "worst_case_alpha",
+           "project_to_envelope", "RISKS"]
 
 #: the risk measures BROIL mixes with the mean: CVaR at a tail level alpha, entropic risk
 #: at an aversion beta
@@ -151,6 +152,15 @@ def tail_weights(values, probs=None, alpha=0.95):
     q = np.empty_like(weights)
     np.put_along_axis(q, order, weights, axis=-1)
     return q
+
+
+def worst_case_alpha(probs) -> float:
+    """The tail level from which on CVaR is the worst atom's value, whatever the values:
+    ``1 - min(probs[probs > 0])`` (the worst (1 - alpha) of the mass then lies inside
+    the worst atom), so every alpha at or above it is one objective. ``ValueError``
+    unless ``probs`` (m,) is a probability vector."""
+    probs = check_probabilities(probs, "probs")
+    return float(1.0 - probs[probs > 0].min())
 
 
 def check_beta(beta) -> float:

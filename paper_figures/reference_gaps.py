@@ -90,6 +90,12 @@ def references(env: str, settings, resolution: int, episodes: int) -> dict:
     return folders
 
 
+def training_epochs(env: str) -> int:
+    """The epochs each full run of ``env``'s figures trains for (their scripts' budget)."""
+    return (cartpole_runs.settings(False) if env.startswith("CartPole")
+            else pointbot_runs.settings(False))["epochs"]
+
+
 def train(env: str, algo: str, settings, seeds, train_missing: bool = True) -> dict:
     """Train (or reuse) the figure's runs as its own script does; {(alpha, lam, seed): run}.
     ``train_missing=False``: only the runs that are trained already."""
@@ -176,6 +182,12 @@ def run(figure: int, seeds, resolution: int, episodes: int, train_missing: bool 
     result = saved or {"figure": figure, "env": env, "algo": algo, "gamma": 0.99,
                        "resolution": resolution, "episodes": episodes, "references": [],
                        "runs": []}
+    epochs = training_epochs(env)
+    if result.get("epochs") != epochs:
+        if result["runs"]:  # scores of runs with another budget: the references still hold
+            print(f"{path} scored runs of {result.get('epochs', 'another number of')} "
+                  f"epochs: scoring the {epochs}-epoch runs afresh", flush=True)
+        result["epochs"], result["runs"] = epochs, []
     folders = references(env, settings, resolution, episodes)
     done = {(r["alpha"], r["lam"]) for r in result["references"]}
     for setting in settings:
@@ -238,7 +250,8 @@ def report(figure: int) -> str:
     routes = "route" in (data["references"] or [{}])[0]
     lines = [f"Figure {figure} ({algo} on {data['env']}): reference at resolution "
              f"{data['resolution']}, {data['episodes']:,} Monte Carlo episodes per policy, "
-             f"seeds {', '.join(map(str, seeds))}; objective = discounted BROIL objective "
+             + (f"{data['epochs']} training epochs, " if "epochs" in data else "")
+             + f"seeds {', '.join(map(str, seeds))}; objective = discounted BROIL objective "
              f"(gamma {data['gamma']:g}, no episode limit).", "",
              f"| alpha | lam | reference{' (route)' if routes else ''} | uniform | {algo} "
              f"objective, mean +- sd | relative gap, mean [95% CI] | worst seed | within "

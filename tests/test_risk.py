@@ -14,6 +14,7 @@ from broil.risk import (
     summary,
     tail_weights,
     var,
+    worst_case_alpha,
 )
 
 ALPHAS = st.sampled_from([0.0, 0.1, 0.25, 0.5, 0.8, 0.9, 0.95, 0.99])
@@ -65,6 +66,21 @@ def test_paper_pointbot_posterior():
     assert np.dot(costs, probs) == pytest.approx(5.5)
     assert cvar(costs, probs, 0.95) == pytest.approx(-100.0)
     assert cvar(costs, probs, 0.9) == pytest.approx(-55.0)
+
+
+def test_worst_case_alpha_by_hand():
+    """1 - the smallest positive probability: from there on CVaR is the worst atom, below
+    it an atom of that probability at the bottom shares the tail."""
+    assert worst_case_alpha([0.95, 0.05]) == pytest.approx(0.95)
+    assert worst_case_alpha([0.5, 0.0, 0.3, 0.2]) == pytest.approx(0.8)  # a null atom skipped
+    probs = [0.5, 0.3, 0.2]
+    for values in ([3.0, 1.0, 2.0], [1.0, 3.0, 2.0], [2.0, 3.0, 1.0]):
+        for alpha in (0.8, 0.9, 0.99):
+            assert cvar(values, probs, alpha) == pytest.approx(1.0)
+    # alpha 0.7: a tail of 0.3 holds the 0.2 atom at 1 and 0.1 of the atom at 2
+    assert cvar([2.0, 3.0, 1.0], probs, 0.7) == pytest.approx((0.2 * 1 + 0.1 * 2) / 0.3)
+    with pytest.raises(ValueError, match="probs"):
+        worst_case_alpha([0.5, 0.6])
 
 
 def test_broil_weights_hand_computed():

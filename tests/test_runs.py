@@ -154,3 +154,22 @@ def test_plots_leave_the_backend_alone(tmp_path):
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == "pdf" and (tmp_path / "x.png").stat().st_size > 0
+
+
+def test_cartpole_alphas_of_one_objective_share_one_run(tmp_path, monkeypatch):
+    """CartPole's posterior puts 0.05 on its worse hypothesis, so CVaR at alpha 0.99 is
+    CVaR at 0.95 for every policy (the worse hypothesis's return): Figures 1-2 train such
+    alphas once, at 0.95, and a different alpha on its own."""
+    from broil.risk import cvar
+
+    cartpole = _figure_module("cartpole_runs", monkeypatch)
+    monkeypatch.setattr(cartpole, "ROOT", tmp_path / "runs")
+    probs = CARTPOLE.posterior.probs
+    for returns in np.random.default_rng(0).normal(scale=100.0, size=(20, 2)):
+        assert cvar(returns, probs, 0.99) == pytest.approx(cvar(returns, probs, 0.95))
+    dirs = cartpole.train_all([(0.95, 0.0, 0, True), (0.99, 0.0, 0, True),
+                               (0.9, 0.0, 0, True)], workers=1)
+    assert dirs[0] == dirs[1] != dirs[2]
+    assert sorted(p.name for p in (tmp_path / "runs" / "quick").iterdir()) == [
+        "a0.9-l0-s0", "a0.95-l0-s0"]
+    assert json.loads((dirs[1] / "config.json").read_text())["alpha"] == 0.95
