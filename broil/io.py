@@ -49,9 +49,11 @@ def save_npz(path, **arrays) -> Path:
     return atomic_write(path, lambda fh: np.savez(fh, **arrays), ".npz")
 
 
-def write_json(path, data) -> Path:
-    """JSON written atomically; numpy arrays and scalars become lists and numbers."""
-    text = json.dumps(data, indent=2, default=_json_default).encode()
+def write_json(path, data, compact: bool = False) -> Path:
+    """JSON written atomically; numpy arrays and scalars become lists and numbers.
+    ``compact``: on one line without spaces (rows committed beside a figure), else indented."""
+    layout = dict(separators=(",", ":")) if compact else dict(indent=2)
+    text = json.dumps(data, default=_json_default, **layout).encode()
     return atomic_write(path, lambda fh: fh.write(text), ".json")
 
 

@@ -65,7 +65,7 @@ def main(argv=None):
     suffix = ("" if seeds == [0] else "_s" + "-".join(map(str, seeds))) + (
         "_quick" if args.quick else "")
     path = save_figure(fig, args.out / f"fig01_cartpole_positions{suffix}.png")
-    write_json(path.with_suffix(".json"), rows)
+    write_json(path.with_suffix(".json"), rows, compact=True)
     print(f"wrote {path}")
 
 

@@ -79,7 +79,7 @@ def main(argv=None):
     suffix = ("" if seeds == [0] else "_s" + "-".join(map(str, seeds))) + (
         "_quick" if args.quick else "")
     path = save_figure(fig, args.out / f"fig02_cartpole_grid{suffix}.png")
-    write_json(path.with_suffix(".json"), rows)
+    write_json(path.with_suffix(".json"), rows, compact=True)
     print(f"wrote {path}")
 
 

@@ -297,7 +297,7 @@ def plot(number, env, rows, lams, out, seeds, epochs, suffix):
                  f"{seeds} seed(s) per setting" + (" (quick)" if "quick" in suffix else ""))
     stem = out / f"fig{number}_{env.split('-')[0].lower()}{suffix}"
     save_figure(fig, stem.with_suffix(".png"))
-    write_json(stem.with_suffix(".json"), rows)
+    write_json(stem.with_suffix(".json"), rows, compact=True)
     print(f"wrote {stem}.png")
 
 

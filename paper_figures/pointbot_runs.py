@@ -1,5 +1,5 @@
 """Shared by Figures 7-11: BROIL policies on the continuous PointBot, one run directory per
-(tag, algo, alpha, lam, seed) under results/pointbot/, trained in parallel processes,
+(tag, algo, alpha, lam, seed) under results/pointbot/e{epochs}/, trained in parallel processes,
 reused when done and resumed from the checkpoint when a run was interrupted; then 5
 trajectories of each policy over the arena and its true return / CVaR against lam."""
 
@@ -19,20 +19,28 @@ from broil.plots import save_figure
 from broil.processes import worker_pool
 
 ROOT = Path("results/pointbot")
+#: the full runs' budget per algorithm, in epochs of 4,000 steps (the paper gives none for
+#: PointBot): at 60, PPO's risk-averse runs were still improving their objective and 2-5%
+#: of the range from the reference; at 150 the gaps halve, routes unchanged
+#: (docs/pg-vs-references.md). VPG keeps 60: a longer VPG budget is not measured yet.
+EPOCHS = {"ppo": 150, "vpg": 60}
 
 
-def settings(quick: bool) -> dict:
-    return dict(epochs=3, steps_per_epoch=1000) if quick else dict(epochs=60)
+def settings(quick: bool, algo: str) -> dict:
+    return dict(epochs=3, steps_per_epoch=1000) if quick else dict(epochs=EPOCHS[algo])
 
 
 def run_dir(tag, algo, alpha, lam, seed, quick) -> Path:
-    return ROOT / ("quick" if quick else "full") / f"{tag}-{algo}-a{alpha:g}-l{lam:g}-s{seed}"
+    """The run's folder; the full runs' folders carry their budget (``EPOCHS``)."""
+    return (ROOT / ("quick" if quick else f"e{EPOCHS[algo]}")
+            / f"{tag}-{algo}-a{alpha:g}-l{lam:g}-s{seed}")
 
 
 def _train_one(job) -> str:
     tag, spec, env_id, algo, alpha, lam, seed, quick = job
     out = run_dir(tag, algo, alpha, lam, seed, quick)
-    train_pointbot(spec, out, algo, alpha, lam, seed, env_id=env_id, **settings(quick))
+    train_pointbot(spec, out, algo, alpha, lam, seed, env_id=env_id,
+                   **settings(quick, algo))
     return str(out)
 
 
@@ -100,7 +108,7 @@ def figure(number: int, tag: str, spec, algo: str, lams, alpha: float = 0.95, se
     seeds_tag = "" if seeds == (0,) else "_s" + "-".join(map(str, seeds))
     stem = out / f"fig{number:02d}_pointbot_{tag}_{algo}{seeds_tag}{'_quick' if quick else ''}"
     save_figure(fig, stem.with_suffix(".png"))
-    write_json(stem.with_suffix(".json"), rows)
+    write_json(stem.with_suffix(".json"), rows, compact=True)
     print(f"wrote {stem}.png")
     return rows
 

@@ -38,7 +38,7 @@ from broil.envs.posteriors import CARTPOLE, POINTBOT
 from broil.evaluation import seed_interval
 from broil.io import read_json, write_json
 from broil.plots import save_figure
-from broil.risk import tail_weights
+from broil.risk import tail_weights, worst_case_alpha
 
 OUT = Path("docs/references")
 REFERENCES = Path("results/reference")
@@ -70,30 +70,40 @@ def reference_folder(env: str, alpha: float, resolution: int, lam: float) -> Pat
     return REFERENCES / f"{env}-a{alpha:g}-r{resolution}" / f"lam-{lam:g}"
 
 
+def solved_alpha(env: str, alpha: float) -> float:
+    """The alpha whose reference answers ``alpha`` on ``env``: itself, or the posterior's
+    ``worst_case_alpha`` when it is at least that (from there on CVaR is the worst
+    hypothesis's return: one objective, one reference)."""
+    posterior = (CARTPOLE if env.startswith("CartPole") else POINTBOT).posterior
+    return min(float(alpha), worst_case_alpha(posterior.probs))
+
+
 def references(env: str, settings, resolution: int, episodes: int) -> dict:
     """The reference of each (alpha, lam), solved (``lp.reference.solve_references``, warm
     across the lams of an alpha) and checked where ``reference_folder`` does not hold it
-    yet; {(alpha, lam): folder}."""
+    yet; alphas of one objective (``solved_alpha``) share a folder; {(alpha, lam): folder}."""
     from lp.reference import solve_references
 
-    folders = {(a, lam): reference_folder(env, a, resolution, lam) for a, lam in settings}
-    for alpha in sorted({a for a, _ in settings}):
-        missing = [lam for a, lam in settings
-                   if a == alpha and not (folders[(a, lam)] / "policy.npz").exists()]
+    folders = {(a, lam): reference_folder(env, solved_alpha(env, a), resolution, lam)
+               for a, lam in settings}
+    for alpha in sorted({solved_alpha(env, a) for a, _ in settings}):
+        missing = sorted({lam for a, lam in settings if solved_alpha(env, a) == alpha
+                          and not (folders[(a, lam)] / "policy.npz").exists()})
         if missing:
             print(f"solving {env} references at alpha {alpha:g}, resolution {resolution} "
                   f"for lam {', '.join(f'{x:g}' for x in missing)} ...", flush=True)
             for ref in solve_references(env, alpha, missing, resolution,
                                         progress=lambda text: print(text, flush=True)):
-                ref.save(folders[(alpha, ref.lam)],
+                ref.save(reference_folder(env, alpha, resolution, ref.lam),
                          ref.check(episodes=episodes, seed=CHECK_SEED))
     return folders
 
 
-def training_epochs(env: str) -> int:
-    """The epochs each full run of ``env``'s figures trains for (their scripts' budget)."""
+def training_epochs(env: str, algo: str) -> int:
+    """The epochs each full ``algo`` run of ``env``'s figures trains for (their scripts'
+    budget)."""
     return (cartpole_runs.settings(False) if env.startswith("CartPole")
-            else pointbot_runs.settings(False))["epochs"]
+            else pointbot_runs.settings(False, algo))["epochs"]
 
 
 def train(env: str, algo: str, settings, seeds, train_missing: bool = True) -> dict:
@@ -182,7 +192,7 @@ def run(figure: int, seeds, resolution: int, episodes: int, train_missing: bool 
     result = saved or {"figure": figure, "env": env, "algo": algo, "gamma": 0.99,
                        "resolution": resolution, "episodes": episodes, "references": [],
                        "runs": []}
-    epochs = training_epochs(env)
+    epochs = training_epochs(env, algo)
     if result.get("epochs") != epochs:
         if result["runs"]:  # scores of runs with another budget: the references still hold
             print(f"{path} scored runs of {result.get('epochs', 'another number of')} "
@@ -192,8 +202,12 @@ def run(figure: int, seeds, resolution: int, episodes: int, train_missing: bool 
     done = {(r["alpha"], r["lam"]) for r in result["references"]}
     for setting in settings:
         if setting not in done:
-            result["references"].append(score_reference(folders[setting], episodes,
-                                                        obstacles))
+            # a setting whose folder another one has scored already: the same row
+            twin = next((r for r in result["references"]
+                         if folders[(r["alpha"], r["lam"])] == folders[setting]), None)
+            row = dict(twin) if twin else score_reference(folders[setting], episodes,
+                                                          obstacles)
+            result["references"].append(row | {"alpha": setting[0]})
             write_json(path, result)
             r = result["references"][-1]
             print(f"reference alpha {r['alpha']:g} lam {r['lam']:g}: {r['objective']:.2f} "
@@ -202,26 +216,39 @@ def run(figure: int, seeds, resolution: int, episodes: int, train_missing: bool 
     runs = train(env, algo, settings, seeds, train_missing)
     ref_rows = {(r["alpha"], r["lam"]): r for r in result["references"]}
     done = {(r["alpha"], r["lam"], r["seed"]) for r in result["runs"]}
+    scored = {(runs[(r["alpha"], r["lam"], r["seed"])], folders[(r["alpha"], r["lam"])]): r
+              for r in result["runs"] if (r["alpha"], r["lam"], r["seed"]) in runs}
     for (alpha, lam, seed), run_folder in runs.items():
         if (alpha, lam, seed) in done:
             continue
-        row = {"alpha": alpha, "lam": lam, "seed": seed} | score_run(
-            run_folder, folders[(alpha, lam)], ref_rows[(alpha, lam)], episodes, obstacles)
+        # alphas that share a run and a reference (``solved_alpha``) share the score
+        key = {"alpha": alpha, "lam": lam, "seed": seed}
+        twin = scored.get((run_folder, folders[(alpha, lam)]))
+        scores = twin or score_run(run_folder, folders[(alpha, lam)], ref_rows[(alpha, lam)],
+                                   episodes, obstacles)
+        row = key | {name: value for name, value in scores.items() if name not in key}
+        scored[(run_folder, folders[(alpha, lam)])] = row
         result["runs"].append(row)
         write_json(path, result)
         print(f"{algo} alpha {alpha:g} lam {lam:g} seed {seed}: {row['objective']:.2f} +- "
               f"{row['half_width']:.2f}, relative gap {row['relative_gap']:.4f} "
               f"({row.get('route', '-')})", flush=True)
+    greedy = {}  # (run, reference folder): the mean action's score, once per pair
     for row in result["runs"]:
-        if "mean_action_objective" not in row:
+        pair = (runs[(row["alpha"], row["lam"], row["seed"])],
+                folders[(row["alpha"], row["lam"])])
+        if "mean_action_objective" in row:
+            greedy.setdefault(pair, row)
+            continue
+        if pair not in greedy:
             # the same network acting by its mean (or most likely) action: how much of the
             # gap is the policy's own noise rather than its route
-            greedy = run_gap(runs[(row["alpha"], row["lam"], row["seed"])],
-                             folders[(row["alpha"], row["lam"])], episodes=episodes,
-                             seed=SCORE_SEED, deterministic=True)
-            row["mean_action_objective"] = greedy["objective"]
-            row["mean_action_half_width"] = greedy["objective_half_width"]
-            write_json(path, result)
+            score = run_gap(*pair, episodes=episodes, seed=SCORE_SEED, deterministic=True)
+            greedy[pair] = {"mean_action_objective": score["objective"],
+                            "mean_action_half_width": score["objective_half_width"]}
+        row["mean_action_objective"] = greedy[pair]["mean_action_objective"]
+        row["mean_action_half_width"] = greedy[pair]["mean_action_half_width"]
+        write_json(path, result)
     return path
 
 

@@ -372,15 +372,20 @@ def test_reference_gaps_script_scores_runs_and_resumes(tmp_path, monkeypatch, ca
     pointbot_runs = importlib.import_module("pointbot_runs")
     monkeypatch.setattr(pointbot_runs, "ROOT", tmp_path / "runs")
     monkeypatch.setattr(pointbot_runs, "settings",
-                        lambda quick: dict(epochs=1, steps_per_epoch=400))
+                        lambda quick, algo: dict(epochs=1, steps_per_epoch=400))
     monkeypatch.setattr(gaps, "OUT", tmp_path / "out")
     monkeypatch.setattr(gaps, "REFERENCES", tmp_path / "ref")
+    # alpha 0.99 is past the posterior's worst-case alpha (0.95): 0.95's objective
     monkeypatch.setattr(gaps, "FIGURES", {9: ("PointBot-v0", "ppo", [(0.95, 0.0),
+                                                                     (0.99, 0.0),
                                                                      (0.95, 1.0)])})
     argv = ["--figure", "9", "--seeds", "0", "--resolution", "1", "--episodes", "100"]
     assert gaps.main(argv) == 0
     saved = json.loads((tmp_path / "out" / "gaps-fig09.json").read_text())
-    assert len(saved["references"]) == 2 and len(saved["runs"]) == 2
+    assert len(saved["references"]) == 3 and len(saved["runs"]) == 3
+    assert [p.name for p in (tmp_path / "ref").iterdir()] == ["PointBot-v0-a0.95-r1"]
+    shared = {r["alpha"]: r for r in saved["references"] if r["lam"] == 0.0}
+    assert shared[0.99] == shared[0.95] | {"alpha": 0.99}
     for run in saved["runs"]:
         ref = next(r for r in saved["references"] if r["lam"] == run["lam"])
         assert run["relative_gap"] == pytest.approx(

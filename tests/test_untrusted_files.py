@@ -191,3 +191,16 @@ def test_the_pipeline_redoes_a_stage_whose_output_was_damaged(tmp_path):
     assert any("ppo/policy.pt is damaged or missing" in line for line in logs), logs
     assert "[lp] reused" in logs and "[pg] reused" not in logs
     load_run(tmp_path / "ppo")
+
+
+def test_write_json_compact_is_one_line_that_reads_back(tmp_path):
+    from broil.io import read_json, write_json
+
+    rows = [{"lam": 0.5, "seed": np.int64(2), "returns": np.array([1.0, -2.5])}]
+    expected = [{"lam": 0.5, "seed": 2, "returns": [1.0, -2.5]}]
+    for compact in (False, True):
+        path = write_json(tmp_path / f"rows-{compact}.json", rows, compact=compact)
+        assert read_json(path, "rows") == expected
+    text = (tmp_path / "rows-True.json").read_text()
+    assert text == '[{"lam":0.5,"seed":2,"returns":[1.0,-2.5]}]'
+    assert "\n" in (tmp_path / "rows-False.json").read_text()
