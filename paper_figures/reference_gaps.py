@@ -54,6 +54,10 @@ FIGURES = {
 }
 #: Figures 9-11's run tags (paper_figures/fig_09_11_pointbot.py)
 POINTBOT_TAGS = {"PointBot-v0": "handcrafted", "PointBotTwoObstacles-v0": "two-obstacles"}
+#: Monte Carlo episodes per policy: enough for PointBot's 95% intervals to be a small share
+#: of the reference - uniform range; Figure 1's lam 0.1 needs 27,000 for the reference's
+#: to be 0.5% of it (CartPole's episodes vary far more)
+DEFAULT_EPISODES, EPISODES = 4000, {1: 27000}
 #: the relative gap the issue asks general PPO to reach
 TARGET = 0.02
 #: Monte Carlo seeds: the reference's check, the scores of runs and baseline
@@ -598,8 +602,10 @@ def main(argv=None):
     parser.add_argument("--resolution", type=int, default=3,
                         help="reference resolution (default 3: 203k states, about 1.5 min "
                              "per lam on 2 cores)")
-    parser.add_argument("--episodes", type=int, default=4000,
-                        help="Monte Carlo episodes per policy (default %(default)s)")
+    parser.add_argument("--episodes", type=int, default=None,
+                        help="Monte Carlo episodes per policy (default: the figure's, "
+                             + ", ".join(f"{n:,} for Figure {f}" for f, n in EPISODES.items())
+                             + f", else {DEFAULT_EPISODES:,})")
     parser.add_argument("--no-train", action="store_true",
                         help="score only the runs trained already (while they train "
                              "elsewhere)")
@@ -612,7 +618,10 @@ def main(argv=None):
             print(f"wrote {plot(args.figure)}")
         return 0
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
-    print(f"wrote {run(args.figure, seeds, args.resolution, args.episodes, not args.no_train)}")
+    if args.episodes is not None and args.episodes < 2:
+        parser.error(f"--episodes must be at least 2, got {args.episodes}")
+    episodes = args.episodes or EPISODES.get(args.figure, DEFAULT_EPISODES)
+    print(f"wrote {run(args.figure, seeds, args.resolution, episodes, not args.no_train)}")
     return 0
 
 

@@ -32,7 +32,8 @@ TINY = dict(epochs=1, steps_per_epoch=200, n_envs=2, train_pi_iters=2, train_v_i
 def _figure_module(name, monkeypatch):
     monkeypatch.syspath_prepend(str(FIGURES))
     module = importlib.import_module(name)
-    monkeypatch.setattr(module, "settings", lambda quick: dict(epochs=1, steps_per_epoch=200))
+    monkeypatch.setattr(module, "settings", lambda quick, *algo: dict(epochs=1,
+                                                                     steps_per_epoch=200))
     return module
 
 
