@@ -20,9 +20,10 @@ from broil.processes import worker_pool
 
 ROOT = Path("results/pointbot")
 #: the full runs' budget per algorithm, in epochs of 4,000 steps (the paper gives none for
-#: PointBot): at 60, PPO's risk-averse runs were still improving their objective and 2-5%
-#: of the range from the reference; at 150 the gaps halve, routes unchanged
-#: (docs/pg-vs-references.md). VPG keeps 60: a longer VPG budget is not measured yet.
+#: PointBot): at 60, PPO's runs were still improving their objective and 1-5% of the
+#: range from the reference; at 150 the gaps halve and each seed keeps its route at the
+#: risk-averse lams (docs/pg-vs-references.md). VPG keeps 60: a longer VPG budget is not
+#: measured yet.
 EPOCHS = {"ppo": 150, "vpg": 60}
 
 
