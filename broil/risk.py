@@ -44,6 +44,7 @@ from broil._validation import (
 
 __all__ = ["var", "cvar", "erm", "erm_weights", "broil_objective", "broil_weights",
            "broil_mixture", "summary", "tail_weights", "worst_case_alpha",
+           "same_objective_alpha",
            "project_to_envelope", "RISKS"]
 
 #: the risk measures BROIL mixes with the mean: CVaR at a tail level alpha, entropic risk
@@ -161,6 +162,14 @@ def worst_case_alpha(probs) -> float:
     unless ``probs`` (m,) is a probability vector."""
     probs = check_probabilities(probs, "probs")
     return float(1.0 - probs[probs > 0].min())
+
+
+def same_objective_alpha(alpha, probs) -> float:
+    """The smallest tail level with ``alpha``'s CVaR objective under ``probs`` (m,):
+    ``alpha`` itself, or ``worst_case_alpha(probs)`` when it is at least that (runs and
+    exact references of such alphas are one). ``ValueError`` for an alpha outside [0, 1)
+    or ``probs`` not a probability vector."""
+    return min(check_alpha(alpha), worst_case_alpha(probs))
 
 
 def check_beta(beta) -> float:

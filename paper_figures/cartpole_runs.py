@@ -11,7 +11,7 @@ from pathlib import Path
 
 from broil.envs.posteriors import CARTPOLE
 from broil.processes import worker_pool
-from broil.risk import worst_case_alpha
+from broil.risk import same_objective_alpha
 
 ROOT = Path("results/cartpole")
 #: the full runs' budget, in epochs of 4,000 steps: at 50 the risk-averse runs (lam 0 and
@@ -27,7 +27,7 @@ def settings(quick: bool) -> dict:
 def trained_alpha(alpha: float) -> float:
     """The alpha a run for ``alpha`` trains at: itself, or ``worst_case_alpha`` when it is
     at least that (the same objective)."""
-    return min(float(alpha), worst_case_alpha(CARTPOLE.posterior.probs))
+    return same_objective_alpha(alpha, CARTPOLE.posterior.probs)
 
 
 def run_dir(alpha: float, lam: float, seed: int, quick: bool) -> Path:

@@ -38,7 +38,7 @@ from broil.envs.posteriors import CARTPOLE, POINTBOT
 from broil.evaluation import seed_interval
 from broil.io import read_json, write_json
 from broil.plots import save_figure
-from broil.risk import tail_weights, worst_case_alpha
+from broil.risk import same_objective_alpha, tail_weights
 
 OUT = Path("docs/references")
 REFERENCES = Path("results/reference")
@@ -75,11 +75,10 @@ def reference_folder(env: str, alpha: float, resolution: int, lam: float) -> Pat
 
 
 def solved_alpha(env: str, alpha: float) -> float:
-    """The alpha whose reference answers ``alpha`` on ``env``: itself, or the posterior's
-    ``worst_case_alpha`` when it is at least that (from there on CVaR is the worst
-    hypothesis's return: one objective, one reference)."""
+    """The alpha whose reference answers ``alpha`` on ``env``: the posterior's
+    ``broil.risk.same_objective_alpha`` (one objective, one reference)."""
     posterior = (CARTPOLE if env.startswith("CartPole") else POINTBOT).posterior
-    return min(float(alpha), worst_case_alpha(posterior.probs))
+    return same_objective_alpha(alpha, posterior.probs)
 
 
 def references(env: str, settings, resolution: int, episodes: int) -> dict:

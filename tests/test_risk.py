@@ -11,6 +11,7 @@ from broil.risk import (
     broil_objective,
     broil_weights,
     cvar,
+    same_objective_alpha,
     summary,
     tail_weights,
     var,
@@ -241,3 +242,15 @@ def test_summary_by_hand_and_against_the_single_measures():
     np.testing.assert_allclose(out["cvar"], cvar(batch, p, 0.9))
     np.testing.assert_allclose(out["var"], var(batch, p, 0.9))
     np.testing.assert_allclose(out["objective"], broil_objective(batch, p, 0.9, 0.3))
+
+
+def test_same_objective_alpha_by_hand():
+    """Below the worst-case alpha an alpha is its own; from it on, the worst-case alpha;
+    where they differ the CVaRs agree on any values."""
+    probs = [0.5, 0.3, 0.2]  # worst-case alpha 0.8
+    assert same_objective_alpha(0.5, probs) == 0.5
+    assert same_objective_alpha(0.95, probs) == pytest.approx(0.8)
+    for values in ([3.0, 1.0, 2.0], [-4.0, 7.0, 0.5]):
+        assert cvar(values, probs, 0.95) == pytest.approx(cvar(values, probs, 0.8))
+    with pytest.raises(ValueError, match="alpha"):
+        same_objective_alpha(1.0, probs)
