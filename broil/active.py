@@ -256,6 +256,19 @@ class ActiveBrex:
         self.save()
         return range(start, start + len(new))
 
+    def set_features(self, features) -> None:
+        """Replace every trajectory's features (an encoder refitted on the new ones): a
+        finite (n, k) array of the run's n rows. The last chains are dropped (their draws
+        are weights over the old features), so the next ``posterior`` starts afresh.
+        ``ValueError`` when the array does not fit."""
+        features = as_finite_array(features, "features", ndim=2)
+        if len(features) != len(self.features):
+            raise ValueError(f"features must have one row per trajectory "
+                             f"({len(self.features)}), got {len(features)}")
+        self.features = features
+        self.save()
+        (Path(self.folder) / "chains.npz").unlink(missing_ok=True)
+
     def round(self, oracle, acquisition: str = "information_gain", batch: int = 10,
               candidates=None, seed: int = 0, beta: float | None = None,
               draws=None) -> list[dict]:

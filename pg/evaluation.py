@@ -81,7 +81,8 @@ def run_episodes(actor, env: gym.Env, episodes: int, seed: int = 12345, gamma: f
     record_info : tuple of str
         Keys of ``info`` to keep, at the reset and after every step.
     record_steps : bool
-        Keep each step's features and true reward (what a segment of the episode sums).
+        Keep each step's features, true reward, observation and action (what a segment of
+        the episode sums, and what an encoder refitted on it reads).
 
     Returns
     -------
@@ -90,7 +91,8 @@ def run_episodes(actor, env: gym.Env, episodes: int, seed: int = 12345, gamma: f
         ``discounted_features`` (k,) the ``gamma``-discounted feature sums, ``length``;
         ``observations`` (T, obs_dim) with ``record_obs``; for each key of
         ``record_info``, its values (T + 1); with ``record_steps``, ``step_features``
-        (T, k) and ``step_true_rewards`` (T,).
+        (T, k), ``step_true_rewards`` (T,), ``step_observations`` (T + 1, obs_dim) (the
+        reset's and every step's) and ``step_actions`` (T, act_dim) (as taken, clipped).
 
     Raises
     ------
@@ -108,7 +110,7 @@ def run_episodes(actor, env: gym.Env, episodes: int, seed: int = 12345, gamma: f
             recorded = {key: [info[key]] for key in record_info}
             features, discounted, discount = 0.0, 0.0, 1.0
             true_return, length, observations, done = 0.0, 0, [], False
-            step_features, step_rewards = [], []
+            step_features, step_rewards, step_obs, step_actions = [], [], [obs], []
             while not done:
                 dist = actor.distribution(torch.as_tensor(obs, dtype=torch.float32))
                 act = _action(actor, dist, deterministic)
@@ -125,6 +127,8 @@ def run_episodes(actor, env: gym.Env, episodes: int, seed: int = 12345, gamma: f
                 if record_steps:
                     step_features.append(info["features"])
                     step_rewards.append(info["true_reward"])
+                    step_obs.append(obs)
+                    step_actions.append(act)
                 for key in record_info:
                     recorded[key].append(info[key])
                 done = terminated or truncated
@@ -135,6 +139,10 @@ def run_episodes(actor, env: gym.Env, episodes: int, seed: int = 12345, gamma: f
             if record_steps:
                 episode["step_features"] = np.asarray(step_features, dtype=float)
                 episode["step_true_rewards"] = np.asarray(step_rewards, dtype=float)
+                episode["step_observations"] = np.asarray(step_obs, dtype=float).reshape(
+                    length + 1, -1)
+                episode["step_actions"] = np.asarray(step_actions, dtype=float).reshape(
+                    length, -1)
             out.append(episode | {key: np.asarray(v) for key, v in recorded.items()})
     return out
 
@@ -188,7 +196,8 @@ def run_policy(path, episodes: int = 20, seed: int = 12345, spec: PosteriorSpec 
     threads : int or None
         Torch threads (``pg.threads``; None: as set).
     record_steps : bool
-        Keep each step's features and true reward, as ``run_episodes``.
+        Keep each step's features, true reward, observation and action, as
+        ``run_episodes``.
 
     Returns
     -------

@@ -126,6 +126,23 @@ def test_a_killed_run_resumes_without_asking_a_query_twice(tmp_path):
     assert saved["asked"] == again.asked
 
 
+def test_new_features_drop_the_chains_and_must_fit(tmp_path):
+    """A refitted encoder's features replace the old ones; the chains, draws over the old
+    features, are dropped, so the next posterior starts afresh (and is over the new k)."""
+    features, _ = _linear_problem(2, n=5)
+    sampler = {"n_steps": 300, "burn_in": 50, "thin": 5, "chains": 2}
+    run = active.ActiveBrex.open(tmp_path, features, [(0, 1), (2, 3)], sampler=sampler)
+    run.posterior()
+    assert (tmp_path / "chains.npz").exists()
+    with pytest.raises(ValueError, match="one row per trajectory"):
+        run.set_features(np.ones((4, 3)))
+    refit = np.random.default_rng(1).normal(size=(5, 3))
+    run.set_features(refit)
+    assert not (tmp_path / "chains.npz").exists()
+    np.testing.assert_array_equal(active.ActiveBrex.open(tmp_path).features, refit)
+    assert run.posterior().samples.shape[1] == 3
+
+
 def test_a_person_answers_through_a_file(tmp_path):
     oracle = active.FileOracle(tmp_path / "answers.json")
     with pytest.raises(LookupError, match='"0-3": 1'):

@@ -269,6 +269,24 @@ def test_quick_halfcheetah_pipeline_writes_everything_and_reuses_it(tmp_path, ca
     assert main(args + ["--active"]) == 0
     assert "[active] reused" in capsys.readouterr().out
 
+    # --refit-every 1: the encoder is refitted before rounds 1 and 2, on the segments and
+    # the answers, and every trajectory's features are the last encoder's
+    from broil.app.active_learned import _SegmentStore, feature_sums
+
+    assert main(args + ["--active", "--refit-every", "1"]) == 0
+    assert capsys.readouterr().out.count("refitting the encoder") == 2
+    folder = tmp_path / "active"
+    learned = (tmp_path / "learned" / "encoder.npz").read_bytes()
+    assert (folder / "round0" / "encoder.npz").read_bytes() == learned
+    assert all((folder / f"round{r}" / "encoder.npz").read_bytes() != learned for r in (1, 2))
+    state = json.loads((folder / "active.json").read_text())
+    refit = load_features(folder / "round2" / "encoder.npz")
+    demos = Demonstrations.load(tmp_path / "demos.npz")
+    seg_obs, _ = _SegmentStore(folder).in_order(state["labels"])
+    np.testing.assert_allclose(np.array(state["features"]), np.vstack(
+        [refit.trajectory_features(demos), feature_sums(refit, seg_obs[:, 1:])]), atol=1e-9)
+    assert "The encoder is refitted before rounds 1, 2" in (tmp_path / "report.md").read_text()
+
 
 def test_a_segment_sums_its_steps_and_an_episode_its_segments():
     from broil.app.active_learned import segments
@@ -278,6 +296,49 @@ def test_a_segment_sums_its_steps_and_an_episode_its_segments():
     features, returns = segments(steps, rewards, 3)  # two whole segments; step 7 dropped
     assert features.tolist() == [[0 + 2 + 4, 1 + 3 + 5], [6 + 8 + 10, 7 + 9 + 11]]
     assert returns.tolist() == [6.0, 15.0]
+
+
+def test_a_segment_keeps_the_observation_before_its_first_step():
+    from broil.app.active_learned import segment_transitions
+
+    obs = np.arange(16.0).reshape(8, 2)  # 7 steps: observations 0..7
+    actions = np.arange(7.0)[:, None] * 10
+    seg_obs, seg_act = segment_transitions(obs, actions, 3)  # steps 0-2 and 3-5
+    assert seg_obs[:, :, 0].tolist() == [[0, 2, 4, 6], [6, 8, 10, 12]]
+    assert seg_act[:, :, 0].tolist() == [[0, 10, 20], [30, 40, 50]]
+
+
+def test_a_refitted_encoder_learns_the_ranking_the_answers_give():
+    """The demonstrations are ranked by observation coordinate 0; the segments, all at
+    coordinate 0 = 0, by coordinate 1 (which the demonstrations never rank by). The
+    encoder refitted on both ranks the segments as their answers do and keeps the
+    demonstrations' order."""
+    from broil.app.active_learned import feature_sums, refit_encoder
+
+    rng = np.random.default_rng(0)
+
+    def trajectory(x0, x1, steps=20):
+        return np.column_stack([x0 + 0.1 * rng.normal(size=steps + 1),
+                                x1 + 0.1 * rng.normal(size=steps + 1)])
+
+    levels = np.linspace(-1, 1, 6)
+    demo_obs = [trajectory(v, 0.3 * rng.normal()) for v in levels]
+    demos = Demonstrations(demo_obs, [rng.normal(size=(20, 1)) for _ in levels], levels,
+                           levels, [(i, j) for i in range(6) for j in range(i + 1, 6)])
+    seg_obs = np.stack([trajectory(0.0, v) for v in levels])
+    seg_act = rng.normal(size=(6, 20, 1))
+    prefs = [tuple(p) for p in demos.preferences] + [
+        (6 + i, 6 + j) for i in range(6) for j in range(i + 1, 6)]
+    refit = refit_encoder(demos, seg_obs, seg_act, prefs,
+                          FeatureConfig(k=4, hidden=(16,), steps=400, seed=0))
+    reward = refit.ranking_weights
+    segments = feature_sums(refit, seg_obs[:, 1:]) @ reward
+    assert (np.diff(segments) > 0).all(), segments
+    assert (np.diff(refit.trajectory_features(demos) @ reward) > 0).all()
+    # the sums are the encoder's own trajectory features of the same states
+    as_demos = Demonstrations(list(seg_obs), list(seg_act), levels, levels, [(0, 1)])
+    np.testing.assert_allclose(feature_sums(refit, seg_obs[:, 1:]),
+                               refit.trajectory_features(as_demos))
 
 
 def test_pipeline_flags_of_the_other_env_are_refused(capsys):

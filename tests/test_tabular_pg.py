@@ -168,11 +168,21 @@ def test_roll_outs_are_reproducible_from_the_seed():
         np.testing.assert_array_equal(a["features"], b["features"])
     assert any(not np.array_equal(a["features"], b["features"])
                for a, b in zip(first, other, strict=True))
-    steps = run_episodes(uniform, gym_env, 5, seed=3, record_steps=True)
-    for a, b in zip(first, steps, strict=True):  # the same episodes, their steps kept
+    steps = run_episodes(uniform, gym_env, 5, seed=3, record_steps=True, record_obs=True)
+    for i, (a, b) in enumerate(zip(first, steps, strict=True)):  # the same, steps kept
         assert b["step_features"].shape == (a["length"], env.mdp.k)
         np.testing.assert_allclose(b["step_features"].sum(axis=0), a["features"])
         assert b["step_true_rewards"].sum() == pytest.approx(a["true_return"])
+        # the reset's observation, then each step's; one action a step
+        reset_obs, _ = gym_env.reset(seed=3 + i)
+        np.testing.assert_array_equal(b["step_observations"][0], np.ravel(reset_obs))
+        np.testing.assert_array_equal(b["step_observations"][1:],
+                                      b["observations"].reshape(a["length"], -1))
+        assert b["step_actions"].shape == (a["length"], 1)
+        # each step's features are the MDP's phi of the (state left, action taken)
+        states = b["step_observations"][:-1].argmax(axis=1)
+        actions = b["step_actions"][:, 0].astype(int)
+        np.testing.assert_allclose(b["step_features"], env.mdp.features[states, actions])
 
 
 @pytest.mark.slow

@@ -178,7 +178,7 @@ def run_learned_pipeline(out="results/pipeline-halfcheetah",
         spec = learned_spec(stages.out / "learned")
         stages.run("pg", _pg_stage, spec)
         if config.active:
-            stages.run("active", _active_stage, encoder, trajectories)
+            stages.run("active", _active_stage, trajectories)
         summary = _summary(stages, trajectories, _members(encoder))
         stages.run_always("report", _report_stage, summary)
         log(f"wrote {stages.out / 'report.md'}")
@@ -422,7 +422,7 @@ def _pg_stage(stages: Stages, spec: PosteriorSpec) -> None:
     write_json(out / "pg_summary.json", rows)
 
 
-def _active_stage(stages: Stages, encoder, trajectories: TrajectorySets) -> None:
+def _active_stage(stages: Stages, trajectories: TrajectorySets) -> None:
     """6. Active B-REX rounds on the BROIL-PPO policies' own segments
     (``broil.app.active_learned``); a killed run resumes in ``active/`` (kept only if the
     same settings made it; more --queries continue it)."""
@@ -431,9 +431,7 @@ def _active_stage(stages: Stages, encoder, trajectories: TrajectorySets) -> None
                f"{config.acquisition}; {config.round_epochs} BROIL-PPO epochs a round")
     stages.keep_run_directory(stages.out / "active", config.stage_settings("active"),
                               extendable=("queries",))
-    train = trajectories.train
-    run_active(stages.out, config, encoder.trajectory_features(train), train.true_returns,
-               train.preferences, log=stages.log)
+    run_active(stages.out, config, trajectories.train, log=stages.log)
 
 
 def _summary(stages: Stages, trajectories: TrajectorySets, members: list) -> dict:
@@ -509,6 +507,10 @@ def _active_section(c: dict, rows: list[dict]) -> list[str]:
         f"true return. Each round continues BROIL-PPO for {c['round_epochs']} epochs "
         f"under the updated posterior (B-REX confidence {c['active_beta']:g}, "
         f"{c['active_brex_steps']:,} steps x {c['brex_chains']} chains, warm-started). "
+        + ("The encoder stays fixed. " if not c.get("refit_every") else
+           f"The encoder is refitted before rounds {c['refit_every']}, "
+           f"{2 * c['refit_every']}, ... on the demonstrations, every segment so far and "
+           "every answer, and the chains start afresh. ") +
         "Mass: the posterior probability that the BROIL-PPO stage's lam "
         f"{min(lams):g} policy beats the anchor.", "",
         "| queries | mass on the hack | " + " | ".join(f"true return, lam {lam:g}"

@@ -141,7 +141,8 @@ LEARNED_STAGE_SETTINGS = {"policies": ("env", "seed", "anchor_epochs", "snapshot
                   "pg": ("alpha", "lams", "pg_epochs", "eval_episodes"),
                   "active": ("active", "queries", "queries_per_round", "acquisition",
                              "rollouts", "segment_steps", "round_epochs", "active_beta",
-                             "active_brex_steps", "oracle_rationality", "oracle_mistakes"),
+                             "active_brex_steps", "oracle_rationality", "oracle_mistakes",
+                             "refit_every"),
                   "report": ()}
 #: the environments this pipeline knows (its features of running backwards need
 #: ``x_velocity`` and ``reward_ctrl`` in ``info``)
@@ -233,6 +234,9 @@ class LearnedPipelineConfig:
     """the synthetic oracle's Boltzmann confidence (active; none: always the better one)"""
     oracle_mistakes: float = 0.0
     """probability that the synthetic oracle flips an answer (active)"""
+    refit_every: int = 0
+    """refit the encoder every this many rounds (0: never) on the demonstrations, every
+    segment so far and every answer, and restart the chains (active)"""
 
     def __post_init__(self):
         if self.env not in LEARNED_ENVS:
@@ -244,6 +248,7 @@ class LearnedPipelineConfig:
                      "pg_epochs", "eval_episodes"):
             setattr(self, name, check_int(getattr(self, name), name, minimum=1))
         self.seed = check_int(self.seed, "seed", minimum=0)
+        self.refit_every = check_int(self.refit_every, "refit_every", minimum=0)
         self.checkpoint_episodes = check_int(self.checkpoint_episodes, "checkpoint_episodes",
                                              minimum=0)
         epochs = [check_int(e, "snapshot_epochs", minimum=1) for e in self.snapshot_epochs]
