@@ -22,9 +22,9 @@ ROOT = Path("results/pointbot")
 #: the full runs' budget per algorithm, in epochs of 4,000 steps (the paper gives none for
 #: PointBot): at 60, PPO's runs were still improving their objective and 1-5% of the
 #: range from the reference; at 150 the gaps halve and each seed keeps its route at the
-#: risk-averse lams (docs/pg-vs-references.md). VPG keeps 60: a longer VPG budget is not
-#: measured yet.
-EPOCHS = {"ppo": 150, "vpg": 60}
+#: risk-averse lams (docs/pg-vs-references.md). VPG too: at 60 epochs Figures 10 and 11's
+#: runs were within 2% of the reference at 8 and 4 of 30 settings, at 150 at 17 and 15.
+EPOCHS = {"ppo": 150, "vpg": 150}
 
 
 def settings(quick: bool, algo: str) -> dict:
