@@ -207,13 +207,10 @@ def run_active(out: Path, config, demos: Demonstrations, log=print) -> list:
             store.put("anchor", seg_obs, seg_act)
         run.add_trajectories(feats, true[:, None], "anchor")
     previous = {lam: Path(out) / "pg" / f"lam{lam:g}" for lam in config.lams}
-    encoder_path = learned / LEARNED_ENCODER
     while True:
         r = run.rounds
         reward_dir = folder / f"round{r}"
         reward_dir.mkdir(parents=True, exist_ok=True)
-        if r > 0:
-            encoder_path = folder / f"round{r - 1}" / LEARNED_ENCODER
         if not (reward_dir / LEARNED_ENCODER).exists():
             if config.refit_every and r > 0 and r % config.refit_every == 0:
                 log(f"[active] round {r}: refitting the encoder on {demos.n} demonstrations, "
@@ -226,8 +223,9 @@ def run_active(out: Path, config, demos: Demonstrations, log=print) -> list:
                 run.set_features(np.vstack([refit.trajectory_features(demos),
                                             feature_sums(refit, seg_obs[:, 1:])]))
                 refit.save(reward_dir / LEARNED_ENCODER)
-            else:
-                shutil.copy2(encoder_path, reward_dir / LEARNED_ENCODER)
+            else:  # the last round's encoder (the learned one before the first round)
+                shutil.copy2((folder / f"round{r - 1}" if r else learned) / LEARNED_ENCODER,
+                             reward_dir / LEARNED_ENCODER)
         encoder = load_features(reward_dir / LEARNED_ENCODER)
         result = run.posterior(config.seed)
         posterior = thinned(result, config.posterior_size)
