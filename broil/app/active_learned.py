@@ -24,7 +24,7 @@ trained afresh (``broil.learned.train_features``, the pipeline's settings) on th
 demonstrations and every segment so far, ranked by the demonstrations' preferences and
 every answer, so its features can tell apart the states the learner reaches that the
 demonstrations never showed (the hack's); every trajectory's features are then recomputed
-(from the segments' observations, kept in ``segments.npz``) and the chains start afresh.
+(from the segments' observations, kept in ``segments/``) and the chains start afresh.
 
 Each round's row (``rounds.json``): the queries so far, every lam's true return, and the
 posterior mass that rates the BROIL-PPO stage's lam = 0 policy (the hack, when it hacks)
@@ -50,7 +50,7 @@ from broil.posterior import RewardPosterior
 from pg.evaluation import run_policy
 from pg.trainer import train_batch
 
-ROUNDS, FIGURE, SEGMENTS = "rounds.json", "active.png", "segments.npz"
+ROUNDS, FIGURE, SEGMENTS = "rounds.json", "active.png", "segments"
 #: what the stage keeps of the run's folder for its marker
 OUTPUTS = ("active.json", "chains.npz", ROUNDS, FIGURE)
 
@@ -120,44 +120,39 @@ def refit_encoder(demos: Demonstrations, segment_observations, segment_actions,
 
 
 class _SegmentStore:
-    """The segments' observations (n, L + 1, d) and actions (n, L, a), each with the label
-    of the policy it came from (``folder/segments.npz``, saved atomically at each
-    ``put``), for refitting the encoder."""
+    """The segments' observations (n, L + 1, d) and actions (n, L, a) of each policy's
+    roll-outs, by its label: one ``.npz`` a label in ``folder/segments/``, written
+    atomically once, for refitting the encoder."""
 
     def __init__(self, folder: Path):
-        self.path = Path(folder) / SEGMENTS
-        self.labels, self.observations, self.actions = np.array([], dtype=str), None, None
-        if self.path.exists():
-            with reading(self.path, "active segments (.npz)"):
-                saved = read_npz(self.path, ("labels", "observations", "actions"))
-            self.labels = saved["labels"]
-            self.observations, self.actions = saved["observations"], saved["actions"]
+        self.folder = Path(folder) / SEGMENTS
+
+    def _path(self, label: str) -> Path:
+        return self.folder / f"{label.replace(' ', '_')}.npz"
 
     def put(self, label: str, observations: np.ndarray, actions: np.ndarray) -> None:
         """Keep ``label``'s segments (replacing any it had)."""
-        keep = self.labels != label
-        if self.observations is None:
-            self.observations, self.actions = observations[:0], actions[:0]
-        self.labels = np.r_[self.labels[keep], np.full(len(observations), label)]
-        self.observations = np.concatenate([self.observations[keep], observations])
-        self.actions = np.concatenate([self.actions[keep], actions])
-        save_npz(self.path, labels=self.labels, observations=self.observations,
-                 actions=self.actions)
+        save_npz(self._path(label), observations=observations, actions=actions)
 
     def in_order(self, labels: list[str]):
         """Every stored segment in the order of ``labels`` (one per trajectory of the run;
         "demo" ones have none): (observations, actions); ``ValueError`` when a label's
         segments are missing or are not as many as it names."""
         kept = [x for x in labels if x != "demo"]
-        rows = []
+        observations, actions = [], []
         for label in dict.fromkeys(kept):
-            mine = np.flatnonzero(self.labels == label)
-            if len(mine) != kept.count(label):
-                raise ValueError(f"{self.path} holds {len(mine)} segments of {label!r}, the "
-                                 f"run {kept.count(label)}: remove the active folder to "
-                                 "start the rounds afresh")
-            rows += mine.tolist()
-        return self.observations[rows], self.actions[rows]
+            path = self._path(label)
+            saved = {}
+            if path.exists():
+                with reading(path, "active segments (.npz)"):
+                    saved = read_npz(path, ("observations", "actions"))
+            if len(saved.get("observations", ())) != kept.count(label):
+                raise ValueError(f"{self.folder} holds {len(saved.get('observations', ()))} "
+                                 f"segments of {label!r}, the run {kept.count(label)}: remove "
+                                 "the active folder to start the rounds afresh")
+            observations.append(saved["observations"])
+            actions.append(saved["actions"])
+        return np.concatenate(observations), np.concatenate(actions)
 
 
 def thinned(result, size: int) -> RewardPosterior:
