@@ -164,3 +164,24 @@ def monte_carlo_summary(feature_sums, posterior: RewardPosterior, alpha, lam) ->
         sd = float(np.std(per_episode @ c, ddof=1))
         out[f"{name}_half_width"] = Z_95 * sd / np.sqrt(sums.shape[0])
     return out | {"returns": psi, "episodes": int(sums.shape[0])}
+
+
+def best_of_sweep(expected_returns, risks, lams) -> np.ndarray:
+    """For each lam of ``lams`` (n_lam,), the index of the policy, of ``n`` with
+    ``expected_returns`` and ``risks`` (n,) (say the runs of one lam sweep, each with its
+    posterior mean and risk term, CVaR or entropic risk, measured once), whose BROIL
+    objective ``lam * E + (1 - lam) * risk`` at that lam is the largest: neither term
+    depends on lam, so every policy of a sweep has an objective at every lam of it, and a
+    run that stopped at a worse local optimum than another lam's run is replaced by that
+    one. Ties go to the lower index. Returns (n_lam,) int. ``ValueError`` for no policies,
+    lengths that differ, a value that is not finite or a lam outside [0, 1]."""
+    expected = np.asarray(expected_returns, float).ravel()
+    risk = np.asarray(risks, float).ravel()
+    if expected.size == 0 or expected.shape != risk.shape:
+        raise ValueError(f"expected_returns and risks must be one value per policy, got "
+                         f"{expected.size} and {risk.size}")
+    if not (np.all(np.isfinite(expected)) and np.all(np.isfinite(risk))):
+        raise ValueError("expected_returns and risks must be finite")
+    lams = np.array([check_lam(x) for x in np.ravel(lams)], float)
+    objectives = risk_measures.broil_mixture(expected[None, :], risk[None, :], lams[:, None])
+    return np.argmax(objectives, axis=1)

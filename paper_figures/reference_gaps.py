@@ -60,8 +60,13 @@ POINTBOT_TAGS = {"PointBot-v0": "handcrafted", "PointBotTwoObstacles-v0": "two-o
 DEFAULT_EPISODES, EPISODES = 4000, {1: 27000}
 #: the relative gap the issue asks general PPO to reach
 TARGET = 0.02
-#: Monte Carlo seeds: the reference's check, the scores of runs and baseline
-CHECK_SEED, SCORE_SEED = 0, 12345
+#: the 95% half width every scored policy (reference or run) is taken to, as a share of
+#: its setting's reference - uniform range: a policy whose first ``episodes`` leave it
+#: wider is scored afresh with as many more as the half width says (``precise_episodes``)
+PRECISION, PRECISION_MARGIN, MAX_EPISODES = 0.005, 1.2, 200_000
+#: Monte Carlo seeds: the reference's check, the scores of runs and baseline, and the
+#: episodes on which a lam sweep chooses its policies (apart from those that score them)
+CHECK_SEED, SCORE_SEED, SELECT_SEED = 0, 12345, 777
 PATHS_KEPT = 3
 #: a kept path keeps every PATH_STRIDE-th position (and the last), to the unit, and at
 #: most about PATH_POINTS of them (a wandering policy's path is long): a picture
@@ -150,37 +155,70 @@ def decode_path(text: str) -> np.ndarray:
     return np.array([[float(v) for v in point.split(",")] for point in text.split()])
 
 
+def precise_episodes(half_width: float, scale: float, episodes: int) -> int:
+    """The episodes that take a Monte Carlo estimate whose 95% half width is
+    ``half_width`` after ``episodes`` to ``PRECISION * scale`` (half widths shrink as one
+    over the root of the episodes; ``PRECISION_MARGIN`` more, at most ``MAX_EPISODES``);
+    ``episodes`` itself where it is precise enough."""
+    if half_width <= PRECISION * abs(scale):
+        return episodes
+    ratio = half_width / max(PRECISION * abs(scale), 1e-12)
+    return min(MAX_EPISODES, max(episodes + 1,
+                                 math.ceil(episodes * ratio ** 2 * PRECISION_MARGIN)))
+
+
 def score_reference(folder: Path, episodes: int, obstacles) -> dict:
-    """The reference policy's Monte Carlo objective (its own check, ``CHECK_SEED``), the
-    chain's exact objective, the uniform baseline's objective and (PointBot, where
-    ``obstacles`` is not None) the routes."""
+    """The reference policy's Monte Carlo objective (its own check, ``CHECK_SEED``, with
+    ``episodes`` or as many more as ``PRECISION`` asks), the chain's exact objective, the
+    uniform baseline's objective and (PointBot, where ``obstacles`` is not None) the
+    routes."""
     from lp.reference import Reference
 
     ref = Reference.load(folder)
-    routes = None if obstacles is None else geo.Routes(obstacles, keep=PATHS_KEPT)
-    check = ref.check(episodes=episodes, seed=CHECK_SEED, observe=routes)
     base = uniform_gap(ref, episodes=episodes, seed=SCORE_SEED)
+    n = episodes
+    while True:
+        routes = None if obstacles is None else geo.Routes(obstacles, keep=PATHS_KEPT)
+        check = ref.check(episodes=n, seed=CHECK_SEED, observe=routes)
+        more = precise_episodes(check["mc_half_width"],
+                                check["mc_objective"] - base["objective"], n)
+        if more <= n or n >= MAX_EPISODES:
+            break
+        n = more
     return {"alpha": ref.alpha, "lam": ref.lam, "states": ref.states,
             "chain_objective": ref.objective, "objective": check["mc_objective"],
-            "half_width": check["mc_half_width"],
+            "half_width": check["mc_half_width"], "episodes": n,
             "expected_return": check["mc_expected_return"], "cvar": check["mc_cvar"],
             "uniform_objective": base["objective"],
-            "uniform_half_width": base["objective_half_width"]} | _routes(routes, episodes)
+            "uniform_half_width": base["objective_half_width"]} | _routes(routes, n)
 
 
 def score_run(run: Path, folder: Path, ref_row: dict, episodes: int, obstacles) -> dict:
-    """A trained run scored against its reference: objective with its 95% interval, gap
-    and relative gap (with the interval of both Monte Carlo estimates), routes."""
-    routes = None if obstacles is None else geo.Routes(obstacles, keep=PATHS_KEPT)
-    gap = run_gap(run, folder, episodes=episodes, seed=SCORE_SEED, observe=routes)
+    """A trained run scored against its reference (``SCORE_SEED``, with ``episodes`` or
+    as many more as ``PRECISION`` asks): objective with its 95% interval, gap and relative
+    gap (``relative_gaps``), routes."""
+    n = episodes
+    while True:
+        routes = None if obstacles is None else geo.Routes(obstacles, keep=PATHS_KEPT)
+        gap = run_gap(run, folder, episodes=n, seed=SCORE_SEED, observe=routes)
+        more = precise_episodes(gap["objective_half_width"],
+                                ref_row["objective"] - ref_row["uniform_objective"], n)
+        if more <= n or n >= MAX_EPISODES:
+            break
+        n = more
+    row = {"objective": gap["objective"], "half_width": gap["objective_half_width"],
+           "episodes": n, "expected_return": gap["expected_return"], "cvar": gap["cvar"]}
+    return relative_gaps(row, ref_row) | _routes(routes, n)
+
+
+def relative_gaps(row: dict, ref_row: dict) -> dict:
+    """``row`` (a scored policy) with its gap to the reference of ``ref_row``, the relative
+    gap and that one's 95% half width (of both Monte Carlo estimates)."""
     best, base = ref_row["objective"], ref_row["uniform_objective"]
-    half = math.hypot(gap["objective_half_width"], ref_row["half_width"])
-    return {"objective": gap["objective"], "half_width": gap["objective_half_width"],
-            "expected_return": gap["expected_return"], "cvar": gap["cvar"],
-            "gap": best - gap["objective"],
-            "relative_gap": relative_gap(best, base, gap["objective"]),
-            "relative_gap_half_width": half / max(best - base, 1e-12)} | _routes(routes,
-                                                                                 episodes)
+    half = math.hypot(row["half_width"], ref_row["half_width"])
+    return row | {"gap": best - row["objective"],
+                  "relative_gap": relative_gap(best, base, row["objective"]),
+                  "relative_gap_half_width": half / max(best - base, 1e-12)}
 
 
 def run(figure: int, seeds, resolution: int, episodes: int, train_missing: bool = True) -> Path:
@@ -200,8 +238,12 @@ def run(figure: int, seeds, resolution: int, episodes: int, train_missing: bool 
         if result["runs"]:  # scores of runs with another budget: the references still hold
             print(f"{path} scored runs of {result.get('epochs', 'another number of')} "
                   f"epochs: scoring the {epochs}-epoch runs afresh", flush=True)
-        result["epochs"], result["runs"] = epochs, []
+        result["epochs"], result["runs"], result["sweep"] = epochs, [], []
     folders = references(env, settings, resolution, episodes)
+    # rows scored before PRECISION was asked of every policy, wider than it: afresh
+    result["references"] = [r for r in result["references"] if "episodes" in r
+                            or r["half_width"] <= PRECISION * (r["objective"]
+                                                               - r["uniform_objective"])]
     done = {(r["alpha"], r["lam"]) for r in result["references"]}
     for setting in settings:
         if setting not in done:
@@ -214,10 +256,14 @@ def run(figure: int, seeds, resolution: int, episodes: int, train_missing: bool 
             write_json(path, result)
             r = result["references"][-1]
             print(f"reference alpha {r['alpha']:g} lam {r['lam']:g}: {r['objective']:.2f} "
-                  f"+- {r['half_width']:.2f} ({r.get('route', '-')}), uniform "
+                  f"+- {r['half_width']:.2f} ({r.get('route', '-')}, "
+                  f"{r.get('episodes', episodes):,} episodes), uniform "
                   f"{r['uniform_objective']:.1f}", flush=True)
     runs = train(env, algo, settings, seeds, train_missing)
     ref_rows = {(r["alpha"], r["lam"]): r for r in result["references"]}
+    scale = {key: r["objective"] - r["uniform_objective"] for key, r in ref_rows.items()}
+    result["runs"] = [r for r in result["runs"] if "episodes" in r or r["half_width"]
+                      <= PRECISION * scale[(r["alpha"], r["lam"])]]
     done = {(r["alpha"], r["lam"], r["seed"]) for r in result["runs"]}
     scored = {(runs[(r["alpha"], r["lam"], r["seed"])], folders[(r["alpha"], r["lam"])]): r
               for r in result["runs"] if (r["alpha"], r["lam"], r["seed"]) in runs}
@@ -235,7 +281,8 @@ def run(figure: int, seeds, resolution: int, episodes: int, train_missing: bool 
         write_json(path, result)
         print(f"{algo} alpha {alpha:g} lam {lam:g} seed {seed}: {row['objective']:.2f} +- "
               f"{row['half_width']:.2f}, relative gap {row['relative_gap']:.4f} "
-              f"({row.get('route', '-')})", flush=True)
+              f"({row.get('route', '-')}, {row.get('episodes', episodes):,} episodes)",
+              flush=True)
     greedy = {}  # (run, reference folder): the mean action's score, once per pair
     for row in result["runs"]:
         pair = (runs[(row["alpha"], row["lam"], row["seed"])],
@@ -246,13 +293,76 @@ def run(figure: int, seeds, resolution: int, episodes: int, train_missing: bool 
         if pair not in greedy:
             # the same network acting by its mean (or most likely) action: how much of the
             # gap is the policy's own noise rather than its route
-            score = run_gap(*pair, episodes=episodes, seed=SCORE_SEED, deterministic=True)
+            score = run_gap(*pair, episodes=row.get("episodes", episodes), seed=SCORE_SEED,
+                            deterministic=True)
             greedy[pair] = {"mean_action_objective": score["objective"],
                             "mean_action_half_width": score["objective_half_width"]}
         row["mean_action_objective"] = greedy[pair]["mean_action_objective"]
         row["mean_action_half_width"] = greedy[pair]["mean_action_half_width"]
         write_json(path, result)
+    best_of_seed_sweeps(result, runs, folders, ref_rows, episodes, obstacles, path)
+    # every gap against the reference rows as they are now (a reference scored afresh)
+    for row in result["runs"] + result["sweep"]:
+        row.update(relative_gaps(row, ref_rows[(row["alpha"], row["lam"])]))
+    write_json(path, result)
     return path
+
+
+def best_of_seed_sweeps(result, runs, folders, ref_rows, episodes, obstacles, path):
+    """``result["sweep"]``: at each (alpha, lam, seed) the best policy of that seed's lam
+    sweep at alpha (``broil.evaluation.best_of_sweep``), chosen by every run's E and CVaR
+    measured on episodes of its own (``SELECT_SEED``; no reference, and not the episodes
+    that score it), then scored at lam as a run is (``score_run``). Resumable."""
+    from broil.evaluation import best_of_sweep
+
+    measured = {}  # (run, alpha's folder): (E, CVaR), once per pair
+    for row in result["runs"]:
+        setting = (row["alpha"], row["lam"])
+        pair = (runs[setting + (row["seed"],)], folders[setting].parent)
+        if "select_expected_return" in row:
+            measured.setdefault(pair, (row["select_expected_return"], row["select_cvar"]))
+            continue
+        if pair not in measured:
+            gap = run_gap(pair[0], folders[setting], episodes=episodes, seed=SELECT_SEED)
+            measured[pair] = (gap["expected_return"], gap["cvar"])
+        row["select_expected_return"], row["select_cvar"] = measured[pair]
+        write_json(path, result)
+    result.setdefault("sweep", [])
+    kept = {(r["alpha"], r["lam"], r["seed"]): r for r in result["sweep"]}
+    scored = {(runs[(r["alpha"], r["chosen_lam"], r["seed"])],
+               folders[(r["alpha"], r["lam"])]): r for r in result["sweep"]}
+    groups: dict = {}
+    for row in result["runs"]:
+        groups.setdefault((row["alpha"], row["seed"]), []).append(row)
+    for (alpha, seed), group in sorted(groups.items()):
+        group = sorted(group, key=lambda r: r["lam"])
+        picks = best_of_sweep([r["select_expected_return"] for r in group],
+                              [r["select_cvar"] for r in group], [r["lam"] for r in group])
+        for target, pick in zip(group, picks, strict=True):
+            chosen, key = group[pick], (alpha, target["lam"], seed)
+            if chosen is not target and kept.get(key, {}).get("chosen_lam") == chosen["lam"]:
+                continue
+            pair = (runs[(alpha, chosen["lam"], seed)], folders[(alpha, target["lam"])])
+            if chosen is target:
+                scores = target
+            else:
+                scores = scored.get(pair) or score_run(*pair, ref_rows[(alpha, target["lam"])],
+                                                       episodes, obstacles)
+            fields = ("objective", "half_width", "episodes", "expected_return", "cvar",
+                      "route", "routes", "paths")
+            row = {"alpha": alpha, "lam": target["lam"], "seed": seed,
+                   "chosen_lam": chosen["lam"]} | {k: scores[k] for k in fields
+                                                   if k in scores}
+            row = relative_gaps(row, ref_rows[(alpha, target["lam"])])
+            if kept.get(key) == row:
+                continue
+            scored[pair] = kept[key] = row
+            result["sweep"] = sorted(kept.values(), key=lambda r: (r["alpha"], r["lam"],
+                                                                   r["seed"]))
+            write_json(path, result)
+            print(f"best of seed {seed}'s sweep at alpha {alpha:g} lam {target['lam']:g}: "
+                  f"lam {chosen['lam']:g}'s policy, relative gap {row['relative_gap']:.4f}",
+                  flush=True)
 
 
 # ----------------------------------------------------------------- the report
@@ -322,14 +432,54 @@ def report(figure: int) -> str:
                      f"{_lam(route_change(data['references']))}; {algo} "
                      + ", ".join(f"seed {s}: {_lam(c)}" for s, c in zip(seeds, changes,
                                                                         strict=True)) + ".")
-    half = max(r["half_width"] / max(r["objective"] - r["uniform_objective"], 1e-12)
-               for r in data["references"])
+    scale = {(r["alpha"], r["lam"]): max(r["objective"] - r["uniform_objective"], 1e-12)
+             for r in data["references"]}
+    half = max(r["half_width"] / scale[(r["alpha"], r["lam"])]
+               for r in data["references"] + data["runs"])
     worst = max(r["relative_gap_half_width"] for r in data["runs"])
-    lines.append(f"Monte Carlo precision: a reference's 95% half width is at most "
-                 f"{half:.4f} of its reference - uniform range; a run's relative gap is "
-                 f"known to +- {worst:.4f} at worst.")
+    counts = [r.get("episodes", data["episodes"]) for r in data["references"] + data["runs"]]
+    lines.append(f"Monte Carlo precision: every policy's 95% half width (the reference's and "
+                 f"each run's) is at most {half:.4f} of its reference - uniform range "
+                 f"({min(counts):,} to {max(counts):,} episodes a policy); a run's relative "
+                 f"gap is known to +- {worst:.4f} at worst.")
+    if data.get("sweep"):
+        lines += ["", *sweep_report(data, algo, routes)]
     lines += ["", *CLAIMS[figure](data)]
     return "\n".join(lines)
+
+
+def sweep_report(data: dict, algo: str, routes: bool) -> list[str]:
+    """The table of the best of each seed's lam sweep (``best_of_seed_sweeps``)."""
+    seeds = sorted({r["seed"] for r in data["sweep"]})
+    lines = [f"The best of each seed's lam sweep: at each lam, the seed's {algo} policy (of "
+             f"its runs at every lam of the figure) with the best objective at that lam, by "
+             f"its E and CVaR measured on episodes of their own (`broil.evaluation."
+             f"best_of_sweep`; no reference), scored as the runs are.", "",
+             f"| alpha | lam | lam of the policy chosen, seeds {', '.join(map(str, seeds))} | "
+             f"objective, mean +- sd | relative gap, mean [95% CI] | worst seed | within "
+             f"{TARGET:g} |" + (" routes |" if routes else ""),
+             "|---:|---:|---|---:|---:|---:|---:|" + ("---|" if routes else "")]
+    for alpha, lam in sorted({(r["alpha"], r["lam"]) for r in data["sweep"]}):
+        rows = sorted((r for r in data["sweep"] if (r["alpha"], r["lam"]) == (alpha, lam)),
+                      key=lambda r: r["seed"])
+        objective = seed_interval([r["objective"] for r in rows])
+        gap = seed_interval([r["relative_gap"] for r in rows])
+        sd = "" if objective["sd"] is None else f" +- {objective['sd']:.1f}"
+        ci = "" if gap["ci95"] is None else (f" [{gap['mean'] - gap['ci95']:.4f}, "
+                                             f"{gap['mean'] + gap['ci95']:.4f}]")
+        chosen = ", ".join(f"{r['chosen_lam']:g}" for r in rows)
+        lines.append(f"| {alpha:g} | {lam:g} | {chosen} | {objective['mean']:.1f}{sd} | "
+                     f"{gap['mean']:.4f}{ci} | "
+                     f"{max(r['relative_gap'] for r in rows):.4f} | "
+                     f"{sum(r['relative_gap'] < TARGET for r in rows)} / {len(rows)} |"
+                     + (f" {', '.join(r['route'] for r in rows)} |" if routes else ""))
+    own = sum(r["relative_gap"] < TARGET for r in data["runs"])
+    best = sum(r["relative_gap"] < TARGET for r in data["sweep"])
+    replaced = sum(r["chosen_lam"] != r["lam"] for r in data["sweep"])
+    lines += ["", f"Within {TARGET:g}: {own} of {len(data['runs'])} runs at their own lam; "
+                  f"{best} of {len(data['sweep'])} as the best of their seed's sweep, where "
+                  f"{replaced} take another lam's policy."]
+    return lines
 
 
 #: the lams below which the paper's Figure 9 PPO stays out of the obstacle (section 6.3.3)

@@ -8,7 +8,9 @@ finishes, its evaluation is written atomically to ``result.json`` there. Restart
 killed sweep skips every run with a ``result.json``, resumes the others from their
 checkpoints, and starts the rest; so no finished run is repeated and none is
 half-written. ``sweep.json`` in ROOT holds the sweep's settings (a restart with other
-settings is refused) and ``results.json`` the collected rows.
+settings is refused), ``results.json`` the collected rows and ``best.json``, at each
+(alpha, lam, seed), the run of that seed's lam sweep with the best objective at lam
+(``best_of_lam_sweeps``).
 
 Backends: ``"local"`` runs a process pool sized to the machine (one torch thread per
 process); ``"ray"`` submits one Ray task per run (``ray.init(address=...)``, or a local
@@ -151,9 +153,45 @@ def run_runs(spec: SweepSpec, root: str, keys: list[tuple[float, float, int]]
         t0 = time.perf_counter()
         ev = evaluate(run_dir, episodes=spec.eval_episodes, threads=1)
         rows.append({"alpha": key[0], "lam": key[1], "seed": key[2], "run_dir": str(run_dir)}
-                    | {k: ev[k] for k in RESULT_KEYS}
+                    | {k: ev[k] for k in result_keys(spec)}
                     | {"seconds": seconds + time.perf_counter() - t0})
     return rows
+
+
+def result_keys(spec: SweepSpec) -> tuple[str, ...]:
+    """``RESULT_KEYS``, and the episodes' entropic risk where the runs train on it."""
+    return RESULT_KEYS + (("episode_erm",) if spec.config.get("risk") == "erm" else ())
+
+
+def best_of_lam_sweeps(rows: list[dict], risk: str = "cvar") -> list[dict]:
+    """At each (alpha, lam, seed) of a sweep's result rows, the run of the same alpha and
+    seed (one lam sweep) whose evaluation has the best BROIL objective at that lam
+    (``broil.evaluation.best_of_sweep`` of its ``episode_expected_return`` and its risk
+    term, ``episode_cvar`` or with ``risk="erm"`` ``episode_erm``): a run that stopped at a
+    worse local optimum than another lam's run is replaced by that one. Rows ``alpha``,
+    ``lam``, ``seed``, ``chosen_lam``, ``run_dir`` (the chosen run's) and
+    ``episode_objective`` (its objective at lam, from the same episodes that chose it, so
+    optimistic by their noise: evaluate the chosen run afresh for a figure's number)."""
+    from broil.evaluation import best_of_sweep
+    from broil.risk import broil_mixture, check_risk
+
+    term = {"cvar": "episode_cvar", "erm": "episode_erm"}[check_risk(risk)]
+    groups: dict = {}
+    for row in rows:
+        groups.setdefault((row["alpha"], row["seed"]), []).append(row)
+    out = []
+    for (alpha, seed), group in sorted(groups.items()):
+        group = sorted(group, key=lambda r: r["lam"])
+        lams = [r["lam"] for r in group]
+        picks = best_of_sweep([r["episode_expected_return"] for r in group],
+                              [r[term] for r in group], lams)
+        for lam, pick in zip(lams, picks, strict=True):
+            chosen = group[pick]
+            out.append({"alpha": alpha, "lam": lam, "seed": seed, "chosen_lam": chosen["lam"],
+                        "run_dir": chosen["run_dir"],
+                        "episode_objective": float(broil_mixture(
+                            chosen["episode_expected_return"], chosen[term], lam))})
+    return sorted(out, key=lambda r: (r["seed"], r["alpha"], r["lam"]))
 
 
 def batches(todo: list, agents_per_process: int) -> list[list]:
@@ -218,7 +256,7 @@ def _sweep(spec, root, backend, workers, address, log, agents_per_process):
     for alpha, lam, seed in spec.runs():
         path = root / run_name(alpha, lam, seed) / "result.json"
         row = json.loads(path.read_text()) if path.exists() else {}
-        if set(RESULT_KEYS) <= set(row):
+        if set(result_keys(spec)) <= set(row):
             results[(alpha, lam, seed)] = row
         else:  # not run, or a row from before the episode_* names: (re)evaluate it
             todo.append((alpha, lam, seed))
@@ -241,6 +279,7 @@ def _sweep(spec, root, backend, workers, address, log, agents_per_process):
                  total)
     rows = [results[key] for key in spec.runs()]
     write_json(root / "results.json", rows)
+    write_json(root / "best.json", best_of_lam_sweeps(rows, spec.config.get("risk", "cvar")))
     return rows
 
 

@@ -267,6 +267,36 @@ def test_seed_interval_by_hand():
         seed_interval([1.0, float("nan")])
 
 
+def test_best_of_sweep_by_hand_and_against_exact_evaluation():
+    """The policy a sweep keeps at each lam: by hand on three (E, CVaR) pairs, and on a
+    random MDP against ``evaluate_policy``'s own objective at every lam."""
+    from helpers import random_instance, random_policy
+
+    from broil.evaluation import best_of_sweep, evaluate_policy
+
+    # objectives at lam 0 / 0.25 / 0.5 / 1: A -10 / -5 / 0 / 10, B 2 / 3 / 4 / 6,
+    # C 4 / 3 / 2 / 0 (B and C tie at 0.25: the lower index)
+    chosen = best_of_sweep([10.0, 6.0, 0.0], [-10.0, 2.0, 4.0], [0.0, 0.25, 0.5, 1.0])
+    assert chosen.tolist() == [2, 1, 1, 0]
+    mdp, posterior = random_instance(S=6, A=3, k=3, m=8, seed=3)
+    lams = np.linspace(0.0, 1.0, 11)
+    policies = [evaluate_policy(mdp, posterior, random_policy(mdp, seed=s), 0.8, 0.5)
+                for s in range(6)]
+    picks = best_of_sweep([p.expected_return for p in policies],
+                          [p.cvar for p in policies], lams)
+    for lam, pick in zip(lams, picks, strict=True):
+        exact = [evaluate_policy(mdp, posterior, p.policy, 0.8, lam).objective
+                 for p in policies]
+        assert exact[pick] == pytest.approx(max(exact), abs=1e-12)
+    for bad in (dict(expected_returns=[], risks=[], lams=[0.5]),
+                dict(expected_returns=[1.0, 2.0], risks=[1.0], lams=[0.5]),
+                dict(expected_returns=[float("nan")], risks=[1.0], lams=[0.5])):
+        with pytest.raises(ValueError, match="expected_returns"):
+            best_of_sweep(**bad)
+    with pytest.raises(ValueError, match="lam"):
+        best_of_sweep([1.0], [1.0], [1.5])
+
+
 def test_references_save_load_and_refuse_damaged_files(tmp_path):
     (reference,) = solve_references("PointBot-v0", 0.95, [0.5], resolution=1)
     assert reference.states == 31 * 5 * 22 * 5 + 1 and reference.actions == 9
@@ -392,13 +422,40 @@ def test_reference_gaps_script_scores_runs_and_resumes(tmp_path, monkeypatch, ca
             (ref["objective"] - run["objective"])
             / (ref["objective"] - ref["uniform_objective"]))
         assert run["route"] in run["routes"] and len(run["paths"]) == gaps.PATHS_KEPT
+        assert run["half_width"] <= gaps.PRECISION * (ref["objective"]
+                                                      - ref["uniform_objective"])
+    # the best of the seed's sweep: at each lam the run with the best lam * E + (1 - lam)
+    # * CVaR on the selection episodes, scored at that lam
+    assert len(saved["sweep"]) == 3
+    for row in saved["sweep"]:
+        group = [r for r in saved["runs"] if r["alpha"] == row["alpha"]]
+        values = {r["lam"]: row["lam"] * r["select_expected_return"]
+                  + (1 - row["lam"]) * r["select_cvar"] for r in group}
+        assert values[row["chosen_lam"]] == max(values.values())
+        if row["chosen_lam"] == row["lam"]:
+            own = next(r for r in group if r["lam"] == row["lam"])
+            assert row["objective"] == own["objective"]
     assert gaps.main(argv) == 0
     assert json.loads((tmp_path / "out" / "gaps-fig09.json").read_text()) == saved
     capsys.readouterr()
     assert gaps.main(["--figure", "9", "--report"]) == 0
     table = capsys.readouterr().out
     assert "| 0.95 | 1 |" in table and "Route change" in table
+    assert "The best of each seed's lam sweep" in table
     assert (tmp_path / "out" / "gaps-fig09.png").exists()
+
+
+def test_precise_episodes_by_hand(monkeypatch):
+    """Half widths shrink as one over the root of the episodes: twice too wide asks four
+    times the episodes (and the margin); precise enough asks none more."""
+    import importlib
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "paper_figures"))
+    gaps = importlib.import_module("reference_gaps")
+    scale = 100.0  # PRECISION * scale = 0.5
+    assert gaps.precise_episodes(0.5, scale, 4000) == 4000
+    assert gaps.precise_episodes(1.0, scale, 4000) == round(4000 * 4 * gaps.PRECISION_MARGIN)
+    assert gaps.precise_episodes(1e6, scale, 4000) == gaps.MAX_EPISODES
 
 
 def test_the_lp_against_pg_page_holds_the_committed_table():

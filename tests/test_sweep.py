@@ -74,6 +74,16 @@ def test_local_sweep_runs_the_grid_and_skips_finished_runs(tmp_path):
     agg = aggregate(rows)
     assert len(agg) == 4 and all(r["episode_cvar"] <= r["episode_expected_return"] + 1e-9
                                  for r in agg)
+    # best.json: at each (alpha, lam) the seed's run whose lam * E + (1 - lam) * CVaR is
+    # the largest of its alpha's runs
+    best = json.loads((tmp_path / "best.json").read_text())
+    assert len(best) == 4
+    for row in best:
+        group = [r for r in rows if r["alpha"] == row["alpha"]]
+        values = [row["lam"] * r["episode_expected_return"] + (1 - row["lam"])
+                  * r["episode_cvar"] for r in group]
+        assert row["episode_objective"] == pytest.approx(max(values))
+        assert row["run_dir"] == group[int(np.argmax(values))]["run_dir"]
     logs.clear()
     again = sweep(spec(), tmp_path, log=logs.append)
     assert again == rows and "4 done, 0 to run" in logs[0]
@@ -209,3 +219,22 @@ def test_a_sweep_made_under_another_definition_of_its_posterior_is_refused(tmp_p
     (tmp_path / "sweep.json").write_text(json.dumps(marker))
     with pytest.raises(ValueError, match="another definition of its posterior"):
         sweep(spec(), tmp_path, log=lambda *a: None)
+
+
+def test_best_of_lam_sweeps_by_hand():
+    """Rows written by hand: at lam 0 the risk term decides (CVaR 5 against -10 keeps lam
+    0's run; the entropic risk 0 against 3 takes lam 1's), at lam 1 the mean (10 > 1)."""
+    from pg.sweep import best_of_lam_sweeps
+
+    rows = [{"alpha": 0.5, "lam": 0.0, "seed": 0, "run_dir": "l0", "episode_expected_return":
+             1.0, "episode_cvar": 5.0, "episode_erm": 0.0},
+            {"alpha": 0.5, "lam": 1.0, "seed": 0, "run_dir": "l1", "episode_expected_return":
+             10.0, "episode_cvar": -10.0, "episode_erm": 3.0}]
+    cvar = best_of_lam_sweeps(rows)
+    assert [(r["lam"], r["run_dir"], r["episode_objective"]) for r in cvar] == [
+        (0.0, "l0", 5.0), (1.0, "l1", 10.0)]
+    erm = best_of_lam_sweeps(rows, risk="erm")
+    assert [(r["lam"], r["run_dir"], r["episode_objective"]) for r in erm] == [
+        (0.0, "l1", 3.0), (1.0, "l1", 10.0)]
+    with pytest.raises(ValueError, match="risk"):
+        best_of_lam_sweeps(rows, risk="var")

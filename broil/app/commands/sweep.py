@@ -40,8 +40,11 @@ def add_parser(subparsers):
     parser = subparsers.add_parser(
         "sweep", help=SUMMARIES["sweep"],
         description="Train one BROIL run per (alpha, lam, seed), each in OUT/a-l-s, and "
-                    "collect their evaluations in OUT/results.json. Resumable: restarted, it "
-                    "skips finished runs and resumes unfinished ones from their checkpoints.")
+                    "collect their evaluations in OUT/results.json; OUT/best.json names, "
+                    "at each (alpha, lam, seed), the run of that seed's lam sweep whose "
+                    "evaluation scores best at lam (another lam's run where it beats the "
+                    "lam's own). Resumable: restarted, it skips finished runs and resumes "
+                    "unfinished ones from their checkpoints.")
     add_dataclass_flags(parser.add_argument_group("the grid (pg.sweep.SweepSpec)"), SweepSpec,
                         SWEEP_FIELDS)
     add_dataclass_flags(
@@ -81,5 +84,6 @@ def run(args) -> int:
     print_table(aggregate(rows), ["alpha", "lam", "seeds", "true_return", "true_return_std",
                                   "episode_expected_return", "episode_cvar",
                                   "episode_cvar_std"])
-    print(f"wrote {out}/results.json")
+    print(f"wrote {out}/results.json and {out}/best.json (at each lam, the run of each "
+          f"seed's lam sweep with the best objective there)")
     return 0
