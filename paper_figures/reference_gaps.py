@@ -62,8 +62,10 @@ DEFAULT_EPISODES, EPISODES = 4000, {1: 27000}
 TARGET = 0.02
 #: the 95% half width every scored policy (reference or run) is taken to, as a share of
 #: its setting's reference - uniform range: a policy whose first ``episodes`` leave it
-#: wider is scored afresh with as many more as the half width says (``precise_episodes``)
-PRECISION, PRECISION_MARGIN, MAX_EPISODES = 0.005, 1.2, 200_000
+#: wider is scored afresh with as many more as the half width says (``precise_episodes``),
+#: at most ``MAX_EPISODES`` (a PointBot policy that wanders would need 300,000 episodes of
+#: 1,800 steps; the report counts the policies left wider)
+PRECISION, PRECISION_MARGIN, MAX_EPISODES = 0.005, 1.2, 100_000
 #: Monte Carlo seeds: the reference's check, the scores of runs and baseline, and the
 #: episodes on which a lam sweep chooses its policies (apart from those that score them)
 CHECK_SEED, SCORE_SEED, SELECT_SEED = 0, 12345, 777
@@ -253,7 +255,7 @@ def run(figure: int, seeds, resolution: int, episodes: int, train_missing: bool 
             row = dict(twin) if twin else score_reference(folders[setting], episodes,
                                                           obstacles)
             result["references"].append(row | {"alpha": setting[0]})
-            write_json(path, result)
+            write_json(path, result, compact=True)
             r = result["references"][-1]
             print(f"reference alpha {r['alpha']:g} lam {r['lam']:g}: {r['objective']:.2f} "
                   f"+- {r['half_width']:.2f} ({r.get('route', '-')}, "
@@ -264,6 +266,8 @@ def run(figure: int, seeds, resolution: int, episodes: int, train_missing: bool 
     scale = {key: r["objective"] - r["uniform_objective"] for key, r in ref_rows.items()}
     result["runs"] = [r for r in result["runs"] if "episodes" in r or r["half_width"]
                       <= PRECISION * scale[(r["alpha"], r["lam"])]]
+    for row in result["references"] + result["runs"]:
+        row.setdefault("episodes", episodes)
     done = {(r["alpha"], r["lam"], r["seed"]) for r in result["runs"]}
     scored = {(runs[(r["alpha"], r["lam"], r["seed"])], folders[(r["alpha"], r["lam"])]): r
               for r in result["runs"] if (r["alpha"], r["lam"], r["seed"]) in runs}
@@ -278,7 +282,7 @@ def run(figure: int, seeds, resolution: int, episodes: int, train_missing: bool 
         row = key | {name: value for name, value in scores.items() if name not in key}
         scored[(run_folder, folders[(alpha, lam)])] = row
         result["runs"].append(row)
-        write_json(path, result)
+        write_json(path, result, compact=True)
         print(f"{algo} alpha {alpha:g} lam {lam:g} seed {seed}: {row['objective']:.2f} +- "
               f"{row['half_width']:.2f}, relative gap {row['relative_gap']:.4f} "
               f"({row.get('route', '-')}, {row.get('episodes', episodes):,} episodes)",
@@ -299,12 +303,12 @@ def run(figure: int, seeds, resolution: int, episodes: int, train_missing: bool 
                             "mean_action_half_width": score["objective_half_width"]}
         row["mean_action_objective"] = greedy[pair]["mean_action_objective"]
         row["mean_action_half_width"] = greedy[pair]["mean_action_half_width"]
-        write_json(path, result)
+        write_json(path, result, compact=True)
     best_of_seed_sweeps(result, runs, folders, ref_rows, episodes, obstacles, path)
     # every gap against the reference rows as they are now (a reference scored afresh)
     for row in result["runs"] + result["sweep"]:
         row.update(relative_gaps(row, ref_rows[(row["alpha"], row["lam"])]))
-    write_json(path, result)
+    write_json(path, result, compact=True)
     return path
 
 
@@ -326,7 +330,7 @@ def best_of_seed_sweeps(result, runs, folders, ref_rows, episodes, obstacles, pa
             gap = run_gap(pair[0], folders[setting], episodes=episodes, seed=SELECT_SEED)
             measured[pair] = (gap["expected_return"], gap["cvar"])
         row["select_expected_return"], row["select_cvar"] = measured[pair]
-        write_json(path, result)
+        write_json(path, result, compact=True)
     result.setdefault("sweep", [])
     kept = {(r["alpha"], r["lam"], r["seed"]): r for r in result["sweep"]}
     scored = {(runs[(r["alpha"], r["chosen_lam"], r["seed"])],
@@ -349,7 +353,7 @@ def best_of_seed_sweeps(result, runs, folders, ref_rows, episodes, obstacles, pa
                 scores = scored.get(pair) or score_run(*pair, ref_rows[(alpha, target["lam"])],
                                                        episodes, obstacles)
             fields = ("objective", "half_width", "episodes", "expected_return", "cvar",
-                      "route", "routes", "paths")
+                      "route", "routes")  # the paths drawn are the runs' own
             row = {"alpha": alpha, "lam": target["lam"], "seed": seed,
                    "chosen_lam": chosen["lam"]} | {k: scores[k] for k in fields
                                                    if k in scores}
@@ -359,7 +363,7 @@ def best_of_seed_sweeps(result, runs, folders, ref_rows, episodes, obstacles, pa
             scored[pair] = kept[key] = row
             result["sweep"] = sorted(kept.values(), key=lambda r: (r["alpha"], r["lam"],
                                                                    r["seed"]))
-            write_json(path, result)
+            write_json(path, result, compact=True)
             print(f"best of seed {seed}'s sweep at alpha {alpha:g} lam {target['lam']:g}: "
                   f"lam {chosen['lam']:g}'s policy, relative gap {row['relative_gap']:.4f}",
                   flush=True)
@@ -437,11 +441,18 @@ def report(figure: int) -> str:
     half = max(r["half_width"] / scale[(r["alpha"], r["lam"])]
                for r in data["references"] + data["runs"])
     worst = max(r["relative_gap_half_width"] for r in data["runs"])
-    counts = [r.get("episodes", data["episodes"]) for r in data["references"] + data["runs"]]
+    scored = data["references"] + data["runs"]
+    counts = [r.get("episodes", data["episodes"]) for r in scored]
+    wide = [r for r in scored if r["half_width"] > PRECISION * scale[(r["alpha"], r["lam"])]]
     lines.append(f"Monte Carlo precision: every policy's 95% half width (the reference's and "
-                 f"each run's) is at most {half:.4f} of its reference - uniform range "
-                 f"({min(counts):,} to {max(counts):,} episodes a policy); a run's relative "
-                 f"gap is known to +- {worst:.4f} at worst.")
+                 f"each run's) is at most {PRECISION:g} of its reference - uniform range"
+                 + (f" ({half:.4f} at most)" if not wide else
+                    f" but for {len(wide)} polic{'y' if len(wide) == 1 else 'ies'} that the "
+                    f"cap of {MAX_EPISODES:,} episodes leaves at {half:.4f} at most (relative "
+                    f"gap " + ", ".join(f"{r['relative_gap']:.2f}" for r in wide
+                                        if "seed" in r) + ")")
+                 + f", with {min(counts):,} to {max(counts):,} episodes a policy; a run's "
+                 f"relative gap is known to +- {worst:.4f} at worst.")
     if data.get("sweep"):
         lines += ["", *sweep_report(data, algo, routes)]
     lines += ["", *CLAIMS[figure](data)]
