@@ -43,7 +43,7 @@ POINTBOT_LAMS = (0.0, 0.04, 0.08, 0.12, 0.16, 0.2, 0.3, 0.4, 0.6, 1.0)
 CARTPOLE_LAMS = (0.0, 0.1, 0.5, 0.9, 1.0)
 TASKS = {
     "cartpole": dict(env="CartPole-v1", lams=CARTPOLE_LAMS, runs=[(r, None) for r in
-                                                                  (1, 2, 3, 4, 5)]),
+                                                                  (1, 2, 3, 4, 5, 6)]),
     "pointbot": dict(env="PointBot-v0", lams=POINTBOT_LAMS,
                      runs=[(1, 3), (2, 3), (3, 3), (1, 5), (2, 5), (1, 9), (4, 3)],
                      local=dict(start=3, levels=3, threshold=1e-4)),
