@@ -171,7 +171,8 @@ def best_of_lam_sweeps(rows: list[dict], risk: str = "cvar") -> list[dict]:
     worse local optimum than another lam's run is replaced by that one. Rows ``alpha``,
     ``lam``, ``seed``, ``chosen_lam``, ``run_dir`` (the chosen run's) and
     ``episode_objective`` (its objective at lam, from the same episodes that chose it, so
-    optimistic by their noise: evaluate the chosen run afresh for a figure's number)."""
+    optimistic by their noise: evaluate the chosen run afresh for a figure's number).
+    ``ValueError`` for an unknown ``risk``."""
     from broil.evaluation import best_of_sweep
     from broil.risk import broil_mixture, check_risk
 
