@@ -11,7 +11,9 @@ The relative gap is ``(reference - policy) / (reference - uniform)`` with ``refe
 reference policy's own Monte Carlo objective on the continuous system (a policy known to
 reach it: a lower bound on the optimum) and ``uniform`` the policy that draws each step's
 force uniformly from the reference's action set, as the tabular agreement table measures
-against the uniform policy. Resumable: the references are kept in
+against the uniform policy. Every policy is scored to a 95% half width of ``PRECISION`` of
+that range, and each seed's lam sweep is scored once more as its best policy at every lam
+(``best_of_seed_sweeps``). Resumable: the references are kept in
 ``results/reference/ENV-aALPHA-rRESOLUTION/lam-LAM``, the runs where the figures keep
 theirs (``results/cartpole``, ``results/pointbot``: the same runs), and every score in
 ``docs/references/gaps-figNN.json`` as it is measured.
