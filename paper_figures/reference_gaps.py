@@ -171,6 +171,21 @@ def precise_episodes(half_width: float, scale: float, episodes: int) -> int:
                                  math.ceil(episodes * ratio ** 2 * PRECISION_MARGIN)))
 
 
+def precisely(score, episodes: int, obstacles):
+    """``score(n, routes)`` -> (result, 95% half width, reference - uniform range), run with
+    ``episodes`` and again with as many as ``precise_episodes`` asks until it is precise
+    (or at ``MAX_EPISODES``), each time with fresh ``geo.Routes`` (PointBot, where
+    ``obstacles`` is not None); returns (result, episodes, routes)."""
+    n = episodes
+    while True:
+        routes = None if obstacles is None else geo.Routes(obstacles, keep=PATHS_KEPT)
+        result, half_width, scale = score(n, routes)
+        more = precise_episodes(half_width, scale, n)
+        if more <= n or n >= MAX_EPISODES:
+            return result, n, routes
+        n = more
+
+
 def score_reference(folder: Path, episodes: int, obstacles) -> dict:
     """The reference policy's Monte Carlo objective (its own check, ``CHECK_SEED``, with
     ``episodes`` or as many more as ``PRECISION`` asks), the chain's exact objective, the
@@ -180,15 +195,12 @@ def score_reference(folder: Path, episodes: int, obstacles) -> dict:
 
     ref = Reference.load(folder)
     base = uniform_gap(ref, episodes=episodes, seed=SCORE_SEED)
-    n = episodes
-    while True:
-        routes = None if obstacles is None else geo.Routes(obstacles, keep=PATHS_KEPT)
+
+    def score(n, routes):
         check = ref.check(episodes=n, seed=CHECK_SEED, observe=routes)
-        more = precise_episodes(check["mc_half_width"],
-                                check["mc_objective"] - base["objective"], n)
-        if more <= n or n >= MAX_EPISODES:
-            break
-        n = more
+        return check, check["mc_half_width"], check["mc_objective"] - base["objective"]
+
+    check, n, routes = precisely(score, episodes, obstacles)
     return {"alpha": ref.alpha, "lam": ref.lam, "states": ref.states,
             "chain_objective": ref.objective, "objective": check["mc_objective"],
             "half_width": check["mc_half_width"], "episodes": n,
@@ -201,15 +213,12 @@ def score_run(run: Path, folder: Path, ref_row: dict, episodes: int, obstacles) 
     """A trained run scored against its reference (``SCORE_SEED``, with ``episodes`` or
     as many more as ``PRECISION`` asks): objective with its 95% interval, gap and relative
     gap (``relative_gaps``), routes."""
-    n = episodes
-    while True:
-        routes = None if obstacles is None else geo.Routes(obstacles, keep=PATHS_KEPT)
+    def score(n, routes):
         gap = run_gap(run, folder, episodes=n, seed=SCORE_SEED, observe=routes)
-        more = precise_episodes(gap["objective_half_width"],
-                                ref_row["objective"] - ref_row["uniform_objective"], n)
-        if more <= n or n >= MAX_EPISODES:
-            break
-        n = more
+        return (gap, gap["objective_half_width"],
+                ref_row["objective"] - ref_row["uniform_objective"])
+
+    gap, n, routes = precisely(score, episodes, obstacles)
     row = {"objective": gap["objective"], "half_width": gap["objective_half_width"],
            "episodes": n, "expected_return": gap["expected_return"], "cvar": gap["cvar"]}
     return relative_gaps(row, ref_row) | _routes(routes, n)
