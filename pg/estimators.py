@@ -161,14 +161,28 @@ class Estimator:
       the CVaR objective a fixed c points past the optimum for the whole epoch and the tail
       flips the next; re-weighting stops the steps where the hypotheses balance.
 
-    ``ValueError`` for an ``average_last`` outside [0, 1) or a ``surrogate_weights`` that
-    is not a bool, and (from ``check``) for ``surrogate_weights`` with other than PPO."""
+    * ``mu_smoothing`` in [0, 1): carry the last epoch's estimate of the expected
+      discounted feature sums mu forward, moved by that epoch's update to first order
+      (``pg.core.surrogate_feature_change`` at the updated policy's probability ratios),
+      and blend it with the batch's episode mean: ``mu = s * (mu_prev + delta) + (1 - s) *
+      mu_batch``. Near a CVaR optimum the hypotheses' returns tie, and one batch's episode
+      mean is too noisy to rank them; the filter averages over about ``(1 + s) / (1 - s)``
+      batches while the update's own estimate of its move keeps it from lagging. 0 takes
+      each batch's mean alone.
 
-    def __init__(self, average_last: float = 0.0, surrogate_weights: bool = False):
+    ``ValueError`` for an ``average_last`` or ``mu_smoothing`` outside [0, 1) or a
+    ``surrogate_weights`` that is not a bool, and (from ``check``) for ``surrogate_weights``
+    with other than PPO."""
+
+    def __init__(self, average_last: float = 0.0, surrogate_weights: bool = False,
+                 mu_smoothing: float = 0.0):
         self.average_last = as_scalar(average_last, "average_last")
         if not 0.0 <= self.average_last < 1.0:
             raise ValueError(f"average_last must be in [0, 1), got {self.average_last}")
         self.surrogate_weights = check_bool(surrogate_weights, "surrogate_weights")
+        self.mu_smoothing = as_scalar(mu_smoothing, "mu_smoothing")
+        if not 0.0 <= self.mu_smoothing < 1.0:
+            raise ValueError(f"mu_smoothing must be in [0, 1), got {self.mu_smoothing}")
 
     # ------------------------------------------------------------- set-up
     def learned_critic(self, config) -> bool:
@@ -187,29 +201,52 @@ class Estimator:
         spaces) and the posterior."""
         self.configs, self.posterior = configs, posterior
         self.averages = [PolicyAverage(self.average_last, c.epochs) for c in configs]
+        # per agent: the smoothed mu after the last update (moved by it), None before the
+        # first epoch; and what the update needs to estimate its move
+        self.mu_carried: list[np.ndarray | None] = [None] * len(configs)
+        self._move_inputs = None
 
     def record(self) -> dict:
         """The estimator's settings, as plain data: stored with every checkpoint, which
         resumes only under the same estimator."""
-        return {"estimator": type(self).__name__, "average_last": self.average_last,
-                "surrogate_weights": self.surrogate_weights}
+        record = {"estimator": type(self).__name__, "average_last": self.average_last,
+                  "surrogate_weights": self.surrogate_weights}
+        if self.mu_smoothing:  # absent when off: checkpoints written before it still match
+            record["mu_smoothing"] = self.mu_smoothing
+        return record
 
     def state(self, i: int) -> dict:
         """Agent i's state for its checkpoint (``load`` restores it)."""
-        return {"average": self.averages[i].state()}
+        state = {"average": self.averages[i].state()}
+        if self.mu_smoothing and self.mu_carried[i] is not None:
+            state["mu_carried"] = self.mu_carried[i].tolist()
+        return state
 
     def load(self, i: int, state: dict | None) -> None:
         """Go on from agent i's ``state()`` (None: from the start)."""
         if state is not None:
             self.averages[i].load(state.get("average"))
+            if state.get("mu_carried") is not None:
+                self.mu_carried[i] = np.asarray(state["mu_carried"], float)
 
     # ------------------------------------------------------------- every epoch
     def returns(self, batch: dict, agents: StackedAgents) -> list[dict]:
         """Per agent, ``broil_step_weights`` of the discounted feature sums of the batch's
-        episodes (``batch["episodes"][i]["features"]``)."""
-        return [broil_step_weights(eps["features"], self.posterior, c.alpha, c.lam, c.risk,
-                                   c.beta)
-                for c, eps in zip(self.configs, batch["episodes"], strict=True)]
+        episodes (``batch["episodes"][i]["features"]``); with ``mu_smoothing``, of their
+        mean blended with the carried estimate."""
+        stats = []
+        for i, (c, eps) in enumerate(zip(self.configs, batch["episodes"], strict=True)):
+            features = np.asarray(eps["features"], float)
+            if self.mu_smoothing:
+                mu = features.mean(axis=0)
+                if self.mu_carried[i] is not None:
+                    s = self.mu_smoothing
+                    mu = s * self.mu_carried[i] + (1.0 - s) * mu
+                self.mu_carried[i] = mu
+                features = mu[None]
+            stats.append(broil_step_weights(features, self.posterior, c.alpha, c.lam, c.risk,
+                                            c.beta))
+        return stats
 
     def objective(self, batch: dict, steps: Steps, stats: list[dict],
                   agents: StackedAgents) -> PolicyObjective:
@@ -217,19 +254,37 @@ class Estimator:
         ``w_bar`` (``pg.core.broil_advantage``), scaled over that agent's steps; with
         ``surrogate_weights``, ``w_bar`` recomputed before every step."""
         if self.surrogate_weights:
-            return SurrogateSampledActions(agents, steps, batch, stats, self.configs,
-                                           self.posterior)
+            objective = SurrogateSampledActions(agents, steps, batch, stats, self.configs,
+                                                self.posterior)
+            self._remember_move_inputs(steps, batch, objective.feature_adv)
+            return objective
         config = self.configs[0]
         estimator = "rtg" if config.algo == "rtg" else "gae"
         feature_adv, targets = batch_feature_advantages(batch, config.gamma,
                                                         config.gae_lambda, estimator)
+        self._remember_move_inputs(steps, batch, feature_adv)
         adv = np.stack([feature_adv[i] @ s["w_bar"] for i, s in enumerate(stats)])
         adv = scale_advantages(adv, config.advantage_scaling, axis=1)
         return SampledActions(agents, steps, adv,
                               config.clip_ratio if config.algo == "ppo" else None, targets)
 
+    def _remember_move_inputs(self, steps: Steps, batch: dict, feature_adv) -> None:
+        if self.mu_smoothing:
+            self._move_inputs = (steps, feature_adv, agent_major(batch["discount"]),
+                                 [len(eps["features"]) for eps in batch["episodes"]])
+
     def after_update(self, agents: StackedAgents, epoch: int) -> None:
-        """After epoch ``epoch``'s (0-based) update: fold the weights into the averages."""
+        """After epoch ``epoch``'s (0-based) update: move the carried mu by the update's
+        first-order change (with ``mu_smoothing``); fold the weights into the averages."""
+        if self.mu_smoothing and self._move_inputs is not None:
+            steps, feature_adv, step_discount, n_episodes = self._move_inputs
+            with torch.no_grad():
+                logp = agents.log_prob(agents.distribution(steps.obs), steps.act)
+            ratio = torch.exp(logp - steps.logp_old).double().numpy()
+            for i in range(len(self.configs)):
+                self.mu_carried[i] = self.mu_carried[i] + surrogate_feature_change(
+                    ratio[i], feature_adv[i], step_discount[i], n_episodes[i])
+            self._move_inputs = None
         if any(a.first_epoch <= epoch for a in self.averages):
             agents.write_back()
             for actor, average in zip(agents.actors, self.averages, strict=True):

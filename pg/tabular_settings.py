@@ -47,7 +47,7 @@ ESTIMATOR_DEFAULTS = {
 ESTIMATOR_OPTIONS = ("all_actions", "surrogate_weights", "average_last")
 #: the options of ``train`` that the general configuration passes to the general estimator,
 #: ``pg.estimators.Estimator`` (they need no count model: they carry over to continuous states)
-GENERAL_OPTIONS = ("surrogate_weights", "average_last")
+GENERAL_OPTIONS = ("surrogate_weights", "average_last", "mu_smoothing")
 #: ``train``'s configurations of the sampled methods: ``tabular`` (``SAMPLED_DEFAULTS``
 #: and the ``CountModel`` plug-in) or ``general`` (``pg.Config``'s own defaults, the
 #: figures' configuration, at the tabular one's budget)

@@ -353,6 +353,12 @@ def test_validate_sampled_options_are_checked(tmp_path, capsys):
     with pytest.raises(SystemExit) as info:
         main(base + ["--configuration", "general", "--average-last", "1"])
     assert info.value.code == 2 and "--average-last must be in [0, 1)" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as info:
+        main(base + ["--mu-smoothing", "0.5"])
+    assert info.value.code == 2 and "of --configuration general" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as info:
+        main(base + ["--configuration", "general", "--mu-smoothing", "1"])
+    assert info.value.code == 2 and "--mu-smoothing must be in [0, 1)" in capsys.readouterr().err
 
 
 def test_agreement_rows_know_their_configuration(tmp_path):

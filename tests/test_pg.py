@@ -27,6 +27,7 @@ from pg.core import (
     scale_advantages,
     scale_all_action_advantages,
 )
+from pg.estimators import Steps
 from pg.reference import paper_weights, per_sample_broil_advantage
 from pg.runs import read_metrics
 from pg.trainer import state_tables
@@ -212,7 +213,7 @@ TINY = dict(epochs=4, steps_per_epoch=400, n_envs=2, train_pi_iters=5, train_v_i
 @pytest.mark.slow
 @pytest.mark.parametrize("options, estimator", [
     ({}, {}), ({"normalize_obs": True}, {}), ({}, {"average_last": 0.75}),
-    ({}, {"surrogate_weights": True})])
+    ({}, {"surrogate_weights": True}), ({}, {"mu_smoothing": 0.6})])
 def test_resume_after_a_kill_continues_identically(tmp_path, monkeypatch, options, estimator):
     """A run killed mid-epoch and resumed from its checkpoint ends as the run that was not
     killed: the same metrics and weights, bit for bit (average_last=0.75 averages epochs
@@ -347,10 +348,47 @@ def test_bad_config(kwargs, match):
 @pytest.mark.parametrize("kwargs, match", [
     (dict(average_last=1.0), "average_last"), (dict(average_last=-0.1), "average_last"),
     (dict(surrogate_weights="yes"), "surrogate_weights"),
+    (dict(mu_smoothing=1.0), "mu_smoothing"), (dict(mu_smoothing=-0.5), "mu_smoothing"),
 ])
 def test_bad_estimator(kwargs, match):
     with pytest.raises(ValueError, match=match):
         Estimator(**kwargs)
+
+
+def test_mu_smoothing_blends_the_batch_with_the_carried_estimate_moved_by_the_update():
+    """mu_smoothing=0.75, by hand: the first epoch takes the batch's episode mean; the
+    update moves the carried mu by sum_t gamma^t (ratio_t - 1) A_t / n_episodes; the next
+    epoch's psi is W (0.75 * carried + 0.25 * batch mean)."""
+    posterior = RewardPosterior([[1.0, 0.0], [0.0, 1.0], [1.0, -1.0]], [0.5, 0.3, 0.2])
+    estimator = Estimator(mu_smoothing=0.75)
+    estimator.start([Config(alpha=0.5, lam=0.5)], None, posterior)
+    first = {"episodes": [{"features": np.array([[2.0, 0.0], [0.0, 4.0]])}]}
+    [stats] = estimator.returns(first, None)
+    np.testing.assert_allclose(stats["psi"], [1.0, 2.0, -1.0])  # W (1, 2)
+
+    # the update doubles the probability of step 0 (discount 1) and halves step 1's
+    # (discount 0.5): delta = (1 * (2 - 1) * A_0 + 0.5 * (0.5 - 1) * A_1) / 2 episodes
+    logp_old = torch.log(torch.tensor([[0.25, 0.5]]))
+
+    class Moved:  # the two methods of StackedAgents that the move estimate asks for
+        def distribution(self, obs):
+            return None
+
+        def log_prob(self, dist, act):
+            return torch.log(torch.tensor([[0.5, 0.25]]))
+
+    steps = Steps(torch.zeros(1, 2, 1), torch.zeros(1, 2), logp_old)
+    feature_adv = np.array([[[4.0, 0.0], [0.0, 8.0]]])  # (K, N, k)
+    estimator._move_inputs = (steps, feature_adv, np.array([[1.0, 0.5]]), [2])
+    estimator.after_update(Moved(), 0)
+    np.testing.assert_allclose(estimator.mu_carried[0], [1.0 + 2.0, 2.0 - 1.0])  # (3, 1)
+
+    second = {"episodes": [{"features": np.array([[8.0, 0.0], [0.0, 0.0]])}]}  # mean (4, 0)
+    [stats] = estimator.returns(second, None)
+    mu = 0.75 * np.array([3.0, 1.0]) + 0.25 * np.array([4.0, 0.0])  # (3.25, 0.75)
+    np.testing.assert_allclose(stats["psi"], [mu[0], mu[1], mu[0] - mu[1]])
+    assert estimator.record()["mu_smoothing"] == 0.75
+    assert "mu_smoothing" not in Estimator().record()  # older checkpoints still match
 
 
 def test_surrogate_weights_need_ppo(tmp_path):

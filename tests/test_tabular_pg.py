@@ -249,12 +249,14 @@ def test_general_configuration_is_pg_train_with_config_defaults(method, monkeypa
     assert seen["config"].hidden == tabular.SAMPLED_DEFAULTS[method]["hidden"]
     # the general estimator's own options give the general estimator, with them
     seen.clear()
-    general = {"average_last": 0.2} | ({"surrogate_weights": True} if method == "ppo" else {})
+    general = {"average_last": 0.2, "mu_smoothing": 0.5} | (
+        {"surrogate_weights": True} if method == "ppo" else {})
     tabular.train(env.mdp, env.posterior, 0.9, 0.5, method=method, epochs=1,
                   configuration="general", **general)
     assert type(seen["estimator"]) is Estimator
     assert seen["estimator"].record() == {"estimator": "Estimator", "average_last": 0.2,
-                                          "surrogate_weights": method == "ppo"}
+                                          "surrogate_weights": method == "ppo",
+                                          "mu_smoothing": 0.5}
     assert seen["config"].hidden == (64, 64)
 
 

@@ -39,6 +39,10 @@ def add_parser(subparsers):
                            default=False,
                            help="PPO: the BROIL weights recomputed before every policy step "
                                 "(default %(default)s)")
+    estimator.add_argument("--mu-smoothing", type=float, default=0.0, metavar="S",
+                           help="blend each batch's estimate of the expected feature sums "
+                                "with the last one, moved by the update, at weight S in "
+                                "[0, 1) (default %(default)s: the batch's alone)")
     add_threads_flag(parser)
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its last checkpoint")
@@ -61,7 +65,8 @@ def run(args) -> int:
     if not args.resume and (out / "checkpoint.pt").exists():
         raise ValueError(f"{out} already holds a run: pass --resume to continue it, or --out")
     estimator = Estimator(average_last=args.average_last,
-                          surrogate_weights=args.surrogate_weights)
+                          surrogate_weights=args.surrogate_weights,
+                          mu_smoothing=args.mu_smoothing)
     result = train(config, run_dir=out, progress=not args.no_progress, resume=args.resume,
                    threads=args.threads, estimator=estimator)
     columns = ["epoch", "true_return", "discounted_expected_return", "discounted_cvar",

@@ -118,6 +118,9 @@ def _add_one_and_table_flags(group) -> None:
                        help="policy learning rate (default " + ", ".join(
                            f"{method.upper()} {values['pi_lr']:g}"
                            for method, values in tabular_settings.SAMPLED_DEFAULTS.items()) + ")")
+    group.add_argument("--anneal-lr", action=argparse.BooleanOptionalAction, default=None,
+                       help="decay the learning rates linearly to 0 over the epochs (default: "
+                            "PPO on when tabular, else off)")
     group.add_argument("--advantage-scaling", choices=ADVANTAGE_SCALINGS, default=None,
                        help="how each batch's advantages are scaled (default standardize)")
     group.add_argument("--all-actions", action=argparse.BooleanOptionalAction, default=None,
@@ -127,6 +130,10 @@ def _add_one_and_table_flags(group) -> None:
                        default=None,
                        help="PPO: the BROIL weights recomputed before every policy step "
                             "(default: tabular on, general off)")
+    group.add_argument("--mu-smoothing", type=float, default=None, metavar="S",
+                       help="general configuration: blend each batch's estimate of the "
+                            "feature sums with the last one, moved by the update, at weight "
+                            "S in [0, 1) (pg.Estimator's mu_smoothing; default 0)")
     group.add_argument("--average-last", type=float, default=None, metavar="FRACTION",
                        help="average the policy over this last fraction of the epochs, in "
                             "[0, 1) (default: VPG, RTG 0.2 when tabular, else 0)")
@@ -194,9 +201,10 @@ def run_one(args) -> int:
 
     options = _sampled_options(args, [args.method])
     if options and args.method == "exact":
-        raise ValueError("--pi-lr, --advantage-scaling, --all-actions, --surrogate-weights, "
-                         "--average-last and --configuration are options of the sampled "
-                         "methods, not of --method exact")
+        raise ValueError("--pi-lr, --anneal-lr, --advantage-scaling, --all-actions, "
+                         "--surrogate-weights, --mu-smoothing, --average-last and "
+                         "--configuration are options of the sampled methods, not of "
+                         "--method exact")
     rows = measure(args.env, args.method, alphas, lams, seed=args.seed, epochs=args.epochs,
                    progress=progress, **options)
     print_table([{k: r[k] for k in ("alpha", "lam", "lp_objective", "objective", "gap")}
@@ -227,10 +235,16 @@ def _sampled_options(args, methods) -> dict:
                          f"policy steps per epoch), not {', '.join(others)}")
     if args.average_last is not None and not 0.0 <= args.average_last < 1.0:
         raise ValueError(f"--average-last must be in [0, 1), got {args.average_last:g}")
-    given = {"pi_lr": args.pi_lr, "advantage_scaling": args.advantage_scaling,
+    given = {"pi_lr": args.pi_lr, "anneal_lr": args.anneal_lr,
+             "advantage_scaling": args.advantage_scaling,
              "all_actions": args.all_actions, "surrogate_weights": args.surrogate_weights,
-             "average_last": args.average_last}
+             "average_last": args.average_last, "mu_smoothing": args.mu_smoothing}
     options = {name: value for name, value in given.items() if value is not None}
+    if args.mu_smoothing is not None and not 0.0 <= args.mu_smoothing < 1.0:
+        raise ValueError(f"--mu-smoothing must be in [0, 1), got {args.mu_smoothing:g}")
+    if args.mu_smoothing is not None and args.configuration != "general":
+        raise ValueError("--mu-smoothing is an option of --configuration general (the "
+                         "tabular configuration takes the returns from its count model)")
     if args.configuration == "general":
         if args.all_actions is not None:
             raise ValueError("--all-actions is an option of the tabular configuration "
