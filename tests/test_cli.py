@@ -408,6 +408,12 @@ def test_general_rows_export_and_sit_beside_the_tabular_ones(tmp_path, capsys):
     assert "| lava | ppo | 0 | 0.5 | 1 | 1.0e-02 | 3.0e-02 |" in text
     agreement.main([str(general)])
     assert "ppo (general) | 0 | 0.02 | 1 / 2" in capsys.readouterr().out
+    # the same settings with other options: (0.5, 0) 0.001 -> 0.04, (0.5, 1) 0.03 -> 0.002
+    after = tmp_path / "after.json"
+    write_json(after, [row(0.5, 0.0, 0.04, "general"), row(0.5, 1.0, 0.002, "general")])
+    text = agreement.before_and_after(general, after)
+    assert "| 0.5 | 0.001 -> 0.040 | 0.030 -> 0.002 |" in text
+    assert "before 1 / 2, after 1 / 2" in text
     with pytest.raises(SystemExit) as info:
         agreement.main(["--export", str(tmp_path / "table")])
     assert info.value.code == 2 and "expected 2 arguments" in capsys.readouterr().err

@@ -473,7 +473,7 @@ def test_the_pg_against_references_page_holds_the_committed_tables(monkeypatch):
     --compare makes of the committed general rows, to the character."""
     import importlib
 
-    from broil.app.agreement import configurations_side_by_side
+    from broil.app.agreement import before_and_after, configurations_side_by_side
 
     root = Path(__file__).resolve().parents[1]
     monkeypatch.chdir(root)
@@ -484,6 +484,9 @@ def test_the_pg_against_references_page_holds_the_committed_tables(monkeypatch):
         assert gaps.report(figure) in page
     assert configurations_side_by_side(root / "docs" / "agreement" / "general.json",
                                        root / "docs" / "agreement" / "tabular.json") in page
+    for options in ("general-sw-mus.json", "general-anneal-sw-mus.json"):
+        assert before_and_after(root / "docs" / "agreement" / "general.json",
+                                root / "docs" / "agreement" / options) in page
 
 
 def test_the_claims_helpers_by_hand(monkeypatch):

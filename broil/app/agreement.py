@@ -478,6 +478,36 @@ def configurations_side_by_side(general_file, tabular_file) -> str:
     return "\n".join(lines)
 
 
+def before_and_after(before_file, after_file) -> str:
+    """Per environment of ``after_file``'s rows, an alpha x lam matrix of each setting's
+    gap in ``before_file`` and in ``after_file`` (the same method, seed and configuration
+    name, other options), and how many of them each gets within ``TARGETS``."""
+    before = {_row_key(r)[:2] + _row_key(r)[3:]: r
+              for rows in read_tables(before_file) for r in rows}
+    lines, counts = [], {"before": 0, "after": 0, "settings": 0}
+    for rows in read_tables(after_file):
+        first = rows[0]
+        lams = sorted({r["lam"] for r in rows})
+        lines += ["", f"{first['env']}, {first['method']}, seed {first.get('seed', 0)}: gap "
+                  "before -> after", "",
+                  "| alpha | " + " | ".join(f"lam {lam:g}" for lam in lams) + " |",
+                  "|---:|" + "---:|" * len(lams)]
+        cells: dict = {}
+        for r in rows:
+            old = before[_row_key(r)[:2] + _row_key(r)[3:]]
+            target = TARGETS[r["method"]]
+            counts["settings"] += 1
+            counts["before"] += old["gap"] < target
+            counts["after"] += r["gap"] < target
+            cells[(r["alpha"], r["lam"])] = f"{old['gap']:.3f} -> {r['gap']:.3f}"
+        for alpha in sorted({r["alpha"] for r in rows}):
+            lines.append(f"| {alpha:g} | " + " | ".join(cells.get((alpha, lam), "")
+                                                       for lam in lams) + " |")
+    lines += ["", f"Within the target: before {counts['before']} / {counts['settings']}, "
+              f"after {counts['after']} / {counts['settings']}."]
+    return "\n".join(lines[1:])
+
+
 def export_rows(table_root, target) -> Path:
     """The rows so far of every table folder of ``table_root`` (``ENV-METHOD-sSEED/``,
     finished or not) merged into the committed table file ``target``: a row of the same
@@ -500,7 +530,8 @@ def main(argv=None) -> None:
     """``python -m broil.app.agreement [TABLE]``: the summary of a table's rows (a table
     folder of ``broil validate --all`` or a committed table file, ``read_tables``);
     ``--export ROOT TARGET``: ``export_rows``; ``--compare GENERAL TABULAR``:
-    ``configurations_side_by_side`` of two committed table files."""
+    ``configurations_side_by_side`` of two committed table files; ``--before-after BEFORE
+    AFTER``: ``before_and_after`` of two."""
     import argparse
 
     parser = argparse.ArgumentParser(prog="python -m broil.app.agreement",
@@ -514,7 +545,12 @@ def main(argv=None) -> None:
                            "TARGET")
     mode.add_argument("--compare", nargs=2, type=Path, metavar=("GENERAL", "TABULAR"),
                       help="the general configuration's gaps beside the tabular one's")
+    mode.add_argument("--before-after", nargs=2, type=Path, metavar=("BEFORE", "AFTER"),
+                      help="each setting's gap in two committed table files, as matrices")
     args = parser.parse_args(argv)
+    if args.before_after:
+        print(before_and_after(*args.before_after))
+        return
     if args.export:
         print(f"wrote {export_rows(*args.export)}")
         return
