@@ -256,22 +256,26 @@ class Estimator:
         if self.surrogate_weights:
             objective = SurrogateSampledActions(agents, steps, batch, stats, self.configs,
                                                 self.posterior)
-            self._remember_move_inputs(steps, batch, objective.feature_adv)
+            self._remember_move_inputs(steps, objective.feature_adv,
+                                       objective.step_discount, objective.n_episodes)
             return objective
         config = self.configs[0]
         estimator = "rtg" if config.algo == "rtg" else "gae"
         feature_adv, targets = batch_feature_advantages(batch, config.gamma,
                                                         config.gae_lambda, estimator)
-        self._remember_move_inputs(steps, batch, feature_adv)
+        if self.mu_smoothing:
+            self._remember_move_inputs(steps, feature_adv, agent_major(batch["discount"]),
+                                       [len(eps["features"]) for eps in batch["episodes"]])
         adv = np.stack([feature_adv[i] @ s["w_bar"] for i, s in enumerate(stats)])
         adv = scale_advantages(adv, config.advantage_scaling, axis=1)
         return SampledActions(agents, steps, adv,
                               config.clip_ratio if config.algo == "ppo" else None, targets)
 
-    def _remember_move_inputs(self, steps: Steps, batch: dict, feature_adv) -> None:
+    def _remember_move_inputs(self, steps: Steps, feature_adv, step_discount,
+                              n_episodes) -> None:
+        """What ``after_update`` needs to move the carried mu (with ``mu_smoothing``)."""
         if self.mu_smoothing:
-            self._move_inputs = (steps, feature_adv, agent_major(batch["discount"]),
-                                 [len(eps["features"]) for eps in batch["episodes"]])
+            self._move_inputs = (steps, feature_adv, step_discount, n_episodes)
 
     def after_update(self, agents: StackedAgents, epoch: int) -> None:
         """After epoch ``epoch``'s (0-based) update: move the carried mu by the update's
